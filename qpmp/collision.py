@@ -1,0 +1,216 @@
+r"""Signed distances between the robot's collision geoms and box obstacles, with python-fcl.
+
+For every (robot geom, obstacle) pair, :meth:`CollisionChecker.distances` returns the signed
+distance :math:`d` (negative when they overlap), the witness points on the robot geom
+:math:`p_r` and on the obstacle :math:`p_o`, and the unit normal :math:`\hat n` from the obstacle
+towards the robot, so that moving the robot's witness point along :math:`\hat n` increases
+:math:`d` to first order: :math:`\dot d = \hat n^\top \dot p_r`.
+
+How FCL is used. Each robot geom is its *core* swept by a ball of radius :math:`r`: a capsule is
+a segment, a sphere a point, a box itself (:math:`r = 0`). Cores and obstacles are given to FCL as
+triangle meshes (``BVHModel``; a segment is a degenerate triangle), whose distance FCL computes
+with exact triangle–triangle geometry, and the radius is subtracted:
+
+.. math:: d = d_{core} - r,\qquad \hat n = (p_{core} - p_o)/d_{core},\qquad p_r = p_{core} - r\hat n.
+
+This is exact for separated cores (a capsule is a segment swept by a ball). FCL's GJK path for
+primitive shapes is not used for separated pairs: in python-fcl 0.7 it returns distances that are
+too large by up to centimetres for axis-aligned boxes and segments (FCL issue #508, and the
+binding passes the solver type where FCL expects ``rel_err``, so ``GST_INDEP`` cannot be chosen).
+When a core touches or enters its obstacle (penetration deeper than :math:`r`), FCL's signed
+distance on the primitive shapes (GJK + EPA) gives the depth, bounded above by :math:`-r`.
+
+A vectorised pre-filter bounds every pair from below, ``dist(centre, box) - bounding radius``,
+and skips FCL for pairs whose bound is at least ``max_distance``: their distance is reported as
+that lower bound with ``exact = False`` and NaN witness points.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import fcl
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from qpmp.robot import CollisionGeom, Robot
+from qpmp.scene import Box
+
+Array = NDArray[np.float64]
+
+# Core distances below this count as touching: the normal comes from the deep-penetration path.
+_TOUCH = 1e-9
+
+_CUBE_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+_CUBE_TRIANGLES = np.array(
+    [
+        tri
+        for a, b, c, d in (
+            (0, 1, 3, 2),
+            (4, 6, 7, 5),
+            (0, 4, 5, 1),
+            (2, 3, 7, 6),
+            (0, 2, 6, 4),
+            (1, 5, 7, 3),
+        )
+        for tri in ((a, b, c), (a, c, d))
+    ]
+)
+
+
+@dataclass(frozen=True)
+class Distances:
+    """Distances of every (robot geom, obstacle) pair, flattened as ``pair = geom * n_obstacles + obstacle``.
+
+    ``distance`` (P,), ``exact`` (P,) bool, ``point_robot``, ``point_obstacle``, ``normal`` (P, 3)
+    (NaN where not exact), ``geom`` and ``obstacle`` (P,) the pair's indices into
+    ``robot.collision_geoms`` and the obstacle list.
+    """
+
+    distance: Array
+    exact: NDArray[np.bool_]
+    point_robot: Array
+    point_obstacle: Array
+    normal: Array
+    geom: NDArray[np.intp]
+    obstacle: NDArray[np.intp]
+
+    def min_distance(self) -> float:
+        """Smallest distance over all pairs (``inf`` with no pairs)."""
+        return float(self.distance.min()) if self.distance.size else float("inf")
+
+
+def _mesh(vertices: Array, triangles: NDArray[np.intp]) -> fcl.BVHModel:
+    model = fcl.BVHModel()
+    model.beginModel(len(vertices), len(triangles))
+    model.addSubModel(vertices, triangles)
+    model.endModel()
+    return model
+
+
+def box_mesh(size: ArrayLike) -> fcl.BVHModel:
+    """Triangle mesh (12 triangles) of a box with full extents ``size``, centred at the origin."""
+    return _mesh(_CUBE_CORNERS * (np.asarray(size, dtype=float) / 2.0), _CUBE_TRIANGLES)
+
+
+def _core(geom: CollisionGeom) -> tuple[fcl.BVHModel, fcl.CollisionGeometry, float]:
+    """The geom's core as a mesh, the geom itself as an FCL primitive, and the core's inflation radius."""
+    if geom.shape == "box":
+        size = 2.0 * np.asarray(geom.size)
+        return box_mesh(size), fcl.Box(*size), 0.0
+    radius = geom.size[0]
+    half = geom.size[1] if geom.shape == "capsule" else 0.0
+    segment = np.array([[0.0, 0.0, -half], [0.0, 0.0, half], [0.0, 0.0, half]])
+    primitive = fcl.Capsule(radius, 2.0 * half) if half > 0.0 else fcl.Sphere(radius)
+    return _mesh(segment, np.array([[0, 1, 2]])), primitive, radius
+
+
+def box_face_normal(box: Box, point: ArrayLike) -> Array:
+    """Outward unit normal of the face of ``box`` nearest to ``point``."""
+    local = (np.asarray(point, dtype=float) - box.center) / box.half
+    axis = int(np.argmax(np.abs(local)))
+    n = np.zeros(3)
+    n[axis] = 1.0 if local[axis] >= 0.0 else -1.0
+    return n
+
+
+class CollisionChecker:
+    """FCL distance queries between one robot's collision geoms and a fixed set of boxes."""
+
+    def __init__(self, robot: Robot, obstacles: Sequence[Box]) -> None:
+        self.robot = robot
+        self.obstacles = tuple(obstacles)
+        self.geoms = robot.collision_geoms
+        cores = [_core(g) for g in self.geoms]
+        self._core_objects = [fcl.CollisionObject(mesh, fcl.Transform()) for mesh, _, _ in cores]
+        self._shape_objects = [fcl.CollisionObject(prim, fcl.Transform()) for _, prim, _ in cores]
+        self._inflation = np.array([radius for _, _, radius in cores])
+        self._core_half = np.array([g.size[1] if g.shape == "capsule" else 0.0 for g in self.geoms])
+        self._is_box = np.array([g.shape == "box" for g in self.geoms], dtype=bool)
+        self._box_geom_half = np.array(
+            [g.size if g.shape == "box" else (0.0, 0.0, 0.0) for g in self.geoms]
+        ).reshape(-1, 3)
+        self._obstacle_meshes = [
+            fcl.CollisionObject(box_mesh(b.size), fcl.Transform(np.eye(3), b.center)) for b in self.obstacles
+        ]
+        self._obstacle_shapes = [
+            fcl.CollisionObject(fcl.Box(*b.size), fcl.Transform(np.eye(3), b.center)) for b in self.obstacles
+        ]
+        self._box_centre = np.array([b.center for b in self.obstacles]).reshape(-1, 3)
+        self._box_half = np.array([b.half for b in self.obstacles]).reshape(-1, 3)
+        self._box_lower = np.array([b.lower for b in self.obstacles]).reshape(-1, 3)
+        self._box_upper = np.array([b.upper for b in self.obstacles]).reshape(-1, 3)
+        self._radius = np.array([g.bounding_radius for g in self.geoms])
+        n_geom, n_obs = len(self.geoms), len(self.obstacles)
+        self.geom_index = np.repeat(np.arange(n_geom), n_obs)
+        self.obstacle_index = np.tile(np.arange(n_obs), n_geom)
+        self._mesh_request = fcl.DistanceRequest(enable_nearest_points=True)
+        self._signed_request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
+
+    @property
+    def n_pairs(self) -> int:
+        """Number of (robot geom, obstacle) pairs."""
+        return len(self.geoms) * len(self.obstacles)
+
+    def lower_bounds(self, centres: Array) -> Array:
+        """Bound from the geoms' bounding spheres, shape (P,): where positive, no more than the distance.
+
+        (A negative bound says only that the bounding sphere meets the box.)
+        """
+        nearest = np.clip(centres[:, None, :], self._box_lower[None], self._box_upper[None])
+        gap = np.linalg.norm(centres[:, None, :] - nearest, axis=-1) - self._radius[:, None]
+        return gap.reshape(-1)
+
+    def contained(self, centres: Array, rotations: Array) -> Array:
+        """Pairs where one of core and box holds the other whole, shape (P,) bool.
+
+        Surface meshes miss that case. Tested by a point of each: an end of a capsule's or sphere's
+        core inside the box; for a box geom, its centre inside the obstacle or the obstacle's
+        centre inside it.
+        """
+        tips = centres + self._core_half[:, None] * rotations[:, :, 2]
+        tip_in = np.all(np.abs(tips[:, None] - self._box_centre[None]) <= self._box_half[None], axis=-1)
+        centre_in = np.all(np.abs(centres[:, None] - self._box_centre[None]) <= self._box_half[None], axis=-1)
+        local = np.einsum("gji,goj->goi", rotations, self._box_centre[None] - centres[:, None])
+        holds = np.all(np.abs(local) <= self._box_geom_half[:, None], axis=-1)
+        return np.where(self._is_box[:, None], centre_in | holds, tip_in).reshape(-1)
+
+    def distances(self, q: ArrayLike, max_distance: float = np.inf) -> Distances:
+        """Signed distance, witness points and normal of every pair at ``q``.
+
+        Pairs whose pre-filter bound is at least ``max_distance`` (and positive) are not sent to FCL.
+        """
+        pos, rot = self.robot.geom_poses(q)
+        n_pairs = self.n_pairs
+        distance = self.lower_bounds(pos) if n_pairs else np.zeros(0)
+        exact = distance < max(max_distance, 0.0)
+        p_r = np.full((n_pairs, 3), np.nan)
+        p_o = np.full((n_pairs, 3), np.nan)
+        normal = np.full((n_pairs, 3), np.nan)
+        contained = self.contained(pos, rot) if n_pairs else np.zeros(0, dtype=bool)
+        placed: set[int] = set()
+        for pair in np.flatnonzero(exact):
+            g, o = int(self.geom_index[pair]), int(self.obstacle_index[pair])
+            if g not in placed:
+                transform = fcl.Transform(rot[g], pos[g])
+                self._core_objects[g].setTransform(transform)
+                self._shape_objects[g].setTransform(transform)
+                placed.add(g)
+            distance[pair], p_r[pair], p_o[pair], normal[pair] = self._pair(g, o, bool(contained[pair]))
+        return Distances(distance, exact, p_r, p_o, normal, self.geom_index, self.obstacle_index)
+
+    def _pair(self, g: int, o: int, contained: bool) -> tuple[float, Array, Array, Array]:
+        result = fcl.DistanceResult()
+        d_core = fcl.distance(self._core_objects[g], self._obstacle_meshes[o], self._mesh_request, result)
+        a, b = (np.asarray(x, dtype=float) for x in result.nearest_points)
+        radius = self._inflation[g]
+        if d_core > _TOUCH and not contained:
+            n = (a - b) / d_core
+            return d_core - radius, a - radius * n, b, n
+        # The core touches or enters the box: penetration deeper than the radius.
+        result = fcl.DistanceResult()
+        d = fcl.distance(self._shape_objects[g], self._obstacle_shapes[o], self._signed_request, result)
+        a, b = (np.asarray(x, dtype=float) for x in result.nearest_points)
+        n = (a - b) / d if d < -_TOUCH else box_face_normal(self.obstacles[o], b)
+        return min(d, -radius), a, b, n

@@ -1,0 +1,56 @@
+"""Exceptions raised by qpmp.
+
+Every error raised on purpose derives from :class:`QpmpError`. Errors about bad input
+also derive from :class:`ValueError` and carry the offending ``field`` and ``value``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+class QpmpError(Exception):
+    """Base class of every error qpmp raises on purpose."""
+
+
+class InputError(QpmpError, ValueError):
+    """Bad input: the message names the field and the value."""
+
+    def __init__(self, field: str, value: Any, problem: str) -> None:
+        self.field = field
+        self.value = value
+        self.problem = problem
+        super().__init__(f"{field}: {problem} (got {_short(value)})")
+
+
+class PoseError(InputError):
+    """A pose is not a rigid transform (shape, finiteness, rotation, bottom row)."""
+
+
+class JointError(InputError):
+    """A joint vector has the wrong length, is not finite, or leaves the joint limits."""
+
+
+class ObstacleError(InputError):
+    """An obstacle is malformed (shape, non-finite values, non-positive size)."""
+
+
+class RobotNotFoundError(InputError, LookupError):
+    """The robot name is not a shipped model and not a path to an MJCF file."""
+
+
+class ModelError(InputError):
+    """An MJCF model lacks what qpmp needs (a tool site, hinge joints, limits)."""
+
+
+class TaskFileError(InputError):
+    """A task file is missing, is not valid TOML, or lacks a key."""
+
+
+class OptionError(InputError):
+    """A planner option is unknown or out of range."""
+
+
+def _short(value: Any, limit: int = 120) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."

@@ -1,0 +1,219 @@
+r"""Robot: a MuJoCo model of a serial arm with a tool site and primitive collision geoms.
+
+Kinematics in the project's conventions (docs/conventions.md):
+
+* ``fk(q)`` is the 4×4 pose of the site ``tool`` in the world frame;
+* ``spatial_jacobian(q)`` is :math:`J_s` with rows :math:`[v_s; \omega_s]`, where
+  :math:`v_s = \dot p + p \times \omega_s` (Murray–Li–Sastry spatial velocity). It is built from
+  MuJoCo's site Jacobian :math:`(J_p, J_r)` as :math:`J_s = [J_p + \hat p J_r;\; J_r]`;
+* ``point_jacobian(q, body, point)`` is the translational Jacobian of a world point fixed to a body.
+
+An MJCF file is accepted when every joint is a limited hinge, it has a site named ``tool``,
+a custom numeric ``velocity_limit`` with one positive entry per joint, and collision geoms in
+geom group 3 (spheres, capsules and boxes).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from qpmp._paths import robots_dir
+from qpmp.dualquat import skew
+from qpmp.errors import JointError, ModelError, RobotNotFoundError
+
+Array = NDArray[np.float64]
+
+SHIPPED_ROBOTS = ("elbow6", "baxter_left")
+COLLISION_GROUP = 3
+TOOL_SITE = "tool"
+
+_SHAPES = {
+    int(mujoco.mjtGeom.mjGEOM_SPHERE): "sphere",
+    int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule",
+    int(mujoco.mjtGeom.mjGEOM_BOX): "box",
+}
+
+
+@dataclass(frozen=True)
+class CollisionGeom:
+    """A primitive collision geom of the robot.
+
+    ``size`` is MuJoCo's: sphere ``(r,)``, capsule ``(r, half_length)`` along the local z axis,
+    box half extents ``(hx, hy, hz)``. ``static`` geoms (base column, torso,
+    pedestal) are welded to the world and do not move with the joints.
+    """
+
+    geom_id: int
+    name: str
+    body_id: int
+    link: str
+    shape: str
+    size: tuple[float, ...]
+    static: bool
+
+    @property
+    def bounding_radius(self) -> float:
+        """Radius of a sphere about the geom's centre that contains the geom."""
+        if self.shape == "sphere":
+            return self.size[0]
+        if self.shape == "capsule":
+            return self.size[0] + self.size[1]
+        return float(np.linalg.norm(self.size))
+
+
+class Robot:
+    """A serial arm loaded from MJCF: joint names and limits, tool kinematics, collision geoms."""
+
+    def __init__(self, model: mujoco.MjModel, name: str, path: Path | None = None) -> None:
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.name = name
+        self.path = path
+        self._validate()
+        self.n = int(model.nq)
+        self.joint_names = tuple(model.joint(j).name for j in range(model.njnt))
+        self.lower = np.array(model.jnt_range[:, 0], dtype=float)
+        self.upper = np.array(model.jnt_range[:, 1], dtype=float)
+        self.velocity_limit = np.array(model.numeric("velocity_limit").data, dtype=float)
+        self.tool_site = model.site(TOOL_SITE).id
+        self.collision_geoms = tuple(self._collision_geoms())
+        self._q = np.full(self.n, np.nan)
+        self._jacp = np.zeros((3, model.nv))
+        self._jacr = np.zeros((3, model.nv))
+        for arr in (self.lower, self.upper, self.velocity_limit):
+            arr.setflags(write=False)
+
+    # ------------------------------------------------------------------ loading
+
+    @classmethod
+    def load(cls, robot: str | Path) -> Robot:
+        """Load a shipped robot by name (``"elbow6"``, ``"baxter_left"``) or an MJCF file by path."""
+        if isinstance(robot, str) and robot in SHIPPED_ROBOTS:
+            path = robots_dir() / f"{robot}.xml"
+        else:
+            path = Path(robot)
+            if path.suffix.lower() != ".xml" or not path.is_file():
+                raise RobotNotFoundError(
+                    "robot",
+                    robot,
+                    f"not one of {SHIPPED_ROBOTS} and not an existing .xml MJCF file",
+                )
+        try:
+            model = mujoco.MjModel.from_xml_path(str(path))
+        except ValueError as exc:
+            raise ModelError("robot", str(path), f"MuJoCo could not load the model: {exc}") from exc
+        return cls(model, name=path.stem, path=path)
+
+    def _validate(self) -> None:
+        m = self.model
+        where = str(self.path) if self.path else self.name
+        if m.njnt == 0:
+            raise ModelError("robot", where, "the model has no joints")
+        if np.any(m.jnt_type != mujoco.mjtJoint.mjJNT_HINGE) or m.nq != m.njnt or m.nv != m.njnt:
+            raise ModelError("robot", where, "every joint must be a hinge (revolute) joint")
+        if not np.all(m.jnt_limited):
+            raise ModelError("robot", where, "every joint needs a range (position limits)")
+        if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, TOOL_SITE) < 0:
+            raise ModelError("robot", where, f"no site named {TOOL_SITE!r} (the tool frame)")
+        if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, "velocity_limit") < 0:
+            raise ModelError("robot", where, "no custom numeric 'velocity_limit'")
+        vel = np.asarray(m.numeric("velocity_limit").data)
+        if vel.shape != (m.njnt,) or not np.all(vel > 0):
+            raise ModelError(
+                "robot", where, f"velocity_limit needs {m.njnt} positive values, got {vel.tolist()}"
+            )
+
+    def _collision_geoms(self) -> list[CollisionGeom]:
+        m = self.model
+        out = []
+        for g in range(m.ngeom):
+            if m.geom_group[g] != COLLISION_GROUP:
+                continue
+            shape = _SHAPES.get(int(m.geom_type[g]))
+            if shape is None:
+                raise ModelError("robot", self.name, f"collision geom {g} must be a sphere, capsule or box")
+            body = int(m.geom_bodyid[g])
+            nsize = {"sphere": 1, "capsule": 2, "box": 3}[shape]
+            out.append(
+                CollisionGeom(
+                    geom_id=g,
+                    name=m.geom(g).name or f"geom{g}",
+                    body_id=body,
+                    link=m.body(body).name or "world",
+                    shape=shape,
+                    size=tuple(float(s) for s in m.geom_size[g][:nsize]),
+                    static=int(m.body_weldid[body]) == 0,
+                )
+            )
+        return out
+
+    # --------------------------------------------------------------- kinematics
+
+    def check_joints(self, q: ArrayLike, field: str = "q") -> Array:
+        """``q`` as a float array of length ``n`` with finite values, or a :class:`JointError`."""
+        try:
+            arr = np.asarray(q, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise JointError(field, q, "not a numeric vector") from exc
+        if arr.shape != (self.n,):
+            raise JointError(field, q, f"expected {self.n} joint values for {self.name}")
+        if not np.all(np.isfinite(arr)):
+            raise JointError(field, q, "joint values must be finite")
+        return arr
+
+    def within_limits(self, q: ArrayLike, tol: float = 0.0) -> bool:
+        """True when every joint is within its position limits (widened by ``tol``)."""
+        arr = np.asarray(q, dtype=float)
+        return bool(np.all(arr >= self.lower - tol) and np.all(arr <= self.upper + tol))
+
+    def forward(self, q: ArrayLike) -> None:
+        """Update ``data`` (frames and the quantities Jacobians need) to configuration ``q``."""
+        arr = np.asarray(q, dtype=float)
+        if np.array_equal(arr, self._q):
+            return
+        self.data.qpos[:] = arr
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+        self._q = arr.copy()
+
+    def fk(self, q: ArrayLike) -> Array:
+        """4×4 pose of the tool frame at ``q``."""
+        return self.site_pose(q, TOOL_SITE)
+
+    def site_pose(self, q: ArrayLike, site: str | int) -> Array:
+        """4×4 pose of a site (by name or id) at ``q``."""
+        self.forward(q)
+        sid = self.model.site(site).id
+        T = np.eye(4)
+        T[:3, :3] = self.data.site_xmat[sid].reshape(3, 3)
+        T[:3, 3] = self.data.site_xpos[sid]
+        return T
+
+    def spatial_jacobian(self, q: ArrayLike) -> Array:
+        r""":math:`J_s(q)` (6×n), rows :math:`[v_s; \omega_s]`, :math:`v_s = \dot p + p\times\omega_s`."""
+        self.forward(q)
+        mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, self.tool_site)
+        p = self.data.site_xpos[self.tool_site]
+        return np.vstack([self._jacp + skew(p) @ self._jacr, self._jacr])
+
+    def point_jacobian(self, q: ArrayLike, body: int | str, point: ArrayLike) -> Array:
+        """3×n Jacobian of the world-frame velocity of ``point`` (world coordinates) fixed to ``body``."""
+        self.forward(q)
+        bid = self.model.body(body).id
+        jacp = np.zeros((3, self.model.nv))
+        mujoco.mj_jac(self.model, self.data, jacp, None, np.asarray(point, dtype=float), bid)
+        return jacp
+
+    def geom_poses(self, q: ArrayLike) -> tuple[Array, Array]:
+        """World positions ``(k, 3)`` and rotation matrices ``(k, 3, 3)`` of the collision geoms."""
+        self.forward(q)
+        ids = [g.geom_id for g in self.collision_geoms]
+        return self.data.geom_xpos[ids].copy(), self.data.geom_xmat[ids].reshape(-1, 3, 3).copy()
+
+    def __repr__(self) -> str:
+        return f"Robot({self.name!r}, n={self.n})"

@@ -1,0 +1,130 @@
+"""Obstacles and the report's workbench, and a MuJoCo model of a robot placed in a scene.
+
+Obstacles are axis-aligned boxes given by their centre and full extents (metres).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from qpmp.errors import ObstacleError
+from qpmp.robot import Robot
+
+Array = NDArray[np.float64]
+
+# The report's Table 1.2: (width, length, height) of the bottom, middle and top block, metres.
+WORKBENCH_BLOCKS = ((0.35, 0.35, 0.3), (0.3, 0.3, 0.1), (0.2, 0.2, 0.1))
+
+OBSTACLE_GROUP = 4
+
+
+@dataclass(frozen=True, eq=False)
+class Box:
+    """An axis-aligned box obstacle: ``center`` (x, y, z) and ``size`` = full extents (x, y, z)."""
+
+    center: Array
+    size: Array
+    name: str = ""
+
+    def __init__(self, center: ArrayLike, size: ArrayLike, name: str = "") -> None:
+        label = f"obstacle {name!r}" if name else "obstacle"
+        c = _vector3(center, f"{label}.center")
+        s = _vector3(size, f"{label}.size")
+        if np.any(s <= 0.0):
+            raise ObstacleError(f"{label}.size", size, "every extent must be positive")
+        c.setflags(write=False)
+        s.setflags(write=False)
+        object.__setattr__(self, "center", c)
+        object.__setattr__(self, "size", s)
+        object.__setattr__(self, "name", name)
+
+    @property
+    def half(self) -> Array:
+        """Half extents."""
+        return self.size / 2.0
+
+    @property
+    def lower(self) -> Array:
+        """Lowest corner."""
+        return self.center - self.half
+
+    @property
+    def upper(self) -> Array:
+        """Highest corner."""
+        return self.center + self.half
+
+    def contains(self, point: ArrayLike, margin: float = 0.0) -> bool:
+        """True when ``point`` lies inside the box grown by ``margin``."""
+        p = np.asarray(point, dtype=float)
+        return bool(np.all(np.abs(p - self.center) <= self.half + margin))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Box):
+            return NotImplemented
+        return (
+            bool(np.array_equal(self.center, other.center))
+            and bool(np.array_equal(self.size, other.size))
+            and self.name == other.name
+        )
+
+    def __hash__(self) -> int:
+        return hash((tuple(self.center), tuple(self.size), self.name))
+
+    def __repr__(self) -> str:
+        return f"Box(center={self.center.tolist()}, size={self.size.tolist()}, name={self.name!r})"
+
+
+def _vector3(value: ArrayLike, field: str) -> Array:
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ObstacleError(field, value, "expected three numbers") from exc
+    if arr.shape != (3,):
+        raise ObstacleError(field, value, "expected three numbers")
+    if not np.all(np.isfinite(arr)):
+        raise ObstacleError(field, value, "values must be finite")
+    return arr
+
+
+def workbench(base_center: ArrayLike = (0.0, 0.5, 0.0)) -> list[Box]:
+    """The report's three stacked blocks (Table 1.2), the bottom one's base centred at ``base_center``."""
+    base = _vector3(base_center, "workbench.base_center")
+    boxes = []
+    z = base[2]
+    for label, (width, length, height) in zip(("bottom", "middle", "top"), WORKBENCH_BLOCKS, strict=True):
+        centre = (base[0], base[1], z + height / 2)
+        boxes.append(Box(center=centre, size=(width, length, height), name=f"workbench_{label}"))
+        z += height
+    return boxes
+
+
+def scene_model(robot: Robot, obstacles: Sequence[Box]) -> tuple[mujoco.MjModel, list[int]]:
+    """The robot's MJCF with every obstacle added as a static box geom (group 4).
+
+    Returns the compiled model and the geom id of each obstacle, in order. Used for MuJoCo's own
+    distance queries and for rendering.
+    """
+    if robot.path is None:
+        raise ValueError("scene_model needs a robot loaded from an MJCF file")
+    spec = mujoco.MjSpec.from_file(str(robot.path))
+    names = []
+    for k, box in enumerate(obstacles):
+        name = f"obstacle{k}_{box.name}" if box.name else f"obstacle{k}"
+        spec.worldbody.add_geom(
+            name=name,
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            pos=box.center.tolist(),
+            size=box.half.tolist(),
+            group=OBSTACLE_GROUP,
+            contype=0,
+            conaffinity=0,
+            rgba=[0.55, 0.45, 0.3, 1.0],
+        )
+        names.append(name)
+    model = spec.compile()
+    return model, [model.geom(name).id for name in names]

@@ -1,0 +1,310 @@
+"""Task: a robot, a start configuration, waypoints visited in order and box obstacles; TOML in and out.
+
+A task file (see experiments/tasks/report_elbow.toml)::
+
+    name = "report_elbow"
+    robot = "elbow6"              # a shipped robot, or a path to an MJCF file (relative to the file)
+    start_deg = [3, 3, 3, 3, 3, 3]    # or start = [...] in radians
+    workbench = [0.0, 0.5, 0.0]   # optional: the report's three blocks, base centred here
+
+    [[obstacles]]                 # optional, any number
+    center = [0.5, 0.0, 0.2]
+    size = [0.1, 0.1, 0.4]        # full extents
+
+    [[waypoints]]                 # one or more, visited in order
+    name = "pick"                 # optional
+    position = [0.7, 0.5, 0.2]
+    rotation = "start"            # the tool rotation at the start configuration (the report's R_rand)
+
+A waypoint's ``rotation`` is ``"start"``, a product of elementary rotations in degrees such as
+``"Ry(45) Rz(45)"`` (the report's R_Y(π/4)R_Z(π/4)), or a 3×3 matrix; ``quat = [w, x, y, z]``
+may stand instead. :meth:`Task.save` writes explicit matrices and radians, so a saved task
+loads back bit for bit.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+from numpy.typing import ArrayLike, NDArray
+
+from qpmp._paths import tasks_dir
+from qpmp.dualquat import quat_to_matrix, rotation
+from qpmp.errors import JointError, ObstacleError, PoseError, TaskFileError
+from qpmp.robot import SHIPPED_ROBOTS, Robot
+from qpmp.scene import Box, workbench
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+Array = NDArray[np.float64]
+
+ORTHONORMAL_TOL = 1e-6
+_ELEMENTARY = re.compile(r"\s*R([xyz])\(\s*([-+0-9.eE]+)\s*\)\s*")
+_TOP_KEYS = {"name", "robot", "start", "start_deg", "workbench", "obstacles", "waypoints"}
+_WAYPOINT_KEYS = {"name", "position", "rotation", "quat"}
+_OBSTACLE_KEYS = {"name", "center", "size"}
+
+
+def check_pose(T: ArrayLike, field: str) -> Array:
+    """``T`` as a 4×4 rigid transform, or a :class:`PoseError` naming ``field``."""
+    try:
+        M = np.array(T, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise PoseError(field, T, "not a numeric 4x4 matrix") from exc
+    if M.shape != (4, 4):
+        raise PoseError(field, T, f"expected a 4x4 matrix, got shape {M.shape}")
+    if not np.all(np.isfinite(M)):
+        raise PoseError(field, T, "values must be finite")
+    if not np.allclose(M[3], [0.0, 0.0, 0.0, 1.0], rtol=0.0, atol=1e-12):
+        raise PoseError(field, T, f"bottom row must be [0, 0, 0, 1], got {M[3].tolist()}")
+    check_rotation(M[:3, :3], f"{field} rotation")
+    return M
+
+
+def check_rotation(R: Array, field: str) -> None:
+    """Raise a :class:`PoseError` unless ``R`` is orthonormal to 1e-6 with determinant +1."""
+    err = float(np.abs(R.T @ R - np.eye(3)).max())
+    if err > ORTHONORMAL_TOL:
+        raise PoseError(field, R.tolist(), f"not orthonormal (|RᵀR − I| = {err:.2e} > 1e-6)")
+    det = float(np.linalg.det(R))
+    if det < 0.0:
+        raise PoseError(field, R.tolist(), f"a reflection (det = {det:.6f}), not a rotation")
+
+
+class Task:
+    """A pick-and-place task: robot, start joints, waypoints (4×4 poses, visited in order), obstacles."""
+
+    def __init__(
+        self,
+        robot: str | Path | Robot,
+        start: ArrayLike,
+        waypoints: Sequence[ArrayLike],
+        obstacles: Sequence[Box] = (),
+        name: str = "task",
+        waypoint_names: Sequence[str] | None = None,
+    ) -> None:
+        self.robot = robot if isinstance(robot, Robot) else Robot.load(robot)
+        self.start = self.robot.check_joints(start, "start")
+        self._check_start_limits()
+        if isinstance(waypoints, np.ndarray) and waypoints.ndim == 2:
+            raise PoseError("waypoints", waypoints, "expected a sequence of 4x4 poses, not one matrix")
+        if len(waypoints) == 0:
+            raise PoseError("waypoints", list(waypoints), "a task needs at least one waypoint")
+        self.waypoints = [check_pose(T, f"waypoints[{k}]") for k, T in enumerate(waypoints)]
+        for k, obstacle in enumerate(obstacles):
+            if not isinstance(obstacle, Box):
+                raise TaskFileError(f"obstacles[{k}]", obstacle, "expected a qpmp.Box")
+        self.obstacles = list(obstacles)
+        self.name = name
+        names = list(waypoint_names) if waypoint_names is not None else []
+        if waypoint_names is not None and len(names) != len(self.waypoints):
+            raise TaskFileError("waypoint_names", names, f"expected {len(self.waypoints)} names")
+        self.waypoint_names = names or [f"waypoint{k}" for k in range(len(self.waypoints))]
+        for T in self.waypoints:
+            T.setflags(write=False)
+        self.start.setflags(write=False)
+
+    def _check_start_limits(self) -> None:
+        r = self.robot
+        for i, (v, lo, hi) in enumerate(zip(self.start, r.lower, r.upper, strict=True)):
+            if not lo <= v <= hi:
+                raise JointError(
+                    f"start[{i}]",
+                    float(v),
+                    f"outside the limits [{lo:.6g}, {hi:.6g}] of joint {r.joint_names[i]!r}",
+                )
+
+    # -------------------------------------------------------------------- TOML
+
+    @classmethod
+    def load(cls, path: str | Path) -> Task:
+        """Read a task file; a bare name such as ``"report_elbow"`` finds a shipped task."""
+        p = Path(path)
+        if not p.is_file() and not p.suffix and (tasks_dir() / f"{p.name}.toml").is_file():
+            p = tasks_dir() / f"{p.name}.toml"
+        if not p.is_file():
+            raise TaskFileError("path", str(path), "no such task file")
+        try:
+            data = tomllib.loads(p.read_text())
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise TaskFileError("path", str(p), f"not valid TOML: {exc}") from exc
+        return cls.from_dict(data, base=p.parent)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], base: Path | None = None) -> Task:
+        """Build a task from the parsed contents of a task file (paths relative to ``base``)."""
+        _no_unknown(data, _TOP_KEYS, "task")
+        robot_spec = _require(data, "robot", "task")
+        if not isinstance(robot_spec, str):
+            raise TaskFileError("robot", robot_spec, "expected a robot name or an MJCF path")
+        robot_path: str | Path = robot_spec
+        if robot_spec not in SHIPPED_ROBOTS and base is not None and not Path(robot_spec).is_absolute():
+            robot_path = base / robot_spec
+        robot = Robot.load(robot_path)
+
+        if ("start" in data) == ("start_deg" in data):
+            raise TaskFileError("start", data.get("start"), "give exactly one of start or start_deg")
+        start = _numbers(data.get("start", data.get("start_deg")), "start")
+        if "start_deg" in data:
+            start = np.radians(start)
+        start = robot.check_joints(start, "start")
+        start_rotation = robot.fk(start)[:3, :3]
+
+        obstacles: list[Box] = []
+        if "workbench" in data:
+            obstacles += workbench(_numbers(data["workbench"], "workbench"))
+        for k, entry in enumerate(_tables(data.get("obstacles", []), "obstacles")):
+            _no_unknown(entry, _OBSTACLE_KEYS, f"obstacles[{k}]")
+            field = f"obstacles[{k}]"
+            center = _numbers(_require(entry, "center", field), f"{field}.center")
+            size = _numbers(_require(entry, "size", field), f"{field}.size")
+            try:
+                obstacles.append(Box(center=center, size=size, name=str(entry.get("name", ""))))
+            except ObstacleError as exc:
+                key = exc.field.rsplit(".", 1)[-1]
+                raise ObstacleError(f"{field}.{key}", exc.value, exc.problem) from exc
+
+        waypoints, names = [], []
+        for k, entry in enumerate(_tables(_require(data, "waypoints", "task"), "waypoints")):
+            field = f"waypoints[{k}]"
+            _no_unknown(entry, _WAYPOINT_KEYS, field)
+            T = np.eye(4)
+            T[:3, 3] = _numbers(_require(entry, "position", field), f"{field}.position")
+            T[:3, :3] = _waypoint_rotation(entry, field, start_rotation)
+            waypoints.append(T)
+            names.append(str(entry.get("name", f"waypoint{k}")))
+        return cls(
+            robot=robot,
+            start=start,
+            waypoints=waypoints,
+            obstacles=obstacles,
+            name=str(data.get("name", "task")),
+            waypoint_names=names,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The task as task-file contents: radians, explicit rotation matrices, explicit boxes."""
+        robot_ref = self.robot.name if self.robot.name in SHIPPED_ROBOTS else str(self.robot.path)
+        return {
+            "name": self.name,
+            "robot": robot_ref,
+            "start": self.start.tolist(),
+            "obstacles": [
+                {"name": b.name, "center": b.center.tolist(), "size": b.size.tolist()} for b in self.obstacles
+            ],
+            "waypoints": [
+                {"name": n, "position": T[:3, 3].tolist(), "rotation": T[:3, :3].tolist()}
+                for n, T in zip(self.waypoint_names, self.waypoints, strict=True)
+            ],
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write the task as TOML (round trip: ``Task.load(path)`` gives the same task)."""
+        p = Path(path)
+        p.write_text(tomli_w.dumps(self.to_dict()))
+        return p
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Task):
+            return NotImplemented
+        return (
+            self.robot.name == other.robot.name
+            and np.array_equal(self.start, other.start)
+            and len(self.waypoints) == len(other.waypoints)
+            and all(np.array_equal(a, b) for a, b in zip(self.waypoints, other.waypoints, strict=True))
+            and self.obstacles == other.obstacles
+            and self.name == other.name
+            and self.waypoint_names == other.waypoint_names
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return (
+            f"Task({self.name!r}, robot={self.robot.name!r}, {len(self.waypoints)} waypoints, "
+            f"{len(self.obstacles)} obstacles)"
+        )
+
+
+def _require(table: Mapping[str, Any], key: str, where: str) -> Any:
+    if key not in table:
+        raise TaskFileError(f"{where}.{key}" if where != "task" else key, None, "missing key")
+    return table[key]
+
+
+def _no_unknown(table: Mapping[str, Any], allowed: set[str], where: str) -> None:
+    if not isinstance(table, Mapping):
+        raise TaskFileError(where, table, "expected a table")
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise TaskFileError(
+            f"{where}.{unknown[0]}", table[unknown[0]], f"unknown key; allowed: {sorted(allowed)}"
+        )
+
+
+def _tables(value: Any, field: str) -> list[Mapping[str, Any]]:
+    if not isinstance(value, list) or not all(isinstance(v, Mapping) for v in value):
+        raise TaskFileError(field, value, "expected an array of tables ([[...]])")
+    return value
+
+
+def _numbers(value: Any, field: str) -> Array:
+    if not isinstance(value, list) or not all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+    ):
+        raise TaskFileError(field, value, "expected an array of numbers")
+    return np.array(value, dtype=float)
+
+
+def _waypoint_rotation(entry: Mapping[str, Any], field: str, start_rotation: Array) -> Array:
+    if ("rotation" in entry) == ("quat" in entry):
+        raise TaskFileError(
+            f"{field}.rotation", entry.get("rotation"), "give exactly one of rotation or quat"
+        )
+    if "quat" in entry:
+        q = _numbers(entry["quat"], f"{field}.quat")
+        norm = float(np.linalg.norm(q)) if q.shape == (4,) else 0.0
+        if q.shape != (4,) or abs(norm - 1.0) > ORTHONORMAL_TOL:
+            raise PoseError(f"{field}.quat", entry["quat"], "expected a unit quaternion [w, x, y, z]")
+        return quat_to_matrix(q)
+    spec = entry["rotation"]
+    if isinstance(spec, str):
+        return parse_rotation(spec, f"{field}.rotation", start_rotation)
+    if isinstance(spec, list) and len(spec) == 3:
+        R = np.array([_numbers(row, f"{field}.rotation") for row in spec])
+        if R.shape == (3, 3):
+            return R
+    raise TaskFileError(
+        f"{field}.rotation",
+        spec,
+        'expected "start", a product like "Ry(45) Rz(45)" or a 3x3 matrix',
+    )
+
+
+def parse_rotation(text: str, field: str = "rotation", start_rotation: Array | None = None) -> Array:
+    """Rotation matrix of ``"start"``, ``"identity"`` or a product such as ``"Ry(45) Rz(45)"`` (degrees)."""
+    if text.strip() == "start":
+        if start_rotation is None:
+            raise TaskFileError(field, text, '"start" needs the start configuration')
+        return np.array(start_rotation, dtype=float)
+    if text.strip() == "identity":
+        return np.eye(3)
+    R = np.eye(3)
+    pos = 0
+    for match in _ELEMENTARY.finditer(text):
+        if match.start() != pos:
+            break
+        R = R @ rotation(match.group(1), np.radians(float(match.group(2))))
+        pos = match.end()
+    if pos != len(text) or pos == 0:
+        raise TaskFileError(field, text, 'expected "start", "identity" or a product like "Ry(45) Rz(45)"')
+    return R

@@ -1,0 +1,152 @@
+"""FCL distances against MuJoCo's own geom distances, analytic cases and finite differences."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+import qpmp
+from qpmp.collision import CollisionChecker
+from qpmp.scene import scene_model
+
+OBSTACLES = [
+    *qpmp.workbench((0.0, 0.5, 0.0)),
+    qpmp.Box((0.3, 1.2, 0.8), (0.2, 0.2, 0.2)),
+    qpmp.Box((0.5, 0.5, 0.5), (0.4, 0.3, 0.2)),
+    qpmp.Box((0.2, 0.3, -0.3), (0.3, 0.3, 0.3)),
+]
+
+
+def mujoco_distances(robot: qpmp.Robot, checker: CollisionChecker, q: np.ndarray) -> np.ndarray:
+    model, ids = scene_model(robot, checker.obstacles)
+    data = mujoco.MjData(model)
+    data.qpos[:] = q
+    mujoco.mj_kinematics(model, data)
+    out = np.empty(checker.n_pairs)
+    for pair in range(checker.n_pairs):
+        geom = model.geom(robot.collision_geoms[checker.geom_index[pair]].name).id
+        out[pair] = mujoco.mj_geomDistance(model, data, geom, ids[checker.obstacle_index[pair]], 10.0, None)
+    return out
+
+
+def test_fcl_distances_match_mujoco(robot: qpmp.Robot) -> None:
+    checker = CollisionChecker(robot, OBSTACLES)
+    rng = np.random.default_rng(0)
+    separated = penetrating = 0
+    for q in rng.uniform(robot.lower, robot.upper, size=(40, robot.n)):
+        ours = checker.distances(q)
+        ref = mujoco_distances(robot, checker, q)
+        apart = ref > 1e-9
+        np.testing.assert_allclose(ours.distance[apart], ref[apart], atol=1e-9)
+        # Penetration depths differ between the two libraries' algorithms; the sign must agree.
+        assert np.all(ours.distance[ref < -1e-9] < 0)
+        separated += int(apart.sum())
+        penetrating += int((ref < -1e-9).sum())
+    assert separated > 1000 and penetrating > 0
+
+
+def test_analytic_capsule_box_distance(elbow: qpmp.Robot) -> None:
+    """At theta = 0 the flange capsule runs (0, 1.3, 0.8) -> (0, 1.46, 0.8), radius 0.04."""
+    box = qpmp.Box((0.0, 1.6, 0.8), (0.1, 0.1, 0.1))  # face at y = 1.55
+    d = CollisionChecker(elbow, [box]).distances(np.zeros(6))
+    flange = [g.name for g in elbow.collision_geoms].index("flange")
+    assert d.distance[flange] == pytest.approx(0.05, abs=1e-12)
+    np.testing.assert_allclose(d.point_robot[flange], [0.0, 1.5, 0.8], atol=1e-12)
+    np.testing.assert_allclose(d.point_obstacle[flange], [0.0, 1.55, 0.8], atol=1e-12)
+    np.testing.assert_allclose(d.normal[flange], [0.0, -1.0, 0.0], atol=1e-12)
+
+
+def test_analytic_edge_case_that_trips_fcls_gjk(elbow: qpmp.Robot) -> None:
+    """A horizontal capsule level with the middle of a box whose nearest feature is an edge.
+
+    FCL's GJK on the primitive shapes reports 4.8 mm too much here; the mesh path is exact.
+    """
+    box = qpmp.Box((0.3, 1.2, 0.8), (0.2, 0.2, 0.2))
+    q = np.array([-2.3286, 0, 0, 0, 0, 0])
+    checker = CollisionChecker(elbow, [box])
+    d = checker.distances(q)
+    shoulder = [g.name for g in elbow.collision_geoms].index("shoulder")
+    # The shoulder segment (radius 0.08) spans +-0.1 (cos q1, sin q1) at z = 0.8, the box's
+    # mid-height, so the nearest box feature is its vertical edge through (0.2, 1.1).
+    a, b = (
+        0.1 * np.array([np.cos(q[0]), np.sin(q[0])]),
+        -0.1 * np.array([np.cos(q[0]), np.sin(q[0])]),
+    )
+    corner = np.array([0.2, 1.1])
+    t = np.clip((corner - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+    ref = np.linalg.norm(a + t * (b - a) - corner) - 0.08
+    assert d.distance[shoulder] == pytest.approx(ref, abs=1e-12)
+    assert d.distance[shoulder] == pytest.approx(mujoco_distances(elbow, checker, q)[shoulder], abs=1e-12)
+
+
+def test_deep_penetration_is_negative_beyond_the_radius(elbow: qpmp.Robot) -> None:
+    box = qpmp.Box((0.0, 1.38, 0.8), (0.4, 0.4, 0.4))  # swallows the flange segment
+    d = CollisionChecker(elbow, [box]).distances(np.zeros(6))
+    flange = [g.name for g in elbow.collision_geoms].index("flange")
+    assert d.distance[flange] <= -0.04
+    # the shortest way out is sideways: 0.2 to the x faces from the axis, plus r = 0.04
+    # (along y the whole segment would have to travel 0.32)
+    assert d.distance[flange] == pytest.approx(-0.24, abs=1e-6)
+    assert np.linalg.norm(d.normal[flange]) == pytest.approx(1.0)
+
+
+def test_normal_and_witness_give_the_distance_gradient(robot: qpmp.Robot) -> None:
+    """d(q + h v) - d(q - h v) = 2 h n^T J_p(witness) v for separated pairs."""
+    checker = CollisionChecker(robot, OBSTACLES)
+    rng = np.random.default_rng(6)
+    h = 1e-6
+    checked = 0
+    for q in rng.uniform(robot.lower, robot.upper, size=(10, robot.n)):
+        base = checker.distances(q)
+        v = rng.normal(size=robot.n)
+        up, down = checker.distances(q + h * v), checker.distances(q - h * v)
+        for pair in np.flatnonzero(base.distance > 0.02):
+            geom = robot.collision_geoms[base.geom[pair]]
+            if geom.static:
+                continue
+            J = robot.point_jacobian(q, geom.body_id, base.point_robot[pair])
+            predicted = base.normal[pair] @ J @ v
+            measured = (up.distance[pair] - down.distance[pair]) / (2 * h)
+            assert measured == pytest.approx(predicted, abs=1e-5 * max(1.0, abs(predicted)))
+            checked += 1
+    assert checked > 100
+
+
+def test_prefilter_bounds_are_below_true_distances(robot: qpmp.Robot) -> None:
+    checker = CollisionChecker(robot, OBSTACLES)
+    rng = np.random.default_rng(7)
+    for q in rng.uniform(robot.lower, robot.upper, size=(20, robot.n)):
+        full = checker.distances(q)
+        assert np.all(full.exact)
+        pos, _ = robot.geom_poses(q)
+        assert np.all(checker.lower_bounds(pos) <= np.maximum(full.distance, 0.0) + 1e-12)
+        near = checker.distances(q, max_distance=0.1)
+        assert np.all(near.exact[full.distance < 0.1])
+        np.testing.assert_array_equal(near.distance[near.exact], full.distance[near.exact])
+        assert np.all(np.isnan(near.normal[~near.exact]))
+        assert np.all(near.distance[~near.exact] >= 0.1)
+
+
+def test_far_scene_sends_nothing_to_fcl(elbow: qpmp.Robot) -> None:
+    far = [qpmp.Box((10.0 + k, 10.0, 0.0), (0.5, 0.5, 0.5)) for k in range(50)]
+    d = CollisionChecker(elbow, far).distances(np.full(6, 0.05), max_distance=0.2)
+    assert not d.exact.any()
+    assert d.min_distance() > 8.0
+
+
+def test_obstacle_inside_a_robot_box_is_penetrating(baxter: qpmp.Robot) -> None:
+    """A small box wholly inside the torso box: no surface triangles meet, yet it penetrates."""
+    inner = qpmp.Box((-0.03, 0.0, 0.2), (0.05, 0.05, 0.05))
+    d = CollisionChecker(baxter, [inner]).distances(np.zeros(7))
+    torso = [g.name for g in baxter.collision_geoms].index("torso_box")
+    # the shortest way out is along x: torso half-width 0.15 plus the inner half-width 0.025
+    assert d.distance[torso] == pytest.approx(-0.175, abs=1e-6)
+
+
+def test_capsule_core_wholly_inside_an_obstacle(elbow: qpmp.Robot) -> None:
+    big = qpmp.Box((0.0, 0.0, 0.5), (1.0, 1.0, 1.0))  # swallows the base column
+    d = CollisionChecker(elbow, [big]).distances(np.zeros(6))
+    column = [g.name for g in elbow.collision_geoms].index("base_column")
+    # the shortest way out is sideways: 0.5 to a face from the axis plus the radius 0.1
+    assert d.distance[column] == pytest.approx(-0.6, abs=1e-6)

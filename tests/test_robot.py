@@ -1,0 +1,285 @@
+"""Robot models and kinematics against independent references."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.linalg
+from scipy.spatial.transform import Rotation
+
+import qpmp
+from qpmp import dualquat as dq
+from tests.conftest import DATA
+
+ROOT = Path(__file__).resolve().parents[1]
+L0, L1, L2, TOOL = 0.8, 0.8, 0.5, 0.2
+
+
+def twist_matrix(omega: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """4x4 se(3) matrix of a revolute joint: axis omega through point (v = -omega x point)."""
+    xi = np.zeros((4, 4))
+    xi[:3, :3] = [[0, -omega[2], omega[1]], [omega[2], 0, -omega[0]], [-omega[1], omega[0], 0]]
+    xi[:3, 3] = -np.cross(omega, point)
+    return xi
+
+
+def elbow_poe(theta: np.ndarray) -> np.ndarray:
+    """Murray-Li-Sastry product of exponentials for the elbow, from design.md's axes."""
+    z, x, y = np.array([0, 0, 1.0]), np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
+    wrist = np.array([0, L1 + L2, L0])
+    joints = [
+        (z, np.array([0, 0, L0])),
+        (-x, np.array([0, 0, L0])),
+        (-x, np.array([0, L1, L0])),
+        (z, wrist),
+        (-x, wrist),
+        (y, wrist),
+    ]
+    g = np.eye(4)
+    for (omega, point), th in zip(joints, theta, strict=True):
+        g = g @ scipy.linalg.expm(twist_matrix(omega, point) * th)
+    g0 = np.eye(4)
+    g0[:3, 3] = [0, L1 + L2 + TOOL, L0]
+    return g @ g0
+
+
+def random_configs(robot: qpmp.Robot, n: int, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(robot.lower, robot.upper, size=(n, robot.n))
+
+
+# ----------------------------------------------------------------------------- fk
+
+
+def test_elbow_fk_matches_product_of_exponentials(elbow: qpmp.Robot) -> None:
+    np.testing.assert_allclose(elbow.fk(np.zeros(6)), elbow_poe(np.zeros(6)), atol=1e-15)
+    for q in random_configs(elbow, 50):
+        np.testing.assert_allclose(elbow.fk(q), elbow_poe(q), atol=1e-12)
+
+
+def test_elbow_tool_at_zero_is_design_pose(elbow: qpmp.Robot) -> None:
+    T = elbow.fk(np.zeros(6))
+    np.testing.assert_allclose(T[:3, 3], [0, L1 + L2 + TOOL, L0], atol=1e-15)
+    np.testing.assert_allclose(T[:3, :3], np.eye(3), atol=1e-15)
+
+
+def baxter_reference() -> dict:
+    return json.loads((DATA / "baxter" / "left_arm.json").read_text())
+
+
+def test_baxter_fk_matches_reference_poses(baxter: qpmp.Robot) -> None:
+    configs = baxter_reference()["reference_configurations"]
+    assert len(configs) == 20
+    worst_p = worst_r = 0.0
+    for c in configs:
+        T = baxter.site_pose(c["q"], "left_hand")
+        ref = np.array(c["T_torso_left_hand"])
+        worst_p = max(worst_p, float(np.linalg.norm(T[:3, 3] - ref[:3, 3])))
+        worst_r = max(worst_r, Rotation.from_matrix(T[:3, :3].T @ ref[:3, :3]).magnitude())
+    assert worst_p < 1e-6
+    assert worst_r < 1e-6
+
+
+def test_baxter_tool_is_left_hand_turned_about_x(baxter: qpmp.Robot) -> None:
+    for q in random_configs(baxter, 10):
+        hand = baxter.site_pose(q, "left_hand")
+        np.testing.assert_allclose(
+            baxter.fk(q), hand @ dq.pose(dq.rotation("x", np.pi / 2), [0, 0, 0]), atol=1e-12
+        )
+        # the tool's y axis is the hand's approach (z) axis
+        np.testing.assert_allclose(baxter.fk(q)[:3, 1], hand[:3, 2], atol=1e-12)
+
+
+def test_baxter_limits_equal_the_urdf(baxter: qpmp.Robot) -> None:
+    ref = baxter_reference()
+    joints = {j["name"]: j for j in ref["joints"]}
+    assert baxter.joint_names == tuple(ref["arm_joint_names"])
+    for i, name in enumerate(baxter.joint_names):
+        limit = joints[name]["limit"]
+        assert baxter.lower[i] == limit["lower"]
+        assert baxter.upper[i] == limit["upper"]
+        assert baxter.velocity_limit[i] == limit["velocity"]
+
+
+def test_baxter_collision_capsules_cover_the_urdf_cylinders(baxter: qpmp.Robot) -> None:
+    prims = {p["link"]: p for p in baxter_reference()["collision_primitives"]}
+    capsules = {g.link: g for g in baxter.collision_geoms if g.shape == "capsule"}
+    assert set(prims) == set(capsules)
+    for link, p in prims.items():
+        assert capsules[link].size == (p["radius"], p["length"] / 2)
+    static = {g.name for g in baxter.collision_geoms if g.static}
+    assert static == {"torso_box", "pedestal_box"}
+
+
+def test_baxter_mjcf_is_generated_from_the_urdf() -> None:
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "tools" / "build_baxter_left.py"), "--check"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_elbow_has_capsules_on_every_moving_link_and_the_column(elbow: qpmp.Robot) -> None:
+    links = {g.link for g in elbow.collision_geoms if not g.static}
+    assert links == {f"link{i}" for i in range(1, 7)}
+    assert [g.name for g in elbow.collision_geoms if g.static] == ["base_column"]
+    assert all(g.shape == "capsule" for g in elbow.collision_geoms)
+
+
+# ----------------------------------------------------------------------- Jacobians
+
+
+def fd_spatial_jacobian(robot: qpmp.Robot, q: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    """Central differences of fk: columns [p_dot + p x omega; omega] with omega spatial."""
+    J = np.zeros((6, robot.n))
+    p = robot.fk(q)[:3, 3]
+    for i in range(robot.n):
+        e = np.zeros(robot.n)
+        e[i] = h
+        Tp, Tm = robot.fk(q + e), robot.fk(q - e)
+        pdot = (Tp[:3, 3] - Tm[:3, 3]) / (2 * h)
+        omega = Rotation.from_matrix(Tp[:3, :3] @ Tm[:3, :3].T).as_rotvec() / (2 * h)
+        J[:, i] = np.concatenate([pdot + np.cross(p, omega), omega])
+    return J
+
+
+def test_spatial_jacobian_matches_finite_differences(robot: qpmp.Robot) -> None:
+    for q in random_configs(robot, 20, seed=1):
+        np.testing.assert_allclose(robot.spatial_jacobian(q), fd_spatial_jacobian(robot, q), atol=1e-6)
+
+
+def gamma_of(robot: qpmp.Robot, q: np.ndarray, hemisphere: np.ndarray | None = None) -> np.ndarray:
+    g = dq.gamma(dq.dq_from_matrix(robot.fk(q)))
+    if hemisphere is not None and g[3:] @ hemisphere < 0:
+        g[3:] *= -1
+    return g
+
+
+def report_j1(Q: np.ndarray) -> np.ndarray:
+    """J_1 exactly as printed in the report's Eq. 3.4."""
+    q0, q1, q2, q3 = Q
+    return np.array([[-q1, q0, q3, -q2], [-q2, -q3, q0, q1], [-q3, q2, -q1, q0]])
+
+
+def test_j2_maps_gamma_rate_to_spatial_velocity_settling_j1(robot: qpmp.Robot) -> None:
+    """J_2(gamma) gamma_dot = J_s theta_dot along random joint motions; the report's printed J_1 fails."""
+    rng = np.random.default_rng(2)
+    h = 1e-6
+    report_errors = []
+    for q in random_configs(robot, 20, seed=3):
+        v = rng.normal(size=robot.n)
+        g = gamma_of(robot, q)
+        gdot = (gamma_of(robot, q + h * v, g[3:]) - gamma_of(robot, q - h * v, g[3:])) / (2 * h)
+        twist = robot.spatial_jacobian(q) @ v
+        np.testing.assert_allclose(dq.jacobian_j2(g) @ gdot, twist, atol=1e-6)
+        # the printed form maps Q_dot to half the *body* angular velocity instead
+        omega_body = 2 * report_j1(g[3:]) @ gdot[3:]
+        R = robot.fk(q)[:3, :3]
+        np.testing.assert_allclose(R @ omega_body, twist[3:], atol=1e-6)
+        report_errors.append(np.abs(omega_body - twist[3:]).max())
+    assert min(report_errors) > 1e-3
+
+
+def test_j1_is_the_quaternion_rate_identity() -> None:
+    """1/2 omega_s = vec(Q_dot Q*), checked on scipy's rotation of a fixed spatial rate."""
+    omega = np.array([0.3, -0.5, 0.7])
+    Q = Rotation.from_rotvec([0.4, 0.1, -1.2]).as_quat(scalar_first=True)
+    h = 1e-7
+    Qp = (Rotation.from_rotvec(omega * h) * Rotation.from_quat(Q, scalar_first=True)).as_quat(
+        scalar_first=True
+    )
+    Qm = (Rotation.from_rotvec(-omega * h) * Rotation.from_quat(Q, scalar_first=True)).as_quat(
+        scalar_first=True
+    )
+    Qp *= np.sign(Qp @ Q)
+    Qm *= np.sign(Qm @ Q)
+    np.testing.assert_allclose(2 * dq.jacobian_j1(Q) @ ((Qp - Qm) / (2 * h)), omega, atol=1e-7)
+
+
+def test_elbow_singular_at_zero_full_rank_at_three_degrees(elbow: qpmp.Robot) -> None:
+    s0 = np.linalg.svd(elbow.spatial_jacobian(np.zeros(6)), compute_uv=False)
+    s3 = np.linalg.svd(elbow.spatial_jacobian(np.full(6, np.radians(3))), compute_uv=False)
+    assert s0[-1] < 1e-12 and s0[-2] > 1e-3  # rank 5
+    assert s3[-1] > 1e-3  # rank 6
+
+
+def test_point_jacobian_matches_finite_differences(robot: qpmp.Robot) -> None:
+    rng = np.random.default_rng(4)
+    moving = [g for g in robot.collision_geoms if not g.static]
+    h = 1e-6
+    for q in random_configs(robot, 5, seed=5):
+        for geom in moving:
+            body = geom.body_id
+            offset = rng.normal(size=3) * 0.1
+
+            def world_point(qq: np.ndarray, body: int = body, offset: np.ndarray = offset) -> np.ndarray:
+                robot.forward(qq)
+                R = robot.data.xmat[body].reshape(3, 3)
+                return robot.data.xpos[body] + R @ offset
+
+            point = world_point(q)
+            J = robot.point_jacobian(q, body, point)
+            fd = np.column_stack(
+                [(world_point(q + h * e) - world_point(q - h * e)) / (2 * h) for e in np.eye(robot.n)]
+            )
+            np.testing.assert_allclose(J, fd, atol=1e-7)
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def test_load_by_path_equals_load_by_name(tmp_path: Path) -> None:
+    path = Path(qpmp.robot.robots_dir()) / "elbow6.xml"
+    robot = qpmp.Robot.load(path)
+    assert robot.n == 6 and robot.joint_names == qpmp.Robot.load("elbow6").joint_names
+
+
+def test_unknown_robot_is_a_typed_error() -> None:
+    with pytest.raises(qpmp.RobotNotFoundError, match="robot") as info:
+        qpmp.Robot.load("ur5")
+    assert isinstance(info.value, ValueError) and isinstance(info.value, qpmp.QpmpError)
+    assert "ur5" in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("body", "problem"),
+    [
+        ('<body><joint name="a" type="hinge" range="-1 1"/><geom size="0.1"/></body>', "tool"),
+        (
+            '<body><joint name="a" type="slide" range="-1 1"/><site name="tool"/><geom size="0.1"/></body>',
+            "hinge",
+        ),
+        (
+            '<body><joint name="a" type="hinge"/><site name="tool"/><geom size="0.1"/></body>',
+            "range",
+        ),
+    ],
+)
+def test_unusable_mjcf_is_a_model_error(tmp_path: Path, body: str, problem: str) -> None:
+    xml = tmp_path / "arm.xml"
+    xml.write_text(
+        '<mujoco><custom><numeric name="velocity_limit" data="1"/></custom>'
+        f"<worldbody>{body}</worldbody></mujoco>"
+    )
+    with pytest.raises(qpmp.ModelError, match=problem):
+        qpmp.Robot.load(xml)
+
+
+def test_malformed_xml_is_a_model_error(tmp_path: Path) -> None:
+    xml = tmp_path / "broken.xml"
+    xml.write_text("<mujoco><worldbody>")
+    with pytest.raises(qpmp.ModelError, match=r"broken\.xml"):
+        qpmp.Robot.load(xml)
+
+
+def test_wrong_joint_vector_is_a_joint_error(elbow: qpmp.Robot) -> None:
+    with pytest.raises(qpmp.JointError, match="expected 6"):
+        elbow.check_joints([0.0] * 5)
+    with pytest.raises(qpmp.JointError, match="finite"):
+        elbow.check_joints([0.0] * 5 + [np.nan])

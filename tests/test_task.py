@@ -1,0 +1,286 @@
+"""Tasks: the report's two tasks exactly, TOML round trip, validation with named fields."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+import qpmp
+from qpmp.collision import CollisionChecker
+
+REPORT_TASKS = ["report_elbow", "report_baxter"]
+
+
+def rz(deg: float) -> np.ndarray:
+    return Rotation.from_euler("z", deg, degrees=True).as_matrix()
+
+
+def ry(deg: float) -> np.ndarray:
+    return Rotation.from_euler("y", deg, degrees=True).as_matrix()
+
+
+@pytest.fixture(scope="module", params=REPORT_TASKS)
+def report_task(request: pytest.FixtureRequest) -> qpmp.Task:
+    return qpmp.Task.load(request.param)
+
+
+def test_report_elbow_is_section_4_1() -> None:
+    task = qpmp.Task.load("report_elbow")
+    assert task.robot.name == "elbow6"
+    np.testing.assert_allclose(task.start, np.radians([3.0] * 6), rtol=0, atol=1e-15)
+    R_rand = task.robot.fk(task.start)[:3, :3]
+    positions = [[0.7, 0.5, 0.2], [0.0, 1.0, 1.2], [-0.7, 0.5, 0.2]]
+    for T, p in zip(task.waypoints, positions, strict=True):
+        np.testing.assert_array_equal(T[:3, 3], p)
+        np.testing.assert_array_equal(T[:3, :3], R_rand)
+    assert task.obstacles == qpmp.workbench((0.0, 0.5, 0.0))
+
+
+def test_report_baxter_is_section_4_2() -> None:
+    task = qpmp.Task.load("report_baxter")
+    assert task.robot.name == "baxter_left"
+    np.testing.assert_allclose(task.start, np.radians([5.0] * 7), rtol=0, atol=1e-15)
+    R_rand = task.robot.fk(task.start)[:3, :3]
+    expected = [
+        ([0.6, 0.7, 0.2], R_rand),
+        ([0.0, 0.8, 0.8], rz(45)),
+        ([-0.6, 0.7, 0.5], rz(45)),
+        ([-0.6, 0.7, 0.2], ry(45) @ rz(45)),
+    ]
+    for T, (p, R) in zip(task.waypoints, expected, strict=True):
+        np.testing.assert_array_equal(T[:3, 3], p)
+        np.testing.assert_allclose(T[:3, :3], R, atol=1e-15)
+    assert task.obstacles == qpmp.workbench((0.0, 0.7, 0.0))
+
+
+def ik(robot: qpmp.Robot, target: np.ndarray, starts: np.ndarray) -> tuple[float, np.ndarray]:
+    """Bounded least squares on position and rotation-vector error: best residual over starts."""
+
+    def residual(q: np.ndarray) -> np.ndarray:
+        T = robot.fk(q)
+        rot = Rotation.from_matrix(target[:3, :3].T @ T[:3, :3]).as_rotvec()
+        return np.concatenate([T[:3, 3] - target[:3, 3], rot])
+
+    best = (np.inf, starts[0])
+    for q0 in starts:
+        sol = least_squares(residual, q0, bounds=(robot.lower, robot.upper), xtol=1e-14, ftol=1e-14)
+        err = float(np.abs(residual(sol.x)).max())
+        if err < best[0]:
+            best = (err, sol.x)
+        if err < 1e-9:
+            break
+    return best
+
+
+def test_every_report_waypoint_is_reachable_within_limits(report_task: qpmp.Task) -> None:
+    robot = report_task.robot
+    rng = np.random.default_rng(0)
+    starts = np.vstack([report_task.start, rng.uniform(robot.lower, robot.upper, size=(30, robot.n))])
+    for name, T in zip(report_task.waypoint_names, report_task.waypoints, strict=True):
+        err, q = ik(robot, T, starts)
+        assert err < 1e-8, f"{report_task.name} {name}: residual {err:.2e}"
+        assert robot.within_limits(q)
+
+
+def test_report_starts_are_clear_of_the_workbench(report_task: qpmp.Task) -> None:
+    robot = report_task.robot
+    ours = CollisionChecker(robot, report_task.obstacles).distances(report_task.start)
+    assert ours.min_distance() > 0.0
+    model, ids = qpmp.scene_model(robot, report_task.obstacles)
+    data = mujoco.MjData(model)
+    data.qpos[:] = report_task.start
+    mujoco.mj_kinematics(model, data)
+    for geom in robot.collision_geoms:
+        for oid in ids:
+            gid = model.geom(geom.name).id
+            assert mujoco.mj_geomDistance(model, data, gid, oid, 10.0, None) > 0.0
+
+
+def test_save_load_round_trip(report_task: qpmp.Task, tmp_path: Path) -> None:
+    path = report_task.save(tmp_path / "task.toml")
+    again = qpmp.Task.load(path)
+    assert again == report_task
+    for a, b in zip(again.waypoints, report_task.waypoints, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_constructor_round_trip_with_a_robot_object(elbow: qpmp.Robot, tmp_path: Path) -> None:
+    T = np.eye(4)
+    T[:3, 3] = [0.5, 0.5, 0.5]
+    task = qpmp.Task(
+        robot=elbow,
+        start=np.full(6, 0.05),
+        waypoints=[T],
+        obstacles=[qpmp.Box(center=(0, 0.5, 0.15), size=(0.35, 0.35, 0.3))],
+    )
+    assert qpmp.Task.load(task.save(tmp_path / "t.toml")) == task
+
+
+# ------------------------------------------------------------------------ validation
+
+
+def good_pose() -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = [0.5, 0.5, 0.5]
+    return T
+
+
+def bad(transform: str) -> np.ndarray:
+    T = good_pose()
+    if transform == "scaled":
+        T[:3, :3] *= 1.001
+    elif transform == "reflection":
+        T[:3, :3] = np.diag([1.0, 1.0, -1.0])
+    elif transform == "bottom":
+        T[3] = [0.0, 0.0, 0.1, 1.0]
+    elif transform == "nan":
+        T[0, 3] = np.nan
+    elif transform == "inf":
+        T[1, 1] = np.inf
+    return T
+
+
+@pytest.mark.parametrize(
+    ("transform", "message"),
+    [
+        ("scaled", "orthonormal"),
+        ("reflection", "reflection"),
+        ("bottom", "bottom row"),
+        ("nan", "finite"),
+        ("inf", "finite"),
+    ],
+)
+def test_bad_waypoint_is_a_pose_error_naming_it(transform: str, message: str) -> None:
+    with pytest.raises(qpmp.PoseError, match=message) as info:
+        qpmp.Task("elbow6", np.full(6, 0.05), [good_pose(), bad(transform)])
+    assert info.value.field.startswith("waypoints[1]")
+    assert isinstance(info.value, ValueError)
+
+
+def test_wrong_shape_waypoint() -> None:
+    with pytest.raises(qpmp.PoseError, match=r"waypoints\[0\].*4x4"):
+        qpmp.Task("elbow6", np.full(6, 0.05), [np.eye(3)])
+
+
+def test_single_matrix_instead_of_a_list() -> None:
+    with pytest.raises(qpmp.PoseError, match="sequence of 4x4"):
+        qpmp.Task("elbow6", np.full(6, 0.05), np.eye(4))  # type: ignore[arg-type]
+
+
+def test_no_waypoints() -> None:
+    with pytest.raises(qpmp.PoseError, match="at least one waypoint"):
+        qpmp.Task("elbow6", np.full(6, 0.05), [])
+
+
+def test_start_of_wrong_length() -> None:
+    with pytest.raises(qpmp.JointError, match=r"start.*expected 6") as info:
+        qpmp.Task("elbow6", np.zeros(7), [good_pose()])
+    assert info.value.field == "start"
+
+
+def test_start_outside_limits_names_the_joint() -> None:
+    start = np.full(7, 0.1)
+    start[3] = -0.5  # left_e1 lower limit is -0.05
+    with pytest.raises(qpmp.JointError, match=r"start\[3\].*left_e1") as info:
+        qpmp.Task("baxter_left", start, [good_pose()])
+    assert info.value.value == -0.5
+
+
+def test_non_finite_start() -> None:
+    with pytest.raises(qpmp.JointError, match="finite"):
+        qpmp.Task("elbow6", [0.0, 0.0, np.nan, 0.0, 0.0, 0.0], [good_pose()])
+
+
+def test_unknown_robot() -> None:
+    with pytest.raises(qpmp.RobotNotFoundError, match=r"robot.*puma560"):
+        qpmp.Task("puma560", np.zeros(6), [good_pose()])
+
+
+def test_non_positive_box_size() -> None:
+    with pytest.raises(qpmp.ObstacleError, match="size"):
+        qpmp.Task("elbow6", np.full(6, 0.05), [good_pose()], obstacles=[qpmp.Box((0, 0, 0), (1, 0, 1))])
+
+
+def test_non_box_obstacle() -> None:
+    with pytest.raises(qpmp.TaskFileError, match=r"obstacles\[0\]"):
+        qpmp.Task("elbow6", np.full(6, 0.05), [good_pose()], obstacles=[(0, 0, 0)])  # type: ignore[list-item]
+
+
+# ------------------------------------------------------------------------ task files
+
+GOOD = """
+robot = "elbow6"
+start_deg = [3, 3, 3, 3, 3, 3]
+[[waypoints]]
+position = [0.7, 0.5, 0.2]
+rotation = "start"
+"""
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "task.toml"
+    path.write_text(text)
+    return path
+
+
+def test_minimal_file_loads(tmp_path: Path) -> None:
+    task = qpmp.Task.load(write(tmp_path, GOOD))
+    assert len(task.waypoints) == 1 and task.obstacles == []
+
+
+@pytest.mark.parametrize(
+    ("text", "field"),
+    [
+        (GOOD.replace('robot = "elbow6"\n', ""), "robot"),
+        (GOOD.replace("start_deg", "begin"), "begin"),
+        (GOOD.replace("start_deg = [3, 3, 3, 3, 3, 3]", ""), "start"),
+        (GOOD.replace('rotation = "start"', 'rotation = "Rq(4)"'), r"waypoints\[0\].rotation"),
+        (GOOD.replace('rotation = "start"', ""), r"waypoints\[0\].rotation"),
+        (
+            GOOD.replace("position = [0.7, 0.5, 0.2]", 'position = "here"'),
+            r"waypoints\[0\].position",
+        ),
+        (GOOD.replace("position = [0.7, 0.5, 0.2]\n", ""), r"waypoints\[0\].position"),
+        (GOOD + "[[obstacles]]\ncenter = [0, 0, 0]\n", r"obstacles\[0\].size"),
+        (GOOD + "[[obstacles]]\ncenter = [0, 0, 0]\nsize = [1, 1]\n", r"obstacles\[0\].size"),
+        (GOOD.split("[[waypoints]]")[0], "waypoints"),
+    ],
+)
+def test_incomplete_or_wrong_file_names_the_key(tmp_path: Path, text: str, field: str) -> None:
+    with pytest.raises(qpmp.InputError, match=field):
+        qpmp.Task.load(write(tmp_path, text))
+
+
+def test_malformed_toml(tmp_path: Path) -> None:
+    with pytest.raises(qpmp.TaskFileError, match="not valid TOML"):
+        qpmp.Task.load(write(tmp_path, "robot = \n"))
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    with pytest.raises(qpmp.TaskFileError, match="no such task file") as info:
+        qpmp.Task.load(tmp_path / "nope.toml")
+    assert info.value.field == "path"
+
+
+def test_rotation_forms_agree(tmp_path: Path) -> None:
+    R = ry(45) @ rz(45)
+    quat = Rotation.from_matrix(R).as_quat(scalar_first=True).tolist()
+    forms = ['rotation = "Ry(45) Rz(45)"', f"rotation = {R.tolist()}", f"quat = {quat}"]
+    rotations = []
+    for form in forms:
+        task = qpmp.Task.load(write(tmp_path, GOOD.replace('rotation = "start"', form)))
+        rotations.append(task.waypoints[0][:3, :3])
+    for R_loaded in rotations:
+        np.testing.assert_allclose(R_loaded, R, atol=1e-15)
+
+
+def test_robot_path_is_relative_to_the_task_file(tmp_path: Path) -> None:
+    xml = Path(qpmp.robot.robots_dir()) / "elbow6.xml"
+    (tmp_path / "arm.xml").write_text(xml.read_text())
+    task = qpmp.Task.load(write(tmp_path, GOOD.replace('"elbow6"', '"arm.xml"')))
+    assert task.robot.n == 6
