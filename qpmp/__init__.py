@@ -1,7 +1,9 @@
 """qpmp: pick-and-place motion planning for 6- and 7-DOF arms.
 
 Dual-quaternion ScLERP targets (``qpmp.dualquat``), robots as MuJoCo models (``Robot``), box
-obstacles and FCL distances (``Box``, ``CollisionChecker``) and tasks read from TOML (``Task``).
+obstacles and FCL distances (``Box``, ``CollisionChecker``), tasks read from TOML (``Task``),
+algorithm M with a choice of step rule (``plan`` -> ``Trajectory``) and an independent
+evaluation (``evaluate`` -> ``Report``).
 """
 
 from qpmp import dualquat
@@ -17,9 +19,13 @@ from qpmp.errors import (
     RobotNotFoundError,
     TaskFileError,
 )
+from qpmp.evaluate import Report, evaluate
+from qpmp.planners import Schedule, SingularityError, Status, StepFailed
+from qpmp.planning import plan
 from qpmp.robot import CollisionGeom, Robot
 from qpmp.scene import Box, scene_model, workbench
 from qpmp.task import Task
+from qpmp.trajectory import Trajectory
 
 __version__ = "0.1.0"
 
@@ -35,12 +41,20 @@ __all__ = [
     "OptionError",
     "PoseError",
     "QpmpError",
+    "Report",
     "Robot",
     "RobotNotFoundError",
+    "Schedule",
+    "SingularityError",
+    "Status",
+    "StepFailed",
     "Task",
     "TaskFileError",
+    "Trajectory",
     "__version__",
     "dualquat",
+    "evaluate",
+    "plan",
     "scene_model",
     "workbench",
 ]

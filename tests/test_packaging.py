@@ -8,6 +8,9 @@ import sys
 import zipfile
 from pathlib import Path
 
+import numpy as np
+from PIL import Image
+
 import qpmp
 from qpmp._paths import robots_dir, tasks_dir
 
@@ -77,14 +80,23 @@ def test_wheel_ships_robots_and_tasks(tmp_path: Path) -> None:
     assert Path(out[1]) == site / "qpmp" / "_data" / "robots" / "baxter_left.xml"
 
 
-def test_demo_prints_both_start_poses() -> None:
+def test_demo_reproduces_both_report_tasks(tmp_path: Path) -> None:
+    """The README's demo: both tasks, the report's numbers beside ours, both figures written."""
     out = subprocess.run(
-        [sys.executable, str(ROOT / "experiments" / "show_start_poses.py")],
+        [
+            sys.executable,
+            str(ROOT / "experiments" / "reproduce_report.py"),
+            "--repeat",
+            "1",
+            "--figures",
+            str(tmp_path),
+        ],
         capture_output=True,
         text=True,
         check=True,
     ).stdout
-    assert "report_elbow: elbow6" in out and "report_baxter: baxter_left" in out
-    task = qpmp.Task.load("report_elbow")
-    x = task.robot.fk(task.start)[0, 3]
-    assert f"{x:+.6f}" in out
+    assert "report_elbow  | SUCCESS | 920 (920)" in out
+    assert "report_baxter | SUCCESS" in out and "(865)" in out and "(0.636)" in out
+    for name in ("report_elbow", "report_baxter"):
+        pixels = np.asarray(Image.open(tmp_path / f"{name}_bmatrix_path.png").convert("L"), dtype=float)
+        assert pixels.std() > 10.0  # not blank

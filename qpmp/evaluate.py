@@ -1,0 +1,211 @@
+"""Evaluation of a trajectory, measured independently of the planners' constraint code.
+
+Everything here is recomputed from the joint path ``traj.q`` with MuJoCo directly: the tool pose
+from a fresh ``MjData`` of the robot-plus-scene model, clearances from MuJoCo's own
+``mj_geomDistance`` (not ``qpmp.collision``), limits from the compiled model's ``jnt_range`` and
+``velocity_limit``. Nothing calls into the planners.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from qpmp.scene import scene_model
+from qpmp.task import Task
+from qpmp.trajectory import Trajectory
+
+Array = NDArray[np.float64]
+
+DIST_MAX = 10.0  # metres: clearances beyond this are reported as this
+HOLD_TOL = 1e-9  # waypoint rotations this close to R_0 count as "holding the orientation"
+
+
+@dataclass(frozen=True)
+class WaypointResult:
+    """How close the trajectory came to one waypoint, at the row that ends its segment."""
+
+    name: str
+    row: int
+    position_error: float  # m (Eq. 3.7)
+    phi: float  # quaternion distance (Eq. 3.8)
+    angle_error: float  # rad
+    reached: bool  # position_error < tol_d and phi < tol_phi
+
+
+@dataclass(frozen=True)
+class SwitchJump:
+    """The joint step at a waypoint switch (the report's micro-flaw, Section 4.3)."""
+
+    row: int  # first row of the new segment
+    step_before: float  # |Δθ| of the last step into the reached waypoint, rad
+    step_after: float  # |Δθ| of the first step towards the next waypoint, rad
+    ratio_to_median: float  # step_after / median step inside segments
+
+
+@dataclass
+class Report:
+    """Measured quality of one trajectory on one task."""
+
+    task: str
+    method: str
+    status: str
+    steps: int
+    compute_time: float
+    waypoints: list[WaypointResult]
+    all_reached: bool
+    orientation_drift: float | None  # max angle from R_0 (rad) when the task holds R_0, else None
+    obstacle_centre: list[float] | None  # statement (3)'s P_obstacle: centre of the obstacles' bounds
+    ee_obstacle_distance: float | None  # statement (3): min |P_i - P_obstacle|
+    clearance: float  # min signed distance, any robot geom to any obstacle (MuJoCo)
+    clearance_row: int
+    clearance_pair: tuple[str, str]
+    clearance_per_link: dict[str, float]
+    penetrating_rows: int  # rows with negative clearance
+    joint_limit_violations: int  # (row, joint) entries outside the range
+    joint_limit_worst: float  # largest excess beyond a limit, rad
+    joint_limit_worst_joint: str
+    joint_limit_excess: dict[str, float]
+    peak_speed: dict[str, float]  # max |Δθ|/dt per joint, rad/s
+    speed_ratio: float  # max over joints of peak speed / velocity limit
+    velocity_violations: int  # (step, joint) entries above the limit
+    dt: float
+    median_step: float  # median |Δθ| inside segments, rad
+    switch_jumps: list[SwitchJump] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready dictionary."""
+        out = asdict(self)
+        out["clearance_pair"] = list(self.clearance_pair)
+        return out
+
+
+def _angle(Ra: Array, Rb: Array) -> float:
+    """Rotation angle of Raᵀ Rb, accurate near 0 and π."""
+    R = Ra.T @ Rb
+    s = 0.5 * np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    c = 0.5 * (np.trace(R) - 1.0)
+    return float(np.arctan2(s, c))
+
+
+def _phi(Ra: Array, Rb: Array) -> float:
+    qa, qb = np.zeros(4), np.zeros(4)
+    mujoco.mju_mat2Quat(qa, Ra.reshape(-1))
+    mujoco.mju_mat2Quat(qb, Rb.reshape(-1))
+    return float(min(np.linalg.norm(qa - qb), np.linalg.norm(qa + qb)))
+
+
+def evaluate(traj: Trajectory, task: Task) -> Report:
+    """Measure ``traj`` on ``task``: waypoint errors, orientation, clearance, limits, speeds, jumps."""
+    robot = task.robot
+    model, obstacle_ids = scene_model(robot, task.obstacles)
+    data = mujoco.MjData(model)
+    tool = model.site("tool").id
+    q = np.asarray(traj.q, dtype=float)
+    rows = len(q)
+    robot_geoms = [model.geom(g.name).id for g in robot.collision_geoms]
+    geom_names = [g.name for g in robot.collision_geoms]
+
+    positions = np.empty((rows, 3))
+    rotations = np.empty((rows, 3, 3))
+    clearance = np.full((rows, len(robot_geoms), len(obstacle_ids)), DIST_MAX)
+    for i in range(rows):
+        data.qpos[:] = q[i]
+        mujoco.mj_kinematics(model, data)
+        positions[i] = data.site_xpos[tool]
+        rotations[i] = data.site_xmat[tool].reshape(3, 3)
+        for a, g in enumerate(robot_geoms):
+            for b, o in enumerate(obstacle_ids):
+                clearance[i, a, b] = mujoco.mj_geomDistance(model, data, g, o, DIST_MAX, None)
+
+    tol_d = float(traj.options.get("tol_d", 0.01))
+    tol_phi = float(traj.options.get("tol_phi", 0.01))
+    waypoints = []
+    for k, row in enumerate(traj.segment_ends()):
+        W = task.waypoints[k]
+        err = float(np.linalg.norm(positions[row] - W[:3, 3]))
+        phi = _phi(rotations[row], W[:3, :3])
+        waypoints.append(
+            WaypointResult(
+                task.waypoint_names[k],
+                row,
+                err,
+                phi,
+                _angle(rotations[row], W[:3, :3]),
+                err < tol_d and phi < tol_phi,
+            )
+        )
+
+    R0 = rotations[0]
+    holds = all(np.abs(W[:3, :3] - R0).max() < HOLD_TOL for W in task.waypoints)
+    drift = max(_angle(R0, R) for R in rotations) if holds else None
+
+    if task.obstacles:
+        lo = np.min([b.lower for b in task.obstacles], axis=0)
+        hi = np.max([b.upper for b in task.obstacles], axis=0)
+        centre = (lo + hi) / 2
+        ee_obstacle: float | None = float(np.linalg.norm(positions - centre, axis=1).min())
+        centre_list: list[float] | None = centre.tolist()
+    else:
+        ee_obstacle, centre_list = None, None
+
+    if clearance.size:
+        worst_row, a, b = (int(x) for x in np.unravel_index(int(np.argmin(clearance)), clearance.shape))
+        min_clear = float(clearance[worst_row, a, b])
+        pair = (geom_names[a], task.obstacles[b].name or f"obstacle{b}")
+        per_link = {name: float(clearance[:, k].min()) for k, name in enumerate(geom_names)}
+        penetrating = int(np.sum(clearance.min(axis=(1, 2)) < 0.0))
+    else:
+        worst_row, min_clear, pair, per_link, penetrating = 0, DIST_MAX, ("", ""), {}, 0
+
+    lower, upper = model.jnt_range[: robot.n, 0], model.jnt_range[: robot.n, 1]
+    excess = np.maximum(lower - q, 0.0) + np.maximum(q - upper, 0.0)
+    worst_joint = int(np.argmax(excess.max(axis=0)))
+    joint_names = [model.joint(j).name for j in range(robot.n)]
+
+    dt = traj.dt
+    vmax = np.asarray(model.numeric("velocity_limit").data)
+    steps = np.diff(q, axis=0)
+    speed = np.abs(steps) / dt if len(steps) else np.zeros((0, robot.n))
+    peak = speed.max(axis=0) if len(speed) else np.zeros(robot.n)
+
+    norms = np.linalg.norm(steps, axis=1)
+    switch_rows = [r for r in traj.segment_ends()[:-1] if 0 < r < rows - 1]
+    inside = np.setdiff1d(np.arange(len(norms)), np.array(switch_rows, dtype=int))
+    median = float(np.median(norms[inside])) if inside.size else 0.0
+    jumps = [
+        SwitchJump(r, float(norms[r - 1]), float(norms[r]), float(norms[r] / median) if median else 0.0)
+        for r in switch_rows
+    ]
+
+    return Report(
+        task=task.name,
+        method=traj.method,
+        status=traj.status.name,
+        steps=traj.steps,
+        compute_time=traj.compute_time,
+        waypoints=waypoints,
+        all_reached=len(waypoints) == len(task.waypoints) and all(w.reached for w in waypoints),
+        orientation_drift=drift,
+        obstacle_centre=centre_list,
+        ee_obstacle_distance=ee_obstacle,
+        clearance=min_clear,
+        clearance_row=worst_row,
+        clearance_pair=pair,
+        clearance_per_link=per_link,
+        penetrating_rows=penetrating,
+        joint_limit_violations=int(np.sum(excess > 0.0)),
+        joint_limit_worst=float(excess.max()) if excess.size else 0.0,
+        joint_limit_worst_joint=joint_names[worst_joint],
+        joint_limit_excess={n: float(excess[:, j].max()) for j, n in enumerate(joint_names)},
+        peak_speed={n: float(peak[j]) for j, n in enumerate(joint_names)},
+        speed_ratio=float(np.max(peak / vmax)),
+        velocity_violations=int(np.sum(speed > vmax)),
+        dt=dt,
+        median_step=median,
+        switch_jumps=jumps,
+    )

@@ -1,0 +1,268 @@
+r"""Algorithm M (report Section 3.1, Fig. 3.1), shared by every step rule.
+
+For each waypoint :math:`B` in order, repeat until the stop criteria of Table 3.1 hold:
+
+1. :math:`A` = DQ of :math:`\mathrm{fk}(\Theta)`; :math:`(d, \phi)` = pose distance to :math:`B`
+   (Eq. 3.7, 3.8); stop the segment when :math:`d < d_{tol}` and :math:`\phi < \phi_{tol}`;
+2. :math:`(\tau, \beta)` from the schedule (Section 3.3);
+3. :math:`C = A \otimes (A^* \otimes B)^\tau` (Eq. 3.1) and
+   :math:`\Delta\gamma = \gamma(C) - \gamma(A)`, :math:`C`'s quaternion taken in :math:`A`'s
+   hemisphere;
+4. :math:`\Theta \leftarrow \Theta + \text{rule}(\Theta, \Delta\gamma, \beta)` (Eq. 3.3 for the
+   B-matrix rule).
+
+The loop knows nothing of B matrices or QPs: a step rule is an object with one method,
+``step(request) -> dtheta``. Every segment has a step budget and stall detection, so every plan
+ends with a :class:`Status`.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from qpmp import dualquat as dq
+from qpmp.errors import OptionError, QpmpError
+from qpmp.robot import Robot
+
+Array = NDArray[np.float64]
+
+
+class Status(enum.Enum):
+    """How a plan ended."""
+
+    SUCCESS = "success"  # every waypoint reached within the tolerances
+    STALLED = "stalled"  # no progress towards the current waypoint over the stall window
+    STEP_BUDGET = "step_budget"  # the segment's step budget ran out
+    INFEASIBLE = "infeasible"  # the step rule could not produce an admissible step
+
+
+class StepFailed(QpmpError):
+    """Raised by a step rule that cannot produce a step; ends the plan with ``status``."""
+
+    def __init__(self, status: Status, message: str) -> None:
+        self.status = status
+        super().__init__(message)
+
+
+@dataclass(frozen=True)
+class StepRequest:
+    """What a step rule sees at one step of algorithm M."""
+
+    q: Array  # current joints Θ
+    pose: Array  # fk(Θ), 4×4
+    gamma: Array  # γ(A) = [p, Q] of the current pose
+    delta_gamma: Array  # γ(C) − γ(A), C's quaternion in A's hemisphere
+    target: Array  # C(τ) as a 4×4 pose
+    tau: float
+    beta: float
+    segment: int  # index of the waypoint being approached
+    waypoint: Array  # that waypoint, 4×4
+
+
+class StepRule(Protocol):
+    """Turns one ScLERP target into a joint step."""
+
+    def step(self, request: StepRequest) -> Array:
+        """Joint step Δθ (length n) for ``request``; raise :class:`StepFailed` when there is none."""
+        ...
+
+
+@dataclass(frozen=True)
+class Schedule:
+    r"""The τ/β schedule of Section 3.3.
+
+    Far from the waypoint (:math:`d \ge` ``near_distance``) the step uses ``tau``, ``beta``; near it,
+    ``near_tau``, ``near_beta``. The report's "When d < 0.1, τ = 5 × tau, β = 0.9" is read as a
+    constant near-goal :math:`\tau = 5 \times 0.01 = 0.05`: the sentence is there to stop the steps
+    from growing ever finer near the goal, and compounding (τ ← 5τ every step) would pass τ = 1
+    after three steps. ``Schedule.constant(tau, beta)`` disables the switch.
+    """
+
+    tau: float = 0.01
+    beta: float = 1.0
+    near_distance: float = 0.1
+    near_tau: float = 0.05
+    near_beta: float = 0.9
+
+    def __post_init__(self) -> None:
+        for name in ("tau", "near_tau"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and 0.0 < value <= 1.0):
+                raise OptionError(name, value, "must be in (0, 1]")
+        for name in ("beta", "near_beta"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and 0.0 < value <= 1.0):
+                raise OptionError(name, value, "must be in (0, 1] (report Eq. 3.6)")
+        if not (np.isfinite(self.near_distance) and self.near_distance >= 0.0):
+            raise OptionError("near_distance", self.near_distance, "must be a non-negative distance")
+
+    @classmethod
+    def constant(cls, tau: float = 0.01, beta: float = 1.0) -> Schedule:
+        """The same τ and β everywhere."""
+        return cls(tau=tau, beta=beta, near_distance=0.0, near_tau=tau, near_beta=beta)
+
+    def __call__(self, d: float) -> tuple[float, float]:
+        """(τ, β) at distance ``d`` from the waypoint."""
+        if d < self.near_distance:
+            return self.near_tau, self.near_beta
+        return self.tau, self.beta
+
+
+@dataclass(frozen=True)
+class LoopOptions:
+    """Options of algorithm M that do not depend on the step rule."""
+
+    schedule: Schedule = field(default_factory=Schedule)
+    tol_d: float = 0.01  # Table 3.1, metres
+    tol_phi: float = 0.01  # Table 3.1, quaternion distance (Eq. 3.8)
+    max_steps: int = 3000  # step budget of each segment
+    stall_window: int = 100  # steps without progress before STALLED
+    stall_rtol: float = 1e-3  # progress = relative drop of d + φ below the best so far
+    dt: float = 0.01  # seconds per step, for the time axis
+
+    def __post_init__(self) -> None:
+        for name in ("tol_d", "tol_phi", "dt", "stall_rtol"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0.0):
+                raise OptionError(name, value, "must be a positive number")
+        for name in ("max_steps", "stall_window"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise OptionError(name, value, "must be a positive integer")
+
+    @classmethod
+    def from_options(cls, options: dict[str, Any]) -> LoopOptions:
+        """Take this class's options (and the schedule's: tau, beta, near_*) out of ``options``."""
+        schedule_keys = {f.name for f in fields(Schedule)}
+        own = {f.name for f in fields(cls)} - {"schedule"}
+        sched_args = {k: options.pop(k) for k in list(options) if k in schedule_keys}
+        if "schedule" in options:
+            schedule = options.pop("schedule")
+            if not isinstance(schedule, Schedule):
+                raise OptionError("schedule", schedule, "expected a qpmp.Schedule")
+            if sched_args:
+                raise OptionError("schedule", schedule, f"give either schedule or {sorted(sched_args)}")
+        else:
+            schedule = Schedule(**sched_args)
+        return cls(schedule=schedule, **{k: options.pop(k) for k in list(options) if k in own})
+
+    @classmethod
+    def names(cls) -> set[str]:
+        """Every option name this class accepts."""
+        return {f.name for f in fields(cls)} | {f.name for f in fields(Schedule)}
+
+
+@dataclass
+class LoopResult:
+    """Raw output of algorithm M: one row per configuration (m + 1 rows for m steps)."""
+
+    q: Array
+    poses: Array
+    segment: NDArray[np.intp]
+    d: Array  # distance to the row's waypoint (Eq. 3.7)
+    phi: Array  # quaternion distance to the row's waypoint (Eq. 3.8)
+    tau: Array  # τ of the step leaving the row (NaN on the last row)
+    beta: Array  # β of the step leaving the row (NaN on the last row)
+    status: Status
+    message: str
+    compute_time: float  # seconds, planning only
+    segments_done: int
+
+
+def run(
+    robot: Robot,
+    start: Array,
+    waypoints: list[Array],
+    rule: StepRule,
+    options: LoopOptions,
+    on_step: Callable[[int], None] | None = None,
+) -> LoopResult:
+    """Run algorithm M from ``start`` through ``waypoints`` with ``rule``."""
+    t0 = time.perf_counter()
+    q = np.array(start, dtype=float)
+    rows_q, rows_pose, rows_seg, rows_d, rows_phi, rows_tau, rows_beta = [], [], [], [], [], [], []
+    status, message, done = Status.SUCCESS, "every waypoint reached", 0
+
+    def record(q: Array, pose: Array, seg: int, d: float, phi: float) -> None:
+        rows_q.append(q.copy())
+        rows_pose.append(pose)
+        rows_seg.append(seg)
+        rows_d.append(d)
+        rows_phi.append(phi)
+
+    pose = robot.fk(q)
+    for seg, W in enumerate(waypoints):
+        B = dq.dq_from_matrix(W)
+        best, since_best = np.inf, 0
+        d, phi = dq.pose_distance(pose, W)
+        if seg == 0:
+            record(q, pose, seg, d, phi)
+        else:  # the configuration that ended the last segment starts this one
+            rows_seg[-1], rows_d[-1], rows_phi[-1] = seg, d, phi
+        steps = 0
+        while not (d < options.tol_d and phi < options.tol_phi):
+            if steps >= options.max_steps:
+                status = Status.STEP_BUDGET
+                message = (
+                    f"segment {seg}: step budget of {options.max_steps} steps used up "
+                    f"(d = {d:.4g} m, φ = {phi:.4g})"
+                )
+                break
+            error = d + phi
+            if error < best * (1.0 - options.stall_rtol):
+                best, since_best = error, 0
+            else:
+                since_best += 1
+                if since_best >= options.stall_window:
+                    status = Status.STALLED
+                    message = (
+                        f"segment {seg}: no progress in {options.stall_window} steps "
+                        f"(d = {d:.4g} m, φ = {phi:.4g})"
+                    )
+                    break
+            tau, beta = options.schedule(d)
+            A = dq.dq_from_matrix(pose)
+            C = dq.sclerp(A, B, tau)
+            gA, gC = dq.gamma(A), dq.gamma(C)
+            if gC[3:] @ gA[3:] < 0.0:
+                gC[3:] *= -1.0
+            request = StepRequest(q, pose, gA, gC - gA, dq.dq_to_matrix(C), tau, beta, seg, W)
+            try:
+                dtheta = rule.step(request)
+            except StepFailed as exc:
+                status, message = exc.status, f"segment {seg}: {exc}"
+                break
+            rows_tau.append(tau)
+            rows_beta.append(beta)
+            q = q + dtheta
+            pose = robot.fk(q)
+            d, phi = dq.pose_distance(pose, W)
+            record(q, pose, seg, d, phi)
+            steps += 1
+            if on_step is not None:
+                on_step(len(rows_q) - 1)
+        if status is not Status.SUCCESS:
+            break
+        done += 1
+    rows_tau.append(np.nan)
+    rows_beta.append(np.nan)
+    return LoopResult(
+        q=np.array(rows_q),
+        poses=np.array(rows_pose),
+        segment=np.array(rows_seg, dtype=np.intp),
+        d=np.array(rows_d),
+        phi=np.array(rows_phi),
+        tau=np.array(rows_tau),
+        beta=np.array(rows_beta),
+        status=status,
+        message=message,
+        compute_time=time.perf_counter() - t0,
+        segments_done=done,
+    )

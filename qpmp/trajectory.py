@@ -1,0 +1,245 @@
+"""Trajectory: the joint path a planner produced, with poses, time axis, segments and status.
+
+Saved as ``.npz`` (lossless, :meth:`Trajectory.load` reads it back), exported to CSV (one row per
+configuration) and JSON (everything, for other tools).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from qpmp.errors import JointError, TaskFileError
+from qpmp.planners.loop import LoopResult, Status
+from qpmp.robot import Robot
+
+Array = NDArray[np.float64]
+
+
+@dataclass(eq=False)
+class Trajectory:
+    """A planned path: ``q`` (m+1, n), ``poses`` (m+1, 4, 4), ``t`` (m+1,), ``segment`` (m+1,).
+
+    ``segment[i]`` is the index of the waypoint being approached at row ``i``; the row that
+    reaches waypoint k already belongs to segment k + 1. Per-row records ``d``, ``phi`` (distance
+    to that waypoint) and ``tau``, ``beta`` (of the step leaving the row, NaN on the last row).
+    """
+
+    q: Array
+    poses: Array
+    t: Array
+    segment: NDArray[np.intp]
+    status: Status
+    message: str
+    compute_time: float
+    method: str
+    robot: str
+    task: str
+    d: Array
+    phi: Array
+    tau: Array
+    beta: Array
+    options: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_loop(
+        cls, result: LoopResult, dt: float, method: str, robot: str, task: str, options: dict[str, Any]
+    ) -> Trajectory:
+        """Wrap the raw output of algorithm M with a uniform time axis of step ``dt``."""
+        return cls(
+            q=result.q,
+            poses=result.poses,
+            t=np.arange(len(result.q), dtype=float) * dt,
+            segment=result.segment,
+            status=result.status,
+            message=result.message,
+            compute_time=result.compute_time,
+            method=method,
+            robot=robot,
+            task=task,
+            d=result.d,
+            phi=result.phi,
+            tau=result.tau,
+            beta=result.beta,
+            options=options,
+        )
+
+    @classmethod
+    def from_joint_path(
+        cls,
+        robot: Robot,
+        q: ArrayLike,
+        dt: float = 0.01,
+        segment: ArrayLike | None = None,
+        task: str = "",
+        method: str = "external",
+    ) -> Trajectory:
+        """A trajectory from a joint path made elsewhere (for evaluation and pictures).
+
+        ``d``, ``phi``, ``tau`` and ``beta`` are NaN: no waypoints are known here.
+        """
+        path = np.array(q, dtype=float)
+        if path.ndim != 2 or path.shape[1] != robot.n or len(path) < 1:
+            raise JointError("q", q, f"expected an (m+1, {robot.n}) joint path")
+        if not np.all(np.isfinite(path)):
+            raise JointError("q", q, "joint values must be finite")
+        rows = len(path)
+        seg = np.zeros(rows, dtype=np.intp) if segment is None else np.asarray(segment, dtype=np.intp)
+        if seg.shape != (rows,):
+            raise JointError("segment", segment, f"expected {rows} segment indices")
+        nan = np.full(rows, np.nan)
+        return cls(
+            q=path,
+            poses=np.array([robot.fk(row) for row in path]),
+            t=np.arange(rows, dtype=float) * dt,
+            segment=seg,
+            status=Status.SUCCESS,
+            message="joint path given",
+            compute_time=0.0,
+            method=method,
+            robot=robot.name,
+            task=task,
+            d=nan,
+            phi=nan.copy(),
+            tau=nan.copy(),
+            beta=nan.copy(),
+            options={"dt": dt},
+        )
+
+    @property
+    def steps(self) -> int:
+        """Number of steps m (one fewer than the configurations)."""
+        return len(self.q) - 1
+
+    @property
+    def theta(self) -> Array:
+        """The report's n × (m+1) view of the joint path."""
+        return self.q.T
+
+    @property
+    def dt(self) -> float:
+        """Time step of the uniform time axis."""
+        return float(self.t[1] - self.t[0]) if len(self.t) > 1 else float(self.options.get("dt", 0.0))
+
+    def segment_ends(self) -> list[int]:
+        """Row index that ends each attempted segment (reaches its waypoint, or where the plan stopped)."""
+        ends = []
+        for k in range(int(self.segment.max()) + 1):
+            later = np.flatnonzero(self.segment > k)
+            ends.append(int(later[0]) if later.size else len(self.q) - 1)
+        return ends
+
+    # ------------------------------------------------------------------ files
+
+    _ARRAYS = ("q", "poses", "t", "segment", "d", "phi", "tau", "beta")
+
+    def save(self, path: str | Path) -> Path:
+        """Write an ``.npz`` file that :meth:`load` reads back exactly."""
+        p = Path(path)
+        meta = {
+            "status": self.status.value,
+            "message": self.message,
+            "compute_time": self.compute_time,
+            "method": self.method,
+            "robot": self.robot,
+            "task": self.task,
+            "options": _jsonable(self.options),
+        }
+        with p.open("wb") as fh:
+            np.savez_compressed(
+                fh, meta=np.array(json.dumps(meta)), **{k: getattr(self, k) for k in self._ARRAYS}
+            )
+        return p
+
+    @classmethod
+    def load(cls, path: str | Path) -> Trajectory:
+        """Read a trajectory written by :meth:`save`."""
+        p = Path(path)
+        if not p.is_file():
+            raise TaskFileError("path", str(path), "no such trajectory file")
+        try:
+            with np.load(p, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in cls._ARRAYS}
+                meta = json.loads(str(data["meta"]))
+        except (OSError, ValueError, KeyError) as exc:
+            raise TaskFileError("path", str(p), f"not a qpmp trajectory file: {exc}") from exc
+        return cls(
+            status=Status(meta["status"]),
+            message=meta["message"],
+            compute_time=float(meta["compute_time"]),
+            method=meta["method"],
+            robot=meta["robot"],
+            task=meta["task"],
+            options=meta["options"],
+            **arrays,
+        )
+
+    def to_csv(self, path: str | Path, joint_names: list[str] | None = None) -> Path:
+        """One row per configuration: t, segment, joints, tool position and quaternion, d, φ."""
+        from qpmp.dualquat import quat_from_matrix
+
+        p = Path(path)
+        names = joint_names or [f"q{i}" for i in range(self.q.shape[1])]
+        quats = quat_from_matrix(self.poses[:, :3, :3])
+        with p.open("w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(["t", "segment", *names, "x", "y", "z", "qw", "qx", "qy", "qz", "d", "phi"])
+            for i in range(len(self.q)):
+                writer.writerow(
+                    [repr(float(self.t[i])), int(self.segment[i])]
+                    + [repr(float(v)) for v in self.q[i]]
+                    + [repr(float(v)) for v in self.poses[i, :3, 3]]
+                    + [repr(float(v)) for v in quats[i]]
+                    + [repr(float(self.d[i])), repr(float(self.phi[i]))]
+                )
+        return p
+
+    def to_dict(self) -> dict[str, Any]:
+        """Everything as JSON-ready lists."""
+        out: dict[str, Any] = {k: _jsonable(getattr(self, k)) for k in self._ARRAYS}
+        out.update(
+            status=self.status.value,
+            message=self.message,
+            steps=self.steps,
+            compute_time=self.compute_time,
+            method=self.method,
+            robot=self.robot,
+            task=self.task,
+            options=_jsonable(self.options),
+        )
+        return out
+
+    def to_json(self, path: str | Path) -> Path:
+        """Write :meth:`to_dict` as JSON."""
+        p = Path(path)
+        p.write_text(json.dumps(self.to_dict()))
+        return p
+
+    def __repr__(self) -> str:
+        return (
+            f"Trajectory({self.task!r}, method={self.method!r}, status={self.status.name}, "
+            f"steps={self.steps}, compute_time={self.compute_time:.3f}s)"
+        )
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return [_jsonable(v) for v in value] if value.ndim else _jsonable(value.item())
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        f = float(value)
+        return f if np.isfinite(f) else None
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (str, int, bool)) or value is None:
+        return value
+    return repr(value)

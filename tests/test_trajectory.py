@@ -1,0 +1,66 @@
+"""Trajectory files: npz round trip, CSV and JSON export."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import qpmp
+
+
+@pytest.fixture(scope="module")
+def traj() -> qpmp.Trajectory:
+    return qpmp.plan(qpmp.Task.load("report_baxter"))
+
+
+def test_npz_round_trip(traj: qpmp.Trajectory, tmp_path: Path) -> None:
+    again = qpmp.Trajectory.load(traj.save(tmp_path / "t.npz"))
+    for name in ("q", "poses", "t", "segment", "d", "phi", "tau", "beta"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(traj, name))
+    assert again.status is traj.status and again.message == traj.message
+    assert (again.method, again.robot, again.task, again.steps) == (
+        traj.method,
+        traj.robot,
+        traj.task,
+        traj.steps,
+    )
+    assert again.compute_time == traj.compute_time
+    assert again.options["tol_d"] == 0.01 and again.options["schedule"]["near_tau"] == 0.05
+
+
+def test_csv_export(traj: qpmp.Trajectory, tmp_path: Path) -> None:
+    path = traj.to_csv(tmp_path / "t.csv", joint_names=list(qpmp.Robot.load("baxter_left").joint_names))
+    with path.open() as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0][:3] == ["t", "segment", "left_s0"] and rows[0][-2:] == ["d", "phi"]
+    assert len(rows) == traj.steps + 2
+    last = rows[-1]
+    np.testing.assert_array_equal(np.array(last[2:9], dtype=float), traj.q[-1])
+    np.testing.assert_array_equal(np.array(last[9:12], dtype=float), traj.poses[-1, :3, 3])
+
+
+def test_json_export(traj: qpmp.Trajectory, tmp_path: Path) -> None:
+    data = json.loads(traj.to_json(tmp_path / "t.json").read_text())
+    assert data["status"] == "success" and data["steps"] == traj.steps
+    np.testing.assert_array_equal(np.array(data["q"]), traj.q)
+    assert data["tau"][-1] is None  # NaN becomes null
+
+
+def test_missing_or_foreign_file(tmp_path: Path) -> None:
+    with pytest.raises(qpmp.TaskFileError, match="no such trajectory"):
+        qpmp.Trajectory.load(tmp_path / "none.npz")
+    junk = tmp_path / "junk.npz"
+    np.savez(junk, a=np.zeros(3))
+    with pytest.raises(qpmp.TaskFileError, match="not a qpmp trajectory"):
+        qpmp.Trajectory.load(junk)
+
+
+def test_from_joint_path_validates(elbow: qpmp.Robot) -> None:
+    with pytest.raises(qpmp.JointError, match="joint path"):
+        qpmp.Trajectory.from_joint_path(elbow, np.zeros((3, 5)))
+    with pytest.raises(qpmp.JointError, match="finite"):
+        qpmp.Trajectory.from_joint_path(elbow, np.full((3, 6), np.nan))
