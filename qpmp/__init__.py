@@ -23,7 +23,7 @@ from qpmp.evaluate import Report, evaluate
 from qpmp.planners import Schedule, SingularityError, Status, StepFailed
 from qpmp.planning import plan
 from qpmp.robot import CollisionGeom, Robot
-from qpmp.scene import Box, scene_model, workbench
+from qpmp.scene import Box, Product, scene_model, workbench
 from qpmp.task import Task
 from qpmp.trajectory import Trajectory
 
@@ -40,6 +40,7 @@ __all__ = [
     "ObstacleError",
     "OptionError",
     "PoseError",
+    "Product",
     "QpmpError",
     "Report",
     "Robot",

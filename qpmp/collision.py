@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from qpmp.robot import CollisionGeom, Robot
-from qpmp.scene import Box
+from qpmp.scene import PRODUCT_GEOM, Box, Product
 
 Array = NDArray[np.float64]
 
@@ -116,12 +116,31 @@ def box_face_normal(box: Box, point: ArrayLike) -> Array:
 
 
 class CollisionChecker:
-    """FCL distance queries between one robot's collision geoms and a fixed set of boxes."""
+    """FCL distance queries between one robot's collision geoms and a fixed set of boxes.
 
-    def __init__(self, robot: Robot, obstacles: Sequence[Box]) -> None:
+    With a ``product``, the carried box is one more geom (the last), attached to the tool's body;
+    its pairs count only when ``distances(..., carrying=True)``.
+    """
+
+    def __init__(self, robot: Robot, obstacles: Sequence[Box], product: Product | None = None) -> None:
         self.robot = robot
         self.obstacles = tuple(obstacles)
-        self.geoms = robot.collision_geoms
+        self.product = product
+        geoms = list(robot.collision_geoms)
+        if product is not None:
+            body = int(robot.model.site_bodyid[robot.tool_site])
+            geoms.append(
+                CollisionGeom(
+                    geom_id=-1,
+                    name=PRODUCT_GEOM,
+                    body_id=body,
+                    link=robot.model.body(body).name,
+                    shape="box",
+                    size=tuple(v / 2.0 for v in product.size),
+                    static=False,
+                )
+            )
+        self.geoms = tuple(geoms)
         cores = [_core(g) for g in self.geoms]
         self._core_objects = [fcl.CollisionObject(mesh, fcl.Transform()) for mesh, _, _ in cores]
         self._shape_objects = [fcl.CollisionObject(prim, fcl.Transform()) for _, prim, _ in cores]
@@ -176,14 +195,26 @@ class CollisionChecker:
         holds = np.all(np.abs(local) <= self._box_geom_half[:, None], axis=-1)
         return np.where(self._is_box[:, None], centre_in | holds, tip_in).reshape(-1)
 
-    def distances(self, q: ArrayLike, max_distance: float = np.inf) -> Distances:
+    def geom_poses(self, q: ArrayLike) -> tuple[Array, Array]:
+        """World positions (k, 3) and rotations (k, 3, 3) of every geom, the product's last."""
+        pos, rot = self.robot.geom_poses(q)
+        if self.product is not None:
+            T = self.robot.fk(q)
+            pos = np.vstack([pos, T[:3, 3] + T[:3, :3] @ self.product.offset])
+            rot = np.concatenate([rot, T[None, :3, :3]])
+        return pos, rot
+
+    def distances(self, q: ArrayLike, max_distance: float = np.inf, carrying: bool = False) -> Distances:
         """Signed distance, witness points and normal of every pair at ``q``.
 
         Pairs whose pre-filter bound is at least ``max_distance`` (and positive) are not sent to FCL.
+        The product's pairs are measured only when ``carrying``; otherwise they read ``inf``.
         """
-        pos, rot = self.robot.geom_poses(q)
+        pos, rot = self.geom_poses(q)
         n_pairs = self.n_pairs
         distance = self.lower_bounds(pos) if n_pairs else np.zeros(0)
+        if self.product is not None and not carrying:
+            distance[self.geom_index == len(self.geoms) - 1] = np.inf
         exact = distance < max(max_distance, 0.0)
         p_r = np.full((n_pairs, 3), np.nan)
         p_o = np.full((n_pairs, 3), np.nan)

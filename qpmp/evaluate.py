@@ -15,13 +15,15 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from qpmp.scene import scene_model
+from qpmp.scene import PRODUCT_GEOM, scene_model
 from qpmp.task import Task
 from qpmp.trajectory import Trajectory
 
 Array = NDArray[np.float64]
 
 DIST_MAX = 10.0  # metres: clearances beyond this are reported as this
+LIMIT_TOL = 1e-9  # rad: a joint further than this outside its range is a violation
+SPEED_RTOL = 1e-6  # a speed above (1 + this) x its limit is a violation
 HOLD_TOL = 1e-9  # waypoint rotations this close to R_0 count as "holding the orientation"
 
 
@@ -61,7 +63,7 @@ class Report:
     orientation_drift: float | None  # max angle from R_0 (rad) when the task holds R_0, else None
     obstacle_centre: list[float] | None  # statement (3)'s P_obstacle: centre of the obstacles' bounds
     ee_obstacle_distance: float | None  # statement (3): min |P_i - P_obstacle|
-    clearance: float  # min signed distance, any robot geom to any obstacle (MuJoCo)
+    clearance: float  # min signed distance, any robot geom or the carried product to any obstacle (MuJoCo)
     clearance_row: int
     clearance_pair: tuple[str, str]
     clearance_per_link: dict[str, float]
@@ -102,13 +104,17 @@ def _phi(Ra: Array, Rb: Array) -> float:
 def evaluate(traj: Trajectory, task: Task) -> Report:
     """Measure ``traj`` on ``task``: waypoint errors, orientation, clearance, limits, speeds, jumps."""
     robot = task.robot
-    model, obstacle_ids = scene_model(robot, task.obstacles)
+    model, obstacle_ids = scene_model(robot, task.obstacles, task.product)
     data = mujoco.MjData(model)
     tool = model.site("tool").id
     q = np.asarray(traj.q, dtype=float)
     rows = len(q)
-    robot_geoms = [model.geom(g.name).id for g in robot.collision_geoms]
     geom_names = [g.name for g in robot.collision_geoms]
+    carrying = np.zeros(rows, dtype=bool)
+    if task.product is not None:
+        geom_names.append(PRODUCT_GEOM)
+        carrying = task.product.carried(traj.segment)
+    robot_geoms = [model.geom(name).id for name in geom_names]
 
     positions = np.empty((rows, 3))
     rotations = np.empty((rows, 3, 3))
@@ -119,6 +125,8 @@ def evaluate(traj: Trajectory, task: Task) -> Report:
         positions[i] = data.site_xpos[tool]
         rotations[i] = data.site_xmat[tool].reshape(3, 3)
         for a, g in enumerate(robot_geoms):
+            if geom_names[a] == PRODUCT_GEOM and not carrying[i]:
+                continue
             for b, o in enumerate(obstacle_ids):
                 clearance[i, a, b] = mujoco.mj_geomDistance(model, data, g, o, DIST_MAX, None)
 
@@ -198,13 +206,13 @@ def evaluate(traj: Trajectory, task: Task) -> Report:
         clearance_pair=pair,
         clearance_per_link=per_link,
         penetrating_rows=penetrating,
-        joint_limit_violations=int(np.sum(excess > 0.0)),
+        joint_limit_violations=int(np.sum(excess > LIMIT_TOL)),
         joint_limit_worst=float(excess.max()) if excess.size else 0.0,
         joint_limit_worst_joint=joint_names[worst_joint],
         joint_limit_excess={n: float(excess[:, j].max()) for j, n in enumerate(joint_names)},
         peak_speed={n: float(peak[j]) for j, n in enumerate(joint_names)},
         speed_ratio=float(np.max(peak / vmax)),
-        velocity_violations=int(np.sum(speed > vmax)),
+        velocity_violations=int(np.sum(speed > vmax * (1.0 + SPEED_RTOL))),
         dt=dt,
         median_step=median,
         switch_jumps=jumps,

@@ -91,6 +91,38 @@ def _vector3(value: ArrayLike, field: str) -> Array:
     return arr
 
 
+@dataclass(frozen=True)
+class Product:
+    """The carried product: a box held at the tool from the ``pick`` waypoint to the ``place`` one.
+
+    ``size`` is the full extents; the box sits just beyond the tool point along the tool's approach
+    (y) axis, its centre at ``(0, size_y / 2, 0)`` in the tool frame. It is carried on segments
+    ``pick + 1 … place`` (after reaching the pick waypoint, until reaching the place waypoint).
+    """
+
+    pick: int
+    place: int
+    size: tuple[float, float, float] = (0.06, 0.06, 0.06)
+
+    def __post_init__(self) -> None:
+        size = _vector3(self.size, "product.size")
+        if np.any(size <= 0.0):
+            raise ObstacleError("product.size", self.size, "every extent must be positive")
+        object.__setattr__(self, "size", tuple(float(v) for v in size))
+        if not (isinstance(self.pick, int) and isinstance(self.place, int) and 0 <= self.pick < self.place):
+            raise ObstacleError("product", (self.pick, self.place), "needs waypoint indices pick < place")
+
+    @property
+    def offset(self) -> Array:
+        """Centre of the box in the tool frame."""
+        return np.array([0.0, self.size[1] / 2.0, 0.0])
+
+    def carried(self, segment: int | NDArray[np.intp]) -> NDArray[np.bool_]:
+        """Whether the product is held while approaching waypoint ``segment``."""
+        seg = np.asarray(segment)
+        return np.asarray((seg > self.pick) & (seg <= self.place))
+
+
 def workbench(base_center: ArrayLike = (0.0, 0.5, 0.0)) -> list[Box]:
     """The report's three stacked blocks (Table 1.2), the bottom one's base centred at ``base_center``."""
     base = _vector3(base_center, "workbench.base_center")
@@ -103,11 +135,17 @@ def workbench(base_center: ArrayLike = (0.0, 0.5, 0.0)) -> list[Box]:
     return boxes
 
 
-def scene_model(robot: Robot, obstacles: Sequence[Box]) -> tuple[mujoco.MjModel, list[int]]:
+PRODUCT_GEOM = "product"
+
+
+def scene_model(
+    robot: Robot, obstacles: Sequence[Box], product: Product | None = None
+) -> tuple[mujoco.MjModel, list[int]]:
     """The robot's MJCF with every obstacle added as a static box geom (group 4).
 
-    Returns the compiled model and the geom id of each obstacle, in order. Used for MuJoCo's own
-    distance queries and for rendering.
+    With a ``product``, a box geom named ``"product"`` (group 5) is attached to the tool's body at
+    the product's pose. Returns the compiled model and the geom id of each obstacle, in order.
+    Used for MuJoCo's own distance queries and for rendering.
     """
     if robot.path is None:
         raise ValueError("scene_model needs a robot loaded from an MJCF file")
@@ -126,5 +164,21 @@ def scene_model(robot: Robot, obstacles: Sequence[Box]) -> tuple[mujoco.MjModel,
             rgba=[0.55, 0.45, 0.3, 1.0],
         )
         names.append(name)
+    if product is not None:
+        tool = robot.model.site("tool")
+        body = spec.body(robot.model.body(int(tool.bodyid[0])).name)
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, tool.quat)
+        body.add_geom(
+            name=PRODUCT_GEOM,
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            pos=(tool.pos + R.reshape(3, 3) @ product.offset).tolist(),
+            quat=tool.quat.tolist(),
+            size=(np.array(product.size) / 2).tolist(),
+            group=OBSTACLE_GROUP + 1,
+            contype=0,
+            conaffinity=0,
+            rgba=[0.2, 0.5, 0.9, 1.0],
+        )
     model = spec.compile()
     return model, [model.geom(name).id for name in names]

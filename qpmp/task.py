@@ -16,6 +16,11 @@ A task file (see experiments/tasks/report_elbow.toml)::
     position = [0.7, 0.5, 0.2]
     rotation = "start"            # the tool rotation at the start configuration (the report's R_rand)
 
+    [product]                     # optional: a box carried from the "pick" to the "place" waypoint
+    size = 0.06                   # a cube's edge, or [x, y, z] full extents
+    pick = "pick"                 # waypoint names (these are the defaults)
+    place = "place"
+
 A waypoint's ``rotation`` is ``"start"``, a product of elementary rotations in degrees such as
 ``"Ry(45) Rz(45)"`` (the report's R_Y(π/4)R_Z(π/4)), or a 3×3 matrix; ``quat = [w, x, y, z]``
 may stand instead. :meth:`Task.save` writes explicit matrices and radians, so a saved task
@@ -38,7 +43,7 @@ from qpmp._paths import tasks_dir
 from qpmp.dualquat import quat_to_matrix, rotation
 from qpmp.errors import JointError, ObstacleError, PoseError, TaskFileError
 from qpmp.robot import SHIPPED_ROBOTS, Robot
-from qpmp.scene import Box, workbench
+from qpmp.scene import Box, Product, workbench
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -49,9 +54,10 @@ Array = NDArray[np.float64]
 
 ORTHONORMAL_TOL = 1e-6
 _ELEMENTARY = re.compile(r"\s*R([xyz])\(\s*([-+0-9.eE]+)\s*\)\s*")
-_TOP_KEYS = {"name", "robot", "start", "start_deg", "workbench", "obstacles", "waypoints"}
+_TOP_KEYS = {"name", "robot", "start", "start_deg", "workbench", "obstacles", "waypoints", "product"}
 _WAYPOINT_KEYS = {"name", "position", "rotation", "quat"}
 _OBSTACLE_KEYS = {"name", "center", "size"}
+_PRODUCT_KEYS = {"size", "pick", "place"}
 
 
 def check_pose(T: ArrayLike, field: str) -> Array:
@@ -91,6 +97,7 @@ class Task:
         obstacles: Sequence[Box] = (),
         name: str = "task",
         waypoint_names: Sequence[str] | None = None,
+        product: Product | None = None,
     ) -> None:
         self.robot = robot if isinstance(robot, Robot) else Robot.load(robot)
         self.start = self.robot.check_joints(start, "start")
@@ -109,6 +116,11 @@ class Task:
         if waypoint_names is not None and len(names) != len(self.waypoints):
             raise TaskFileError("waypoint_names", names, f"expected {len(self.waypoints)} names")
         self.waypoint_names = names or [f"waypoint{k}" for k in range(len(self.waypoints))]
+        if product is not None and not isinstance(product, Product):
+            raise TaskFileError("product", product, "expected a qpmp.Product")
+        if product is not None and product.place >= len(self.waypoints):
+            raise TaskFileError("product.place", product.place, f"only {len(self.waypoints)} waypoints")
+        self.product = product
         for T in self.waypoints:
             T.setflags(write=False)
         self.start.setflags(write=False)
@@ -189,12 +201,13 @@ class Task:
             obstacles=obstacles,
             name=str(data.get("name", "task")),
             waypoint_names=names,
+            product=_product(data["product"], names) if "product" in data else None,
         )
 
     def to_dict(self) -> dict[str, Any]:
         """The task as task-file contents: radians, explicit rotation matrices, explicit boxes."""
         robot_ref = self.robot.name if self.robot.name in SHIPPED_ROBOTS else str(self.robot.path)
-        return {
+        out: dict[str, Any] = {
             "name": self.name,
             "robot": robot_ref,
             "start": self.start.tolist(),
@@ -206,6 +219,13 @@ class Task:
                 for n, T in zip(self.waypoint_names, self.waypoints, strict=True)
             ],
         }
+        if self.product is not None:
+            out["product"] = {
+                "size": list(self.product.size),
+                "pick": self.waypoint_names[self.product.pick],
+                "place": self.waypoint_names[self.product.place],
+            }
+        return out
 
     def save(self, path: str | Path) -> Path:
         """Write the task as TOML (round trip: ``Task.load(path)`` gives the same task)."""
@@ -224,6 +244,7 @@ class Task:
             and self.obstacles == other.obstacles
             and self.name == other.name
             and self.waypoint_names == other.waypoint_names
+            and self.product == other.product
         )
 
     __hash__ = None  # type: ignore[assignment]
@@ -263,6 +284,21 @@ def _numbers(value: Any, field: str) -> Array:
     ):
         raise TaskFileError(field, value, "expected an array of numbers")
     return np.array(value, dtype=float)
+
+
+def _product(entry: Any, names: list[str]) -> Product:
+    _no_unknown(entry, _PRODUCT_KEYS, "product")
+    size = entry.get("size", 0.06)
+    extents = [size] * 3 if isinstance(size, (int, float)) and not isinstance(size, bool) else size
+    index = {}
+    for key in ("pick", "place"):
+        label = entry.get(key, key)
+        if label not in names:
+            raise TaskFileError(f"product.{key}", label, f"no waypoint of that name; waypoints: {names}")
+        index[key] = names.index(label)
+    if index["pick"] >= index["place"]:
+        raise TaskFileError("product.place", entry.get("place", "place"), "must come after the pick waypoint")
+    return Product(pick=index["pick"], place=index["place"], size=tuple(_numbers(extents, "product.size")))
 
 
 def _waypoint_rotation(entry: Mapping[str, Any], field: str, start_rotation: Array) -> Array:

@@ -64,10 +64,15 @@ class StepRequest:
     beta: float
     segment: int  # index of the waypoint being approached
     waypoint: Array  # that waypoint, 4×4
+    dt: float = 0.01  # seconds per step (velocity limits: |Δθ| ≤ v_max dt)
 
 
 class StepRule(Protocol):
-    """Turns one ScLERP target into a joint step."""
+    """Turns one ScLERP target into a joint step.
+
+    A rule may also expose ``binding: str``, the constraints that limited its last step; the
+    loop names them when a segment stalls.
+    """
 
     def step(self, request: StepRequest) -> Array:
         """Joint step Δθ (length n) for ``request``; raise :class:`StepFailed` when there is none."""
@@ -123,19 +128,24 @@ class LoopOptions:
     tol_d: float = 0.01  # Table 3.1, metres
     tol_phi: float = 0.01  # Table 3.1, quaternion distance (Eq. 3.8)
     max_steps: int = 3000  # step budget of each segment
-    stall_window: int = 100  # steps without progress before STALLED
-    stall_rtol: float = 1e-3  # progress = relative drop of d + φ below the best so far
-    dt: float = 0.01  # seconds per step, for the time axis
+    stall_time: float = 1.0  # seconds (stall_time / dt steps) without progress before STALLED
+    stall_rtol: float = 1e-3  # progress = relative drop of d + φ below the best so far ...
+    stall_motion: float = 0.05  # ... or any joint moving this far (rad), e.g. reconfiguring
+    dt: float = 0.01  # seconds per step, for the time axis and the velocity limits
 
     def __post_init__(self) -> None:
-        for name in ("tol_d", "tol_phi", "dt", "stall_rtol"):
+        for name in ("tol_d", "tol_phi", "dt", "stall_rtol", "stall_time", "stall_motion"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0.0):
                 raise OptionError(name, value, "must be a positive number")
-        for name in ("max_steps", "stall_window"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise OptionError(name, value, "must be a positive integer")
+        value = self.max_steps
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise OptionError("max_steps", value, "must be a positive integer")
+
+    @property
+    def stall_window(self) -> int:
+        """Steps without progress before STALLED."""
+        return max(1, int(np.ceil(self.stall_time / self.dt - 1e-9)))
 
     @classmethod
     def from_options(cls, options: dict[str, Any]) -> LoopOptions:
@@ -155,7 +165,7 @@ class LoopOptions:
 
     @classmethod
     def names(cls) -> set[str]:
-        """Every option name this class accepts."""
+        """Every option name this class accepts (``schedule`` or its fields)."""
         return {f.name for f in fields(cls)} | {f.name for f in fields(Schedule)}
 
 
@@ -200,7 +210,7 @@ def run(
     pose = robot.fk(q)
     for seg, W in enumerate(waypoints):
         B = dq.dq_from_matrix(W)
-        best, since_best = np.inf, 0
+        best, since_best, q_best = np.inf, 0, q
         d, phi = dq.pose_distance(pose, W)
         if seg == 0:
             record(q, pose, seg, d, phi)
@@ -217,14 +227,18 @@ def run(
                 break
             error = d + phi
             if error < best * (1.0 - options.stall_rtol):
-                best, since_best = error, 0
+                best, since_best, q_best = error, 0, q
             else:
                 since_best += 1
-                if since_best >= options.stall_window:
+                if since_best >= options.stall_window and np.abs(q - q_best).max() > options.stall_motion:
+                    best, since_best, q_best = error, 0, q  # not stuck: the arm is moving
+                elif since_best >= options.stall_window:
                     status = Status.STALLED
+                    binding = getattr(rule, "binding", "")
                     message = (
                         f"segment {seg}: no progress in {options.stall_window} steps "
-                        f"(d = {d:.4g} m, φ = {phi:.4g})"
+                        f"({options.stall_time} s) "
+                        f"(d = {d:.4g} m, φ = {phi:.4g})" + (f"; binding: {binding}" if binding else "")
                     )
                     break
             tau, beta = options.schedule(d)
@@ -233,7 +247,7 @@ def run(
             gA, gC = dq.gamma(A), dq.gamma(C)
             if gC[3:] @ gA[3:] < 0.0:
                 gC[3:] *= -1.0
-            request = StepRequest(q, pose, gA, gC - gA, dq.dq_to_matrix(C), tau, beta, seg, W)
+            request = StepRequest(q, pose, gA, gC - gA, dq.dq_to_matrix(C), tau, beta, seg, W, options.dt)
             try:
                 dtheta = rule.step(request)
             except StepFailed as exc:

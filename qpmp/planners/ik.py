@@ -1,0 +1,121 @@
+"""Inverse kinematics with mink, for the QP step's posture targets.
+
+For each waypoint, mink's differential IK (a ``FrameTask`` on the tool site, qpmp's joint limits
+with a margin) is run from several seeds; among the solutions that reach the pose, respect the
+limits and keep the safety distance from every obstacle, the one nearest (in joint space) to the
+previous waypoint's target is kept, so consecutive targets lie on one IK branch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import mink
+import numpy as np
+from numpy.typing import NDArray
+
+from qpmp.collision import CollisionChecker
+from qpmp.planners.limits import JointPositionLimit
+from qpmp.robot import Robot
+
+Array = NDArray[np.float64]
+
+
+class IkSolver:
+    """Pose → joints with mink, within the joint limits less ``margin``."""
+
+    def __init__(self, robot: Robot, margin: float = 0.0, tol: float = 1e-9, max_iter: int = 100) -> None:
+        self.robot = robot
+        self.margin = margin
+        self.tol = tol
+        self.max_iter = max_iter
+        self._config = mink.Configuration(robot.model)
+        self._task = mink.FrameTask("tool", "site", position_cost=1.0, orientation_cost=1.0, lm_damping=1e-6)
+        self._limits = [JointPositionLimit(robot, margin)]
+
+    def solve(self, target: Array, seed: Array) -> Array | None:
+        """Joints reaching ``target`` (4×4) from ``seed``, or None if this seed gets stuck."""
+        self._task.set_target(mink.SE3.from_matrix(np.asarray(target, dtype=float)))
+        self._config.update(q=np.asarray(seed, dtype=float))
+        best, since = np.inf, 0
+        for _ in range(self.max_iter):
+            err = float(np.linalg.norm(self._task.compute_error(self._config)))
+            if err < self.tol:
+                return np.array(self._config.q)
+            best, since = (err, 0) if err < 0.9 * best else (best, since + 1)
+            if since > 10:
+                return None
+            v = mink.solve_ik(
+                self._config, [self._task], dt=1.0, solver="daqp", damping=1e-9, limits=self._limits
+            )
+            self._config.integrate_inplace(v, 1.0)
+        return None
+
+
+def posture_targets(
+    robot: Robot,
+    start: Array,
+    waypoints: Sequence[Array],
+    checker: CollisionChecker,
+    carrying: Sequence[bool],
+    margin: float,
+    clearance: float,
+    attempts: int = 24,
+    rng_seed: int = 0,
+) -> list[Array | None]:
+    """One IK target per waypoint (None where no valid solution was found).
+
+    Candidates per waypoint come from IK seeded with the previous waypoint's candidates and random
+    joints; a candidate must respect the limits less ``margin`` and keep ``clearance`` from every
+    obstacle. Among all chains of candidates, the one with the least total motion time from
+    ``start`` (sum over segments of max_i |Δθ_i| / v_max,i) is chosen, by dynamic programming.
+    """
+    ik = IkSolver(robot, margin)
+    rng = np.random.default_rng(rng_seed)
+    lower, upper = robot.lower + margin, robot.upper - margin
+    vmax = np.asarray(robot.velocity_limit)
+    layers: list[list[Array]] = []
+    previous: list[Array] = [np.asarray(start, dtype=float)]
+    for W, carry in zip(waypoints, carrying, strict=True):
+        seeds = [*previous[:8], *(rng.uniform(lower, upper) for _ in range(attempts))]
+        found: list[Array] = []
+        for seed in seeds:
+            q = ik.solve(W, seed)
+            if q is None or not robot.within_limits(q, tol=-margin + 1e-9):
+                continue
+            if any(np.abs(q - other).max() < 1e-3 for other in found):
+                continue
+            if checker.distances(q, carrying=carry).min_distance() < clearance:
+                continue
+            found.append(q)
+        layers.append(found)
+        if found:
+            previous = found
+    return _cheapest_chain(np.asarray(start, dtype=float), layers, vmax)
+
+
+def _cheapest_chain(start: Array, layers: list[list[Array]], vmax: Array) -> list[Array | None]:
+    """Least-time chain through the candidate layers (empty layers are skipped and give None)."""
+    cost = [0.0]
+    nodes = [start]
+    back: list[list[int]] = []
+    kept: list[list[Array]] = []
+    for layer in layers:
+        if not layer:
+            back.append([])
+            kept.append([])
+            continue
+        step = np.array([[np.max(np.abs(q - p) / vmax) for p in nodes] for q in layer])
+        total = step + np.asarray(cost)[None, :]
+        back.append([int(i) for i in np.argmin(total, axis=1)])
+        cost = list(total.min(axis=1))
+        nodes = layer
+        kept.append(layer)
+    out: list[Array | None] = [None] * len(layers)
+    index = int(np.argmin(cost)) if kept and any(kept) else 0
+    for k in range(len(layers) - 1, -1, -1):
+        if not kept[k]:
+            continue
+        out[k] = kept[k][index]
+        index = back[k][index]
+    return out

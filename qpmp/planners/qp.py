@@ -1,0 +1,245 @@
+r"""Step rule 2: a quadratic program with joint limits and whole-arm collision rows.
+
+The joint step :math:`\Delta\theta` solves
+
+.. math::
+
+    \min_{\Delta\theta}\; \lVert W E (J_s\Delta\theta - \Delta\xi)\rVert^2 + \lambda\lVert\Delta\theta\rVert^2
+        + \mu\,\lVert \Delta\theta - \Delta\theta_p\rVert^2
+
+subject to the rows of :mod:`qpmp.planners.limits` (joint position with a margin, joint velocity,
+FCL collision rows for every moving geom and the carried product). Here
+:math:`\Delta\xi = \beta J_2 \Delta\gamma` is exactly the spatial displacement the report's update
+asks for, :math:`E = [[I, -\hat p], [0, I]]` turns spatial twists into tool-point velocity and
+angular velocity (so ``W = diag(w_pos, w_rot)`` weighs metres against radians at the tool), and
+the optional posture term pulls towards a within-limits, collision-free IK solution
+:math:`\theta^*` of the current waypoint at the rate :math:`\tau`:
+:math:`\Delta\theta_p = \tau(\theta^* - \theta)` (:mod:`qpmp.planners.ik`). Its weight
+:math:`\mu` is small against the task's, so while the task can be met it moves the arm mostly in
+the task's null space; it is deliberately not projected onto that null space: Baxter's 6-D task
+leaves a 1-D null space, too little to carry the elbow off its limit onto the IK branch that
+reaches the pick pose (with the projection the plan stalls 0.31 m short, ``left_e1`` pinned).
+With no row active, no posture and :math:`\lambda \to 0` the step is the B-matrix step.
+
+One OSQP workspace per plan: fixed sparsity (every row present, inactive collision rows with
+infinite bounds), updated in place and warm-started every step. Every returned step is checked
+against every row to ``residual_tol``; a failed or inaccurate solve ends the plan INFEASIBLE,
+naming what binds. Other solvers run through qpsolvers for comparison (``solver="daqp"``, …).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import qpsolvers
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from qpmp import dualquat as dq
+from qpmp.errors import OptionError
+from qpmp.planners.limits import CollisionRows, CollisionSettings, JointRows
+from qpmp.planners.loop import Status, StepFailed, StepRequest
+from qpmp.robot import Robot
+from qpmp.scene import Box, Product
+
+Array = NDArray[np.float64]
+
+PERSISTENT = "osqp"
+
+
+@dataclass(frozen=True)
+class QpOptions:
+    """Options of the QP step rule (defaults in docs/method.md)."""
+
+    w_pos: float = 1.0  # weight of tool-position error (per metre)
+    w_rot: float = 1.0  # weight of orientation error (per radian)
+    damping: float = 1e-4  # λ
+    limit_margin: float = 0.02  # m: joints stay this far inside their position limits (rad)
+    d_safe: float = 0.02  # m
+    d_influence: float = 0.10  # m
+    gain: float = 0.3  # ξ
+    posture: str = "auto"  # "ik" (null-space pull to IK targets), "none", or "auto" (ik when n > 6)
+    posture_weight: float = 0.1  # μ, against task weights of 1
+    solver: str = PERSISTENT  # "osqp" (persistent workspace) or any qpsolvers solver name
+    residual_tol: float = 1e-6  # every row must hold to this after each solve
+    eps: float = 1e-9  # OSQP's absolute and relative tolerances
+
+    def __post_init__(self) -> None:
+        for name in ("w_pos", "w_rot", "eps", "residual_tol"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0.0):
+                raise OptionError(name, value, "must be a positive number")
+        for name in ("damping", "posture_weight", "limit_margin"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0.0):
+                raise OptionError(name, value, "must be >= 0")
+        if self.posture not in ("auto", "ik", "none"):
+            raise OptionError("posture", self.posture, 'must be "auto", "ik" or "none"')
+        if self.solver != PERSISTENT and self.solver not in qpsolvers.available_solvers:
+            raise OptionError(
+                "solver",
+                self.solver,
+                f"not available; choose from {[PERSISTENT, *qpsolvers.available_solvers]}",
+            )
+        CollisionSettings(self.d_safe, self.d_influence, self.gain)
+
+    @property
+    def collision(self) -> CollisionSettings:
+        """The collision-row settings."""
+        return CollisionSettings(self.d_safe, self.d_influence, self.gain)
+
+
+class QpStep:
+    """The QP step rule; one instance per plan (it owns the OSQP workspace)."""
+
+    def __init__(
+        self,
+        robot: Robot,
+        obstacles: Sequence[Box],
+        options: QpOptions | None = None,
+        product: Product | None = None,
+        posture: Sequence[Array | None] | None = None,
+    ) -> None:
+        self.robot = robot
+        self.options = opts = options or QpOptions()
+        self.product = product
+        self.joints = JointRows(robot, opts.limit_margin)
+        self.collisions = CollisionRows(robot, obstacles, opts.collision, product)
+        self.posture = list(posture) if posture is not None else None
+        self.binding = ""
+        n, r = robot.n, self.collisions.n_rows
+        self._W = np.diag([opts.w_pos] * 3 + [opts.w_rot] * 3)
+        self._C = np.zeros((r, n))
+        self._A = np.vstack([np.eye(n), self._C])
+        self._triu = np.triu_indices(n)
+        # CSC orders entries column by column: the upper triangle of P, all of A.
+        order = np.lexsort((self._triu[0], self._triu[1]))
+        self._P_rows, self._P_cols = self._triu[0][order], self._triu[1][order]
+        self._solver: osqp.OSQP | None = None
+        self.row_names = [f"joint {name}" for name in robot.joint_names] + [
+            f"pair {name}" for name in self.collisions.names
+        ]
+
+    # ----------------------------------------------------------------- QP data
+
+    def _least_squares(self, request: StepRequest) -> tuple[Array, Array]:
+        """The objective as one stacked residual ``‖M Δθ - b‖²`` (task, damping, posture rows)."""
+        opts = self.options
+        n = self.robot.n
+        J = self.robot.spatial_jacobian(request.q)
+        E = np.eye(6)
+        E[:3, 3:] = -dq.skew(request.pose[:3, 3])
+        xi = request.beta * (dq.jacobian_j2(request.gamma) @ request.delta_gamma)
+        blocks = [self._W @ E @ J, np.sqrt(opts.damping) * np.eye(n)]
+        rhs = [self._W @ E @ xi, np.zeros(n)]
+        target = self.posture[request.segment] if self.posture else None
+        if target is not None and opts.posture_weight > 0.0:
+            blocks.append(np.sqrt(opts.posture_weight) * np.eye(n))
+            rhs.append(np.sqrt(opts.posture_weight) * request.tau * (target - request.q))
+        return np.vstack(blocks), np.concatenate(rhs)
+
+    def _constraints(self, request: StepRequest) -> tuple[Array, Array]:
+        lb, ub = self.joints.bounds(request.q, request.dt)
+        carrying = bool(self.product is not None and self.product.carried(request.segment))
+        C, lo = self.collisions.rows(request.q, carrying, out=self._C)
+        self._A[self.robot.n :] = C
+        return np.concatenate([lb, lo]), np.concatenate([ub, np.full(len(lo), np.inf)])
+
+    # ------------------------------------------------------------------- solve
+
+    def step(self, request: StepRequest) -> Array:
+        M, b = self._least_squares(request)
+        lower, upper = self._constraints(request)
+        A = self._A
+        # The unconstrained minimiser (least squares, well conditioned even as λ -> 0) is the QP's
+        # solution whenever it satisfies every row; only otherwise is the QP solver called.
+        x = np.linalg.lstsq(M, b, rcond=None)[0]
+        Ax = A @ x
+        if np.any(Ax < lower - self.options.residual_tol * 1e-3) or np.any(
+            Ax > upper + self.options.residual_tol * 1e-3
+        ):
+            P, c = M.T @ M, -(M.T @ b)
+            if self.options.solver == PERSISTENT:
+                x = self._solve_osqp(P, c, A, lower, upper)
+            else:
+                x = self._solve_qpsolvers(P, c, A, lower, upper)
+            Ax = A @ x
+        violation = np.maximum(lower - Ax, Ax - upper)
+        worst = int(np.argmax(violation))
+        if violation[worst] > self.options.residual_tol:
+            raise StepFailed(
+                Status.INFEASIBLE,
+                f"the QP step violates {self.row_names[worst]} by {violation[worst]:.2e} "
+                f"(binding: {self._describe(Ax, lower, upper) or 'none'})",
+            )
+        self.binding = self._describe(Ax, lower, upper)
+        return np.asarray(x, dtype=float)
+
+    def _solve_osqp(self, P: Array, c: Array, A: Array, lower: Array, upper: Array) -> Array:
+        Px = P[self._P_rows, self._P_cols]
+        Ax = A.ravel(order="F")
+        if self._solver is None:
+            n, m = A.shape[1], A.shape[0]
+            P_csc = sp.csc_matrix((Px, (self._P_rows, self._P_cols)), shape=(n, n))
+            A_csc = sp.csc_matrix(np.ones_like(A))
+            A_csc.data[:] = Ax
+            self._solver = osqp.OSQP()
+            self._solver.setup(
+                P=P_csc,
+                q=c,
+                A=A_csc,
+                l=lower,
+                u=upper,
+                verbose=False,
+                polishing=True,
+                eps_abs=self.options.eps,
+                eps_rel=self.options.eps,
+                max_iter=20000,
+                warm_starting=True,
+            )
+            assert m == len(lower)
+        else:
+            self._solver.update(q=c, l=lower, u=upper, Px=Px, Ax=Ax)
+        result = self._solver.solve()
+        if result.info.status_val not in (
+            osqp.SolverStatus.OSQP_SOLVED,
+            osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
+        ):
+            still = self._describe(np.zeros(len(lower)), lower, upper, 0.0)
+            raise StepFailed(
+                Status.INFEASIBLE, f"OSQP: {result.info.status} (rows that forbid standing still: {still})"
+            )
+        return np.asarray(result.x, dtype=float)
+
+    def _solve_qpsolvers(self, P: Array, c: Array, A: Array, lower: Array, upper: Array) -> Array:
+        n = self.robot.n
+        rows = np.isfinite(lower[n:])
+        G = -A[n:][rows]
+        h = -lower[n:][rows]
+        x = qpsolvers.solve_qp(
+            P,
+            c,
+            G=G if rows.any() else None,
+            h=h if rows.any() else None,
+            lb=lower[:n],
+            ub=upper[:n],
+            solver=self.options.solver,
+        )
+        if x is None:
+            raise StepFailed(Status.INFEASIBLE, f"{self.options.solver}: no solution")
+        return np.asarray(x, dtype=float)
+
+    def _describe(self, Ax: Array, lower: Array, upper: Array, tol: float = 1e-7) -> str:
+        """Rows at their bounds, named."""
+        at_lower = np.isfinite(lower) & (Ax - lower <= tol)
+        at_upper = np.isfinite(upper) & (upper - Ax <= tol)
+        names = []
+        for k in np.flatnonzero(at_lower | at_upper):
+            if k < self.robot.n:
+                names.append(f"{self.row_names[k]} {'lower' if at_lower[k] else 'upper'} bound")
+            else:
+                names.append(self.row_names[k])
+        return ", ".join(names)
