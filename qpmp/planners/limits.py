@@ -100,12 +100,21 @@ class CollisionRows:
             f"({geom_names[self.checker.geom_index[p]]}, {obstacle_names[self.checker.obstacle_index[p]]})"
             for p in self.pairs
         ]
-        self.last: Distances | None = None
+        self._cache: tuple[bytes, bool, Distances] | None = None
 
     @property
     def n_rows(self) -> int:
         """Number of rows (fixed for the lifetime of the object)."""
         return len(self.pairs)
+
+    def distances(self, q: Array, carrying: bool = False) -> Distances:
+        """FCL distances at ``q`` (pairs beyond the influence distance not refined); the last is cached."""
+        key = np.asarray(q, dtype=float).tobytes()
+        if self._cache is not None and self._cache[0] == key and self._cache[1] == carrying:
+            return self._cache[2]
+        dist = self.checker.distances(q, max_distance=self.settings.d_influence, carrying=carrying)
+        self._cache = (key, carrying, dist)
+        return dist
 
     def rows(self, q: Array, carrying: bool = False, out: Array | None = None) -> tuple[Array, Array]:
         """(C, lo) at ``q``: ``C`` (n_rows, n), ``lo`` (n_rows,) with ``-inf`` on inactive rows."""
@@ -113,8 +122,7 @@ class CollisionRows:
         C = np.zeros((self.n_rows, self.robot.n)) if out is None else out
         C[:] = 0.0
         lo = np.full(self.n_rows, -np.inf)
-        dist = self.checker.distances(q, max_distance=s.d_influence, carrying=carrying)
-        self.last = dist
+        dist = self.distances(q, carrying)
         for k, pair in enumerate(self.pairs):
             d = dist.distance[pair]
             if not dist.exact[pair] or d >= s.d_influence:

@@ -48,6 +48,8 @@ from qpmp.scene import Box, Product
 Array = NDArray[np.float64]
 
 PERSISTENT = "osqp"
+GUARD_TOL = 1e-4  # m: how far below min(d_s, d) the linearised rows may let a pair fall
+GUARD_HALVINGS = 6
 
 
 @dataclass(frozen=True)
@@ -55,7 +57,7 @@ class QpOptions:
     """Options of the QP step rule (defaults in docs/method.md)."""
 
     w_pos: float = 1.0  # weight of tool-position error (per metre)
-    w_rot: float = 1.0  # weight of orientation error (per radian)
+    w_rot: float = 3.0  # weight of orientation error (per radian)
     damping: float = 1e-4  # λ
     limit_margin: float = 0.02  # m: joints stay this far inside their position limits (rad)
     d_safe: float = 0.02  # m
@@ -141,10 +143,12 @@ class QpStep:
             rhs.append(np.sqrt(opts.posture_weight) * request.tau * (target - request.q))
         return np.vstack(blocks), np.concatenate(rhs)
 
+    def _carrying(self, request: StepRequest) -> bool:
+        return bool(self.product is not None and self.product.carried(request.segment))
+
     def _constraints(self, request: StepRequest) -> tuple[Array, Array]:
         lb, ub = self.joints.bounds(request.q, request.dt)
-        carrying = bool(self.product is not None and self.product.carried(request.segment))
-        C, lo = self.collisions.rows(request.q, carrying, out=self._C)
+        C, lo = self.collisions.rows(request.q, self._carrying(request), out=self._C)
         self._A[self.robot.n :] = C
         return np.concatenate([lb, lo]), np.concatenate([ub, np.full(len(lo), np.inf)])
 
@@ -176,7 +180,31 @@ class QpStep:
                 f"(binding: {self._describe(Ax, lower, upper) or 'none'})",
             )
         self.binding = self._describe(Ax, lower, upper)
-        return np.asarray(x, dtype=float)
+        return self._guard(request, np.asarray(x, dtype=float))
+
+    def _guard(self, request: StepRequest, x: Array) -> Array:
+        """Halve the step while a pair would end closer than min(d_s - GUARD_TOL, its distance now).
+
+        The rows are first-order; on curved paths the true distance after a long step can fall a
+        little short of the linear prediction. Checking the next configuration with FCL (cached for
+        the next step's rows) and shortening the step keeps the safety distance exact to 0.1 mm.
+        Shortening keeps every joint row and every row of a pair at d >= d_s satisfied.
+        """
+        carrying = self._carrying(request)
+        before = self.collisions.distances(request.q, carrying).distance[self.collisions.pairs]
+        floor = np.minimum(self.options.d_safe - GUARD_TOL, before)
+        for _ in range(GUARD_HALVINGS):
+            after = self.collisions.distances(request.q + x, carrying).distance[self.collisions.pairs]
+            short = after < floor
+            if not np.any(short):
+                return x
+            x = 0.5 * x
+        k = int(np.argmax(floor - after))
+        raise StepFailed(
+            Status.INFEASIBLE,
+            f"pair {self.collisions.names[k]} would close to {after[k]:.4f} m even after "
+            f"{GUARD_HALVINGS} halvings of the step",
+        )
 
     def _solve_osqp(self, P: Array, c: Array, A: Array, lower: Array, upper: Array) -> Array:
         Px = P[self._P_rows, self._P_cols]
@@ -203,7 +231,7 @@ class QpStep:
             assert m == len(lower)
         else:
             self._solver.update(q=c, l=lower, u=upper, Px=Px, Ax=Ax)
-        result = self._solver.solve()
+        result = self._solver.solve(raise_error=False)
         if result.info.status_val not in (
             osqp.SolverStatus.OSQP_SOLVED,
             osqp.SolverStatus.OSQP_SOLVED_INACCURATE,

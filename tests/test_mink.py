@@ -1,0 +1,56 @@
+"""qpmp's limits inside mink.solve_ik: the FCL collision limit holds clearance there too."""
+
+from __future__ import annotations
+
+import mink
+import mujoco
+import numpy as np
+
+import qpmp
+from qpmp.planners.limits import CollisionSettings, FclCollisionLimit, JointPositionLimit, JointVelocityLimit
+
+
+def mujoco_clearance(robot: qpmp.Robot, boxes: list[qpmp.Box], q: np.ndarray) -> float:
+    model, ids = qpmp.scene_model(robot, boxes)
+    data = mujoco.MjData(model)
+    data.qpos[:] = q
+    mujoco.mj_kinematics(model, data)
+    return min(
+        mujoco.mj_geomDistance(model, data, model.geom(g.name).id, o, 10.0, None)
+        for g in robot.collision_geoms
+        for o in ids
+    )
+
+
+def test_mink_solve_ik_with_qpmp_limits_keeps_the_clearance(elbow: qpmp.Robot) -> None:
+    """Drive the tool to a target behind a post; the post sits across the straight path."""
+    q0 = np.radians([3.0] * 6)
+    start = elbow.fk(q0)
+    target = start.copy()
+    target[:3, 3] += [0.0, -0.6, -0.5]
+    post = qpmp.Box(start[:3, 3] + [0.0, -0.3, -0.25], (0.3, 0.1, 0.1), name="post")
+    settings = CollisionSettings(d_safe=0.03, d_influence=0.15, gain=0.3)
+    limits = [
+        JointPositionLimit(elbow, margin=0.02),
+        JointVelocityLimit(elbow),
+        FclCollisionLimit(elbow, [post], settings),
+    ]
+    configuration = mink.Configuration(elbow.model, q=q0)
+    task = mink.FrameTask("tool", "site", position_cost=1.0, orientation_cost=0.1)
+    task.set_target(mink.SE3.from_matrix(target))
+    dt = 0.005
+    clearances, unconstrained = [], []
+    for _ in range(300):
+        v = mink.solve_ik(configuration, [task], dt, solver="daqp", damping=1e-3, limits=limits)
+        configuration.integrate_inplace(v, dt)
+        clearances.append(mujoco_clearance(elbow, [post], configuration.q))
+        assert np.all(np.abs(v) <= elbow.velocity_limit + 1e-9)
+    # the same IK without the collision limit goes through the post
+    free = mink.Configuration(elbow.model, q=q0)
+    for _ in range(300):
+        v = mink.solve_ik(free, [task], dt, solver="daqp", damping=1e-3, limits=limits[:2])
+        free.integrate_inplace(v, dt)
+        unconstrained.append(mujoco_clearance(elbow, [post], free.q))
+    assert min(unconstrained) < 0.0
+    assert min(clearances) >= settings.d_safe - 1e-3
+    assert min(clearances) < settings.d_safe + 0.01  # the limit was engaged, not idle

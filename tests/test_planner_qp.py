@@ -1,0 +1,212 @@
+"""The QP step rule: constraint checks on the report's tasks, their via-free variants and at several dt."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import osqp
+import pytest
+
+import qpmp
+from qpmp import dualquat as dq
+from qpmp.collision import CollisionChecker
+from qpmp.planners import BMatrixStep, StepRequest
+from qpmp.planners.qp import QpOptions, QpStep
+
+D_SAFE = QpOptions().d_safe
+REPORT = ["report_elbow", "report_baxter"]
+DIRECT = ["report_elbow_direct", "report_baxter_direct"]
+
+
+@pytest.fixture(scope="module")
+def qp_runs() -> dict[str, tuple[qpmp.Task, qpmp.Trajectory, qpmp.Report]]:
+    out = {}
+    for name in REPORT + DIRECT:
+        task = qpmp.Task.load(name)
+        traj = qpmp.plan(task, method="qp")
+        out[name] = (task, traj, qpmp.evaluate(traj, task))
+    return out
+
+
+def assert_safe(report: qpmp.Report) -> None:
+    """Clearance (MuJoCo's, whole arm and product) at least d_s - 1 mm; limits and speeds respected."""
+    assert report.clearance >= D_SAFE - 1e-3, report.clearance_pair
+    assert report.penetrating_rows == 0
+    assert report.joint_limit_violations == 0
+    assert report.velocity_violations == 0
+    assert report.speed_ratio <= 1.0 + 1e-6
+
+
+@pytest.mark.parametrize("name", REPORT)
+def test_report_tasks_succeed_safely(qp_runs: dict, name: str) -> None:
+    task, traj, report = qp_runs[name]
+    assert traj.status is qpmp.Status.SUCCESS, traj.message
+    assert report.all_reached
+    for k, row in enumerate(traj.segment_ends()):
+        d, phi = dq.pose_distance(task.robot.fk(traj.q[row]), task.waypoints[k])
+        assert d < 0.01 and phi < 0.01
+    assert_safe(report)
+    assert "product" in report.clearance_per_link
+
+
+def test_elbow_holds_its_orientation_like_the_exact_update(qp_runs: dict) -> None:
+    """Same Euler drift as the B-matrix run (0.0118 rad at tau = 0.01), though speeds are clipped."""
+    _, _, report = qp_runs["report_elbow"]
+    task = qpmp.Task.load("report_elbow")
+    reference = qpmp.evaluate(qpmp.plan(task, method="bmatrix"), task).orientation_drift
+    assert report.orientation_drift is not None and reference is not None
+    assert report.orientation_drift <= 1.1 * reference
+
+
+def test_baxter_within_the_official_limits_where_the_report_was_not(qp_runs: dict) -> None:
+    task, traj, report = qp_runs["report_baxter"]
+    assert report.joint_limit_worst == 0.0
+    e1 = task.robot.joint_names.index("left_e1")
+    assert traj.q[:, e1].min() >= task.robot.lower[e1] + QpOptions().limit_margin - 1e-9
+
+
+@pytest.mark.parametrize("name", DIRECT)
+def test_without_via_points_bmatrix_penetrates_and_qp_does_not(qp_runs: dict, name: str) -> None:
+    task, traj, report = qp_runs[name]
+    bmatrix = qpmp.evaluate(qpmp.plan(task, method="bmatrix"), task)
+    assert bmatrix.clearance < 0.0 and bmatrix.penetrating_rows > 0
+    assert traj.status in (qpmp.Status.SUCCESS, qpmp.Status.STALLED), traj.message
+    assert_safe(report)
+
+
+def test_a_blocked_plan_stalls_naming_the_binding_pairs(qp_runs: dict) -> None:
+    _, traj, _ = qp_runs["report_elbow_direct"]  # the 6-DOF arm cannot get round the bench
+    assert traj.status is qpmp.Status.STALLED
+    assert "binding: " in traj.message and "pair (" in traj.message and "workbench" in traj.message
+
+
+@pytest.mark.parametrize("dt", [0.002, 0.01, 0.04])
+def test_clearance_is_held_at_every_dt(dt: float) -> None:
+    task = qpmp.Task.load("report_baxter_direct")
+    traj = qpmp.plan(task, method="qp", dt=dt, max_steps=20000)
+    report = qpmp.evaluate(traj, task)
+    assert traj.status in (qpmp.Status.SUCCESS, qpmp.Status.STALLED), traj.message
+    assert_safe(report)
+    np.testing.assert_allclose(np.diff(traj.t), dt)
+
+
+class RecordingQpStep(QpStep):
+    """Keeps every step's rows and solution, to check them after the plan."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.records: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def step(self, request: StepRequest) -> np.ndarray:
+        x = super().step(request)
+        lower, upper = self._constraints(request)
+        self.records.append((self._A.copy(), lower, upper, x))
+        return x
+
+
+def test_every_step_satisfies_every_row_to_1e_6() -> None:
+    task = qpmp.Task.load("report_baxter_direct")
+    from qpmp.planners import LoopOptions, run
+
+    rule = RecordingQpStep(task.robot, task.obstacles, QpOptions(posture="none"), task.product)
+    result = run(task.robot, task.start, task.waypoints, rule, LoopOptions(max_steps=400))
+    assert len(rule.records) == len(result.q) - 1 > 50
+    active = 0
+    for A, lower, upper, x in rule.records:
+        Ax = A @ x
+        assert np.all(Ax >= lower - 1e-6) and np.all(Ax <= upper + 1e-6)
+        active += int(np.any(np.isfinite(lower[task.robot.n :])))
+    assert active > 10  # collision rows were in play
+
+
+def test_one_osqp_workspace_per_plan(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls = {"setup": 0, "update": 0}
+    setup, update = osqp.OSQP.setup, osqp.OSQP.update
+
+    def counting_setup(self: osqp.OSQP, *args: Any, **kwargs: Any) -> Any:
+        calls["setup"] += 1
+        return setup(self, *args, **kwargs)
+
+    def counting_update(self: osqp.OSQP, *args: Any, **kwargs: Any) -> Any:
+        calls["update"] += 1
+        return update(self, *args, **kwargs)
+
+    monkeypatch.setattr(osqp.OSQP, "setup", counting_setup)
+    monkeypatch.setattr(osqp.OSQP, "update", counting_update)
+    traj = qpmp.plan(qpmp.Task.load("report_elbow_direct"), method="qp")
+    assert calls["setup"] == 1
+    assert calls["update"] > 20
+    assert traj.steps > calls["update"]  # steps where no row binds skip the solver
+
+
+@pytest.mark.parametrize("robot_name", ["elbow6", "baxter_left"])
+def test_qp_step_is_the_bmatrix_step_when_no_row_binds(robot_name: str) -> None:
+    robot = qpmp.Robot.load(robot_name)
+    rng = np.random.default_rng(0)
+    rule = QpStep(robot, [], QpOptions(damping=1e-12, posture="none", limit_margin=0.0))
+    bmatrix = BMatrixStep(robot)
+    for _ in range(20):
+        q = rng.uniform(robot.lower + 0.3, robot.upper - 0.3)
+        T = robot.fk(q)
+        W = T.copy()
+        W[:3, 3] += rng.normal(size=3) * 0.3
+        W[:3, :3] = W[:3, :3] @ dq.rotation("z", rng.normal())
+        A = dq.dq_from_matrix(T)
+        C = dq.sclerp(A, dq.dq_from_matrix(W), 0.01)
+        gA, gC = dq.gamma(A), dq.gamma(C)
+        gC[3:] *= np.sign(gC[3:] @ gA[3:])
+        request = StepRequest(q, T, gA, gC - gA, dq.dq_to_matrix(C), 0.01, 0.9, 0, W, dt=10.0)
+        np.testing.assert_allclose(rule.step(request), bmatrix.step(request), atol=1e-6)
+
+
+def test_infeasible_rows_end_the_plan_naming_the_pair(elbow: qpmp.Robot) -> None:
+    """A box 1 mm from the forearm, inside d_s, and steps too short (dt) to push out in time."""
+    q0 = np.radians([3.0] * 6)
+    pos, _ = elbow.geom_poses(q0)
+    k = [g.name for g in elbow.collision_geoms].index("forearm")
+    below = pos[k] - np.array([0.0, 0.0, 0.2])
+    gap = CollisionChecker(elbow, [qpmp.Box(below, (0.1, 0.1, 0.1))]).distances(q0).distance[k]
+    below[2] += gap - 0.001  # 1 mm under the forearm
+    task = qpmp.Task(
+        "elbow6",
+        q0,
+        [elbow.fk(np.radians([3.0, 3, 10, 3, 3, 3]))],
+        obstacles=[qpmp.Box(below, (0.1, 0.1, 0.1), name="post")],
+    )
+    traj = qpmp.plan(task, method="qp", dt=1e-5)
+    assert traj.status is qpmp.Status.INFEASIBLE
+    assert "post" in traj.message
+
+
+def test_start_in_collision_is_refused_with_the_pair(elbow: qpmp.Robot) -> None:
+    q0 = np.radians([3.0] * 6)
+    pos, _ = elbow.geom_poses(q0)
+    k = [g.name for g in elbow.collision_geoms].index("forearm")
+    task = qpmp.Task("elbow6", q0, [elbow.fk(q0)], obstacles=[qpmp.Box(pos[k], (0.1, 0.1, 0.1), name="post")])
+    with pytest.raises(qpmp.JointError, match=r"forearm penetrates post"):
+        qpmp.plan(task, method="qp")
+
+
+@pytest.mark.parametrize("solver", ["daqp"])
+def test_other_solvers_through_qpsolvers(solver: str) -> None:
+    task = qpmp.Task.load("report_elbow")
+    traj = qpmp.plan(task, method="qp", solver=solver)
+    assert traj.status is qpmp.Status.SUCCESS
+    assert_safe(qpmp.evaluate(traj, task))
+
+
+@pytest.mark.parametrize(
+    ("options", "field"),
+    [
+        ({"d_safe": -0.1}, "d_safe"),
+        ({"d_influence": 0.01}, "d_influence"),
+        ({"gain": 0.0}, "gain"),
+        ({"posture": "maybe"}, "posture"),
+        ({"solver": "cplex"}, "solver"),
+        ({"limit_margin": 5.0}, "limit_margin"),
+    ],
+)
+def test_bad_qp_options(options: dict, field: str) -> None:
+    with pytest.raises(qpmp.OptionError, match=field):
+        qpmp.plan(qpmp.Task.load("report_elbow"), method="qp", **options)

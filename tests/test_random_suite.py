@@ -1,0 +1,42 @@
+"""Seeded random tasks on both robots: the QP method never penetrates and never leaves its limits."""
+
+from __future__ import annotations
+
+import collections
+from typing import Any
+
+import numpy as np
+
+import qpmp
+from qpmp.planners.qp import QpOptions
+from qpmp.random_tasks import random_tasks
+
+SUITE_OPTIONS: dict[str, Any] = {
+    "max_steps": 200,
+    "dt": 0.02,
+    "stall_time": 0.5,
+    "tau": 0.05,
+    "near_tau": 0.2,
+}
+
+
+def test_two_hundred_random_tasks_are_safe() -> None:
+    statuses: collections.Counter[tuple[str, str]] = collections.Counter()
+    clearances = []
+    for task in random_tasks(("elbow6", "baxter_left"), 200, seed=2024):
+        traj = qpmp.plan(task, method="qp", **SUITE_OPTIONS)
+        report = qpmp.evaluate(traj, task)
+        assert isinstance(traj.status, qpmp.Status)
+        assert traj.steps <= SUITE_OPTIONS["max_steps"]
+        assert report.penetrating_rows == 0, task.name
+        assert report.clearance >= QpOptions().d_safe - 1e-3, (task.name, report.clearance_pair)
+        assert report.joint_limit_violations == 0, task.name
+        assert report.velocity_violations == 0, task.name
+        if traj.status is qpmp.Status.SUCCESS:
+            assert report.all_reached
+        statuses[(task.robot.name, traj.status.name)] += 1
+        clearances.append(report.clearance)
+    assert sum(statuses.values()) == 200
+    # the obstacles really are in the way: many plans come within the influence distance
+    assert np.mean(np.array(clearances) < QpOptions().d_influence) > 0.3
+    assert statuses[("baxter_left", "SUCCESS")] + statuses[("elbow6", "SUCCESS")] > 50
