@@ -73,12 +73,14 @@ def plan(
     """Plan ``task`` with ``method`` (``"bmatrix"`` or ``"qp"``); options as keyword arguments.
 
     Loop options: ``tau``, ``beta``, ``near_distance``, ``near_tau``, ``near_beta`` (or a
-    ``schedule``), ``tol_d``, ``tol_phi``, ``max_steps`` (per segment), ``stall_time``, ``stall_motion``,
-    ``stall_rtol``, ``dt``. B-matrix options: ``singular_cond``, ``damping``. QP options: see
-    :class:`qpmp.planners.qp.QpOptions` (weights, ``damping``, ``limit_margin``, ``d_safe``,
-    ``d_influence``, ``gain``, ``posture``, ``posture_weight``, ``solver``, ``residual_tol``,
-    ``eps``). ``on_step(i)`` is called after every step (for progress bars). The recorded
-    compute time covers the step loop and the QP's set-up (IK posture targets), not model loading.
+    ``schedule``), ``tol_d``, ``tol_phi``, ``max_steps`` (per segment), ``stall_time``,
+    ``stall_motion``, ``stall_rtol``, ``dt``. B-matrix options: ``singular_cond``, ``damping``.
+    QP options (:class:`qpmp.planners.qp.QpOptions`): ``w_pos``, ``w_rot``, ``damping``,
+    ``limit_margin``, ``d_safe``, ``d_influence``, ``gain``, ``posture``, ``posture_weight``,
+    ``solver`` ("osqp", the persistent workspace, or a qpsolvers name such as "daqp", "proxqp",
+    "clarabel" from the ``solvers`` extra), ``residual_tol``, ``eps``. ``on_step(i)`` is called
+    after every step (for progress bars). The recorded compute time covers the step loop and the
+    QP's set-up (IK posture targets), not model loading.
     """
     if not isinstance(task, Task):
         raise OptionError("task", task, "expected a qpmp.Task")

@@ -188,7 +188,7 @@ def test_start_in_collision_is_refused_with_the_pair(elbow: qpmp.Robot) -> None:
         qpmp.plan(task, method="qp")
 
 
-@pytest.mark.parametrize("solver", ["daqp"])
+@pytest.mark.parametrize("solver", ["daqp", "proxqp", "clarabel"])
 def test_other_solvers_through_qpsolvers(solver: str) -> None:
     task = qpmp.Task.load("report_elbow")
     traj = qpmp.plan(task, method="qp", solver=solver)

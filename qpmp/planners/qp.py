@@ -31,6 +31,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import osqp
@@ -48,6 +49,7 @@ from qpmp.scene import Box, Product
 Array = NDArray[np.float64]
 
 PERSISTENT = "osqp"
+SPARSE_SOLVERS = ("clarabel", "osqp")
 GUARD_TOL = 1e-4  # m: how far below min(d_s, d) the linearised rows may let a pair fall
 GUARD_HALVINGS = 6
 
@@ -243,18 +245,16 @@ class QpStep:
         return np.asarray(result.x, dtype=float)
 
     def _solve_qpsolvers(self, P: Array, c: Array, A: Array, lower: Array, upper: Array) -> Array:
-        n = self.robot.n
+        n, solver, eps = self.robot.n, self.options.solver, self.options.eps
         rows = np.isfinite(lower[n:])
-        G = -A[n:][rows]
-        h = -lower[n:][rows]
+        G: Array | sp.csc_matrix | None = -A[n:][rows] if rows.any() else None
+        h = -lower[n:][rows] if rows.any() else None
+        P_arg: Array | sp.csc_matrix = P
+        if solver in SPARSE_SOLVERS:
+            P_arg = sp.csc_matrix(P)
+            G = sp.csc_matrix(G) if G is not None else None
         x = qpsolvers.solve_qp(
-            P,
-            c,
-            G=G if rows.any() else None,
-            h=h if rows.any() else None,
-            lb=lower[:n],
-            ub=upper[:n],
-            solver=self.options.solver,
+            P_arg, c, G=G, h=h, lb=lower[:n], ub=upper[:n], solver=solver, **_tolerances(solver, eps)
         )
         if x is None:
             raise StepFailed(Status.INFEASIBLE, f"{self.options.solver}: no solution")
@@ -271,3 +271,14 @@ class QpStep:
             else:
                 names.append(self.row_names[k])
         return ", ".join(names)
+
+
+def _tolerances(solver: str, eps: float) -> dict[str, Any]:
+    """Solver-specific keyword arguments for qpsolvers that ask for ``eps`` accuracy."""
+    if solver == "proxqp":
+        return {"eps_abs": eps, "eps_rel": 0.0}
+    if solver == "osqp":
+        return {"eps_abs": eps, "eps_rel": eps, "polish": True}
+    if solver == "clarabel":
+        return {"tol_feas": eps, "tol_gap_abs": eps, "tol_gap_rel": eps}
+    return {}
