@@ -12,9 +12,8 @@ import argparse
 import statistics
 from pathlib import Path
 
-import numpy as np
-
 import qpmp
+from qpmp import summary
 from qpmp.evaluate import Report, evaluate
 from qpmp.viz import plot_tool_path
 
@@ -24,48 +23,20 @@ REPORTED = {  # Tables 4.1 and 4.2: computational time (s), number of steps
 }
 
 
+HEADER = ["task", "status", "steps (report)", "plan time s (report)", *summary.COLUMNS[5:]]
+
+
 def row(report: Report, median_time: float) -> list[str]:
+    """Our figures with the report's in brackets, then the evaluation columns."""
     t_rep, n_rep = REPORTED[report.task]
-    worst_wp = max(report.waypoints, key=lambda w: w.position_error)
-    drift = "—" if report.orientation_drift is None else f"{np.degrees(report.orientation_drift):.2f}°"
-    jump = max((j.ratio_to_median for j in report.switch_jumps), default=0.0)
+    cells = summary.row(report)
     return [
         report.task,
         report.status,
         f"{report.steps} ({n_rep})",
         f"{median_time:.3f} ({t_rep:.3f})",
-        f"{worst_wp.position_error * 1000:.1f} mm / {max(w.phi for w in report.waypoints):.4f}",
-        drift,
-        f"{report.ee_obstacle_distance:.3f} m",
-        f"{report.clearance * 1000:+.0f} mm ({report.clearance_pair[0]})",
-        f"{report.joint_limit_violations} / {report.joint_limit_worst:.3f} rad "
-        f"({report.joint_limit_worst_joint})",
-        f"{report.speed_ratio:.1f}×",
-        f"{jump:.1f}×",
+        *cells[5:],
     ]
-
-
-HEADER = [
-    "task",
-    "status",
-    "steps (report)",
-    "plan time s (report)",
-    "worst final d / φ",
-    "R₀ drift",
-    "min |P−P_obs| (3)",
-    "whole-arm clearance",
-    "limit violations / worst",
-    "peak speed / limit",
-    "switch jump / median step",
-]
-
-
-def table(rows: list[list[str]]) -> str:
-    widths = [max(len(r[i]) for r in [HEADER, *rows]) for i in range(len(HEADER))]
-    lines = [" | ".join(h.ljust(w) for h, w in zip(HEADER, widths, strict=True))]
-    lines.append("-+-".join("-" * w for w in widths))
-    lines += [" | ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
-    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -87,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     print("Algorithm M with the report's B-matrix update; in brackets the report's Tables 4.1/4.2")
     print("(MATLAB on another machine). Time = median planning time over", args.repeat, "runs.")
     print()
-    print(table(rows))
+    print(summary.table(HEADER, rows))
     return 0
 
 

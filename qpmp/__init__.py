@@ -6,6 +6,10 @@ algorithm M with a choice of step rule (``plan`` -> ``Trajectory``) and an indep
 evaluation (``evaluate`` -> ``Report``).
 """
 
+from qpmp._gl import choose_backend
+
+choose_backend()  # before anything imports mujoco: offscreen rendering needs the backend chosen
+
 from qpmp import dualquat
 from qpmp.collision import CollisionChecker, Distances
 from qpmp.errors import (

@@ -101,8 +101,24 @@ def _phi(Ra: Array, Rb: Array) -> float:
     return float(min(np.linalg.norm(qa - qb), np.linalg.norm(qa + qb)))
 
 
-def evaluate(traj: Trajectory, task: Task) -> Report:
-    """Measure ``traj`` on ``task``: waypoint errors, orientation, clearance, limits, speeds, jumps."""
+@dataclass(frozen=True)
+class Measurements:
+    """Per-row quantities measured with MuJoCo: tool poses and every geom–obstacle distance.
+
+    ``clearance[i, a, b]`` is the signed distance at row ``i`` from ``geom_names[a]`` (robot
+    collision geoms, then the product) to obstacle ``b``; ``DIST_MAX`` where farther, and on
+    the product's rows while it is not carried.
+    """
+
+    positions: Array
+    rotations: Array
+    clearance: Array
+    geom_names: list[str]
+    carrying: NDArray[np.bool_]
+
+
+def measure(traj: Trajectory, task: Task) -> Measurements:
+    """Tool poses and clearances of every row of ``traj``, from a fresh MuJoCo model of the scene."""
     robot = task.robot
     model, obstacle_ids = scene_model(robot, task.obstacles, task.product)
     data = mujoco.MjData(model)
@@ -129,6 +145,17 @@ def evaluate(traj: Trajectory, task: Task) -> Report:
                 continue
             for b, o in enumerate(obstacle_ids):
                 clearance[i, a, b] = mujoco.mj_geomDistance(model, data, g, o, DIST_MAX, None)
+    return Measurements(positions, rotations, clearance, geom_names, carrying)
+
+
+def evaluate(traj: Trajectory, task: Task) -> Report:
+    """Measure ``traj`` on ``task``: waypoint errors, orientation, clearance, limits, speeds, jumps."""
+    robot = task.robot
+    model = robot.model
+    q = np.asarray(traj.q, dtype=float)
+    rows = len(q)
+    m = measure(traj, task)
+    positions, rotations, clearance, geom_names = m.positions, m.rotations, m.clearance, m.geom_names
 
     tol_d = float(traj.options.get("tol_d", 0.01))
     tol_phi = float(traj.options.get("tol_phi", 0.01))

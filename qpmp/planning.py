@@ -101,4 +101,6 @@ def plan(
     result = run(task.robot, task.start, task.waypoints, rule, loop_options, on_step=on_step)
     result.compute_time += setup
     recorded = {**asdict(loop_options), **rule_options}
-    return Trajectory.from_loop(result, loop_options.dt, method, task.robot.name, task.name, recorded)
+    return Trajectory.from_loop(
+        result, loop_options.dt, method, task.robot.name, task.name, recorded, task.to_dict()
+    )

@@ -147,6 +147,15 @@ def scene_model(
     the product's pose. Returns the compiled model and the geom id of each obstacle, in order.
     Used for MuJoCo's own distance queries and for rendering.
     """
+    spec, names = scene_spec(robot, obstacles, product)
+    model = spec.compile()
+    return model, [model.geom(name).id for name in names]
+
+
+def scene_spec(
+    robot: Robot, obstacles: Sequence[Box], product: Product | None = None
+) -> tuple[mujoco.MjSpec, list[str]]:
+    """The uncompiled :func:`scene_model` (an ``MjSpec``) and the obstacles' geom names."""
     if robot.path is None:
         raise ValueError("scene_model needs a robot loaded from an MJCF file")
     spec = mujoco.MjSpec.from_file(str(robot.path))
@@ -180,5 +189,4 @@ def scene_model(
             conaffinity=0,
             rgba=[0.2, 0.5, 0.9, 1.0],
         )
-    model = spec.compile()
-    return model, [model.geom(name).id for name in names]
+    return spec, names

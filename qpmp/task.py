@@ -190,7 +190,7 @@ class Task:
             field = f"waypoints[{k}]"
             _no_unknown(entry, _WAYPOINT_KEYS, field)
             T = np.eye(4)
-            T[:3, 3] = _numbers(_require(entry, "position", field), f"{field}.position")
+            T[:3, 3] = _numbers(_require(entry, "position", field), f"{field}.position", length=3)
             T[:3, :3] = _waypoint_rotation(entry, field, start_rotation)
             waypoints.append(T)
             names.append(str(entry.get("name", f"waypoint{k}")))
@@ -278,11 +278,13 @@ def _tables(value: Any, field: str) -> list[Mapping[str, Any]]:
     return value
 
 
-def _numbers(value: Any, field: str) -> Array:
+def _numbers(value: Any, field: str, length: int | None = None) -> Array:
     if not isinstance(value, list) or not all(
         isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
     ):
         raise TaskFileError(field, value, "expected an array of numbers")
+    if length is not None and len(value) != length:
+        raise TaskFileError(field, value, f"expected {length} numbers")
     return np.array(value, dtype=float)
 
 

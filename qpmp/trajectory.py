@@ -46,10 +46,18 @@ class Trajectory:
     tau: Array
     beta: Array
     options: dict[str, Any] = field(default_factory=dict)
+    task_data: dict[str, Any] | None = None  # the task as Task.to_dict(), so files are self-contained
 
     @classmethod
     def from_loop(
-        cls, result: LoopResult, dt: float, method: str, robot: str, task: str, options: dict[str, Any]
+        cls,
+        result: LoopResult,
+        dt: float,
+        method: str,
+        robot: str,
+        task: str,
+        options: dict[str, Any],
+        task_data: dict[str, Any] | None = None,
     ) -> Trajectory:
         """Wrap the raw output of algorithm M with a uniform time axis of step ``dt``."""
         return cls(
@@ -68,6 +76,7 @@ class Trajectory:
             tau=result.tau,
             beta=result.beta,
             options=options,
+            task_data=task_data,
         )
 
     @classmethod
@@ -150,6 +159,7 @@ class Trajectory:
             "robot": self.robot,
             "task": self.task,
             "options": _jsonable(self.options),
+            "task_data": self.task_data,
         }
         with p.open("wb") as fh:
             np.savez_compressed(
@@ -177,6 +187,7 @@ class Trajectory:
             robot=meta["robot"],
             task=meta["task"],
             options=meta["options"],
+            task_data=meta.get("task_data"),
             **arrays,
         )
 
@@ -212,6 +223,7 @@ class Trajectory:
             robot=self.robot,
             task=self.task,
             options=_jsonable(self.options),
+            task_data=self.task_data,
         )
         return out
 

@@ -1,7 +1,9 @@
-"""Figures: the 3D tool path with frames and the workbench (report Fig. 4.1 / 4.3).
+"""Figures: tool path (report Fig. 4.1/4.3), key moments (4.2/4.4), animation, joints, clearance,
+and the micro-flaw close-up (4.5).
 
 Matplotlib is used through its object API (``Figure`` + Agg canvas), so nothing here needs a
-display or touches pyplot's global state.
+display or touches pyplot's global state. MuJoCo renders offscreen (``qpmp._gl`` picks EGL or
+OSMesa when there is no display).
 """
 
 from __future__ import annotations
@@ -9,13 +11,16 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+import mujoco
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 from numpy.typing import NDArray
+from PIL import Image
 
-from qpmp.scene import Box
+from qpmp.evaluate import DIST_MAX, measure
+from qpmp.scene import PRODUCT_GEOM, Box, scene_spec
 from qpmp.task import Task
 from qpmp.trajectory import Trajectory
 
@@ -92,6 +97,193 @@ def plot_tool_path(
         fontsize=10,
     )
     ax.legend(loc="upper left", fontsize=8)
+    return _save(fig, path)
+
+
+# ------------------------------------------------------------------- MuJoCo renders
+
+
+class SceneRenderer:
+    """Offscreen MuJoCo renders of a task's robot, obstacles and carried product.
+
+    Use as a context manager (the GL context is released on exit; MuJoCo complains at interpreter
+    shutdown otherwise). The camera looks at the middle of the waypoints and obstacles.
+    """
+
+    def __init__(self, task: Task, width: int = 320, height: int = 240) -> None:
+        spec, _ = scene_spec(task.robot, task.obstacles, task.product)
+        spec.worldbody.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_PLANE,
+            size=[3.0, 3.0, 0.05],
+            rgba=[0.85, 0.85, 0.85, 1],
+            group=0,
+            contype=0,
+            conaffinity=0,
+        )
+        spec.worldbody.add_light(pos=[0.0, 0.0, 3.0], dir=[0.0, 0.0, -1.0], diffuse=[0.8, 0.8, 0.8])
+        spec.visual.global_.offwidth = max(width, 640)
+        spec.visual.global_.offheight = max(height, 480)
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.task = task
+        self.renderer = mujoco.Renderer(self.model, height, width)
+        self.option = mujoco.MjvOption()
+        self.option.geomgroup[:] = 1
+        points = np.vstack(
+            [[W[:3, 3] for W in task.waypoints]] + [[b.lower, b.upper] for b in task.obstacles]
+        )
+        lo, hi = points.min(axis=0), points.max(axis=0)
+        self.camera = mujoco.MjvCamera()
+        self.camera.lookat[:] = (lo + hi) / 2
+        self.camera.distance = max(1.5, 1.6 * float(np.linalg.norm(hi - lo)))
+        self.camera.azimuth = -135.0  # from +x, +y: in front of Baxter, beside the elbow
+        self.camera.elevation = -25.0
+        self._product = self.model.geom(PRODUCT_GEOM).id if task.product is not None else -1
+
+    def frame(self, q: Array, carrying: bool = False) -> NDArray[np.uint8]:
+        """RGB image (height, width, 3) of the robot at ``q``."""
+        self.data.qpos[:] = q
+        mujoco.mj_forward(self.model, self.data)
+        if self._product >= 0:
+            self.model.geom_rgba[self._product, 3] = 1.0 if carrying else 0.0
+        self.renderer.update_scene(self.data, camera=self.camera, scene_option=self.option)
+        return np.asarray(self.renderer.render(), dtype=np.uint8)
+
+    def close(self) -> None:
+        """Release the GL context."""
+        self.renderer.close()
+
+    def __enter__(self) -> SceneRenderer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _carrying(traj: Trajectory, task: Task) -> NDArray[np.bool_]:
+    if task.product is None:
+        return np.zeros(len(traj.q), dtype=bool)
+    return task.product.carried(traj.segment)
+
+
+def key_moments(traj: Trajectory, task: Task, path: str | Path, width: int = 320, height: int = 240) -> Path:
+    """The robot at the start and at every waypoint reached (report Fig. 4.2 / 4.4), one PNG."""
+    rows = [0, *traj.segment_ends()]
+    labels = ["start", *task.waypoint_names[: len(rows) - 1]]
+    carrying = _carrying(traj, task)
+    with SceneRenderer(task, width, height) as scene:
+        images = [scene.frame(traj.q[r], bool(carrying[r])) for r in rows]
+    fig = Figure(figsize=(2.6 * len(images), 2.4), dpi=110)
+    FigureCanvasAgg(fig)
+    for k, (image, label, row) in enumerate(zip(images, labels, rows, strict=True)):
+        ax = fig.add_subplot(1, len(images), k + 1)
+        ax.imshow(image)
+        ax.set_axis_off()
+        ax.set_title(f"{label} (t = {traj.t[row]:.2f} s)", fontsize=9)
+    fig.suptitle(f"{task.name} — {traj.method}: key moments", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def animation(
+    traj: Trajectory, task: Task, path: str | Path, frames: int = 40, width: int = 320, height: int = 240
+) -> Path:
+    """An animated GIF of the run with ``frames`` frames, timed to the trajectory."""
+    rows = np.unique(np.linspace(0, len(traj.q) - 1, max(2, frames)).round().astype(int))
+    carrying = _carrying(traj, task)
+    with SceneRenderer(task, width, height) as scene:
+        images = [Image.fromarray(scene.frame(traj.q[r], bool(carrying[r]))) for r in rows]
+    duration = max(40, int(1000 * float(traj.t[-1]) / max(1, len(rows) - 1)))
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    images[0].save(out, save_all=True, append_images=images[1:], duration=duration, loop=0)
+    return out
+
+
+# ------------------------------------------------------------------------ time plots
+
+
+def plot_joints(traj: Trajectory, task: Task, path: str | Path) -> Path:
+    """Joint angles and speeds against time, with the position and velocity limits."""
+    robot = task.robot
+    n = robot.n
+    speed = np.abs(np.diff(traj.q, axis=0)) / traj.dt if traj.steps else np.zeros((0, n))
+    fig = Figure(figsize=(10, 1.6 * n + 0.8), dpi=100)
+    FigureCanvasAgg(fig)
+    for j, name in enumerate(robot.joint_names):
+        ax = fig.add_subplot(n, 2, 2 * j + 1)
+        ax.plot(traj.t, traj.q[:, j], color="C0", lw=1.2)
+        for bound in (robot.lower[j], robot.upper[j]):
+            ax.axhline(bound, color="crimson", ls="--", lw=0.9)
+        ax.set_ylabel(f"{name}\n(rad)", fontsize=8)
+        ax2 = fig.add_subplot(n, 2, 2 * j + 2)
+        ax2.plot(traj.t[1:], speed[:, j], color="C1", lw=1.0)
+        ax2.axhline(robot.velocity_limit[j], color="crimson", ls="--", lw=0.9)
+        ax2.set_ylabel("|speed|\n(rad/s)", fontsize=8)
+        if j == 0:
+            ax.set_title("joint angle, limits dashed", fontsize=9)
+            ax2.set_title(f"joint speed at dt = {traj.dt:g} s, limit dashed", fontsize=9)
+        if j == n - 1:
+            ax.set_xlabel("t (s)")
+            ax2.set_xlabel("t (s)")
+    fig.suptitle(f"{task.name} — {traj.method}", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_clearance(traj: Trajectory, task: Task, path: str | Path, d_safe: float | None = None) -> Path:
+    """Whole-arm clearance against time, per link (MuJoCo's distances), with the safety distance."""
+    m = measure(traj, task)
+    per_geom = m.clearance.min(axis=2) if m.clearance.size else np.zeros((len(traj.q), 0))
+    fig = Figure(figsize=(9, 4.5), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    for a, name in enumerate(m.geom_names):
+        series = np.where(per_geom[:, a] < DIST_MAX, per_geom[:, a], np.nan)
+        if np.all(np.isnan(series)) or np.nanmin(series) > 0.5:
+            continue
+        ax.plot(traj.t, series, lw=1.1, label=name)
+    ax.axhline(0.0, color="black", lw=0.8)
+    if d_safe is not None:
+        ax.axhline(d_safe, color="crimson", ls="--", lw=1.0, label=f"d_s = {d_safe:g} m")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("signed distance to the nearest obstacle (m)")
+    ax.set_ylim(min(-0.05, float(np.nanmin(per_geom)) - 0.02) if per_geom.size else -0.05, 0.5)
+    ax.set_title(f"{task.name} — {traj.method}: whole-arm clearance (links within 0.5 m)", fontsize=10)
+    ax.legend(fontsize=7, ncol=2, loc="upper right")
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_switch_steps(trajectories: dict[str, Trajectory], path: str | Path, window: int = 15) -> Path:
+    """The micro-flaw close-up (report Fig. 4.5): joint-step size around every waypoint switch."""
+    first = next(iter(trajectories.values()))
+    switches = len(first.segment_ends()) - 1
+    fig = Figure(figsize=(4.2 * max(1, switches), 3.4), dpi=100)
+    FigureCanvasAgg(fig)
+    for k in range(max(1, switches)):
+        ax = fig.add_subplot(1, max(1, switches), k + 1)
+        for label, traj in trajectories.items():
+            ends = traj.segment_ends()
+            if k >= len(ends) - 1:
+                continue
+            norms = np.linalg.norm(np.diff(traj.q, axis=0), axis=1)
+            row = ends[k]
+            lo, hi = max(0, row - window), min(len(norms), row + window)
+            ax.plot(np.arange(lo, hi) - row, norms[lo:hi], marker="o", ms=3, lw=1.0, label=label)
+        ax.axvline(-0.5, color="grey", ls=":", lw=1.0)
+        ax.set_yscale("log")
+        ax.set_xlabel("step relative to the switch")
+        ax.set_title(f"switch {k + 1}", fontsize=9)
+        if k == 0:
+            ax.set_ylabel("|Δθ| per step (rad)")
+            ax.legend(fontsize=8)
+    fig.suptitle(f"{first.task}: joint step around waypoint switches (micro-flaw)", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _save(fig: Figure, path: str | Path) -> Path:
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)

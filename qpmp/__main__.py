@@ -1,0 +1,7 @@
+"""``python -m qpmp``: the ``qpmp`` command."""
+
+import sys
+
+from qpmp.cli import main
+
+sys.exit(main())

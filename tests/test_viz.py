@@ -1,0 +1,46 @@
+"""Every figure function on a tiny trajectory: files written, not blank."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+import qpmp
+from qpmp import viz
+
+
+def tiny() -> tuple[qpmp.Trajectory, qpmp.Task]:
+    task = qpmp.Task.load("report_elbow")
+    path = task.start + np.outer(np.linspace(0.0, 1.0, 6), np.radians([20, -10, 15, 5, 5, 5]))
+    segment = np.array([0, 0, 0, 1, 1, 2])
+    return qpmp.Trajectory.from_joint_path(task.robot, path, dt=0.1, segment=segment, task=task.name), task
+
+
+def variance(path: Path) -> float:
+    return float(np.asarray(Image.open(path).convert("L"), dtype=float).std())
+
+
+def test_every_figure_on_a_tiny_trajectory(tmp_path: Path) -> None:
+    traj, task = tiny()
+    outputs = [
+        viz.plot_tool_path(traj, task, tmp_path / "path.png"),
+        viz.plot_joints(traj, task, tmp_path / "joints.png"),
+        viz.plot_clearance(traj, task, tmp_path / "clearance.png", d_safe=0.02),
+        viz.plot_switch_steps({"a": traj, "b": traj}, tmp_path / "switch.png", window=3),
+        viz.key_moments(traj, task, tmp_path / "moments.png", width=120, height=90),
+        viz.animation(traj, task, tmp_path / "run.gif", frames=3, width=120, height=90),
+    ]
+    for path in outputs:
+        assert path.is_file() and variance(path) > 5.0, path.name
+    assert getattr(Image.open(tmp_path / "run.gif"), "n_frames", 1) == 3
+
+
+def test_renders_show_the_product_only_while_carried(tmp_path: Path) -> None:
+    task = qpmp.Task.load("report_elbow")
+    with viz.SceneRenderer(task, 160, 120) as scene:
+        without = scene.frame(task.start, carrying=False)
+        with_product = scene.frame(task.start, carrying=True)
+    assert without.shape == (120, 160, 3)
+    assert np.abs(without.astype(int) - with_product.astype(int)).sum() > 0
