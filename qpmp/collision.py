@@ -41,6 +41,7 @@ Array = NDArray[np.float64]
 
 # Core distances below this count as touching: the normal comes from the deep-penetration path.
 _TOUCH = 1e-9
+SUB_SPHERES = 4  # spheres per capsule in the pre-filter
 
 _CUBE_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
 _CUBE_TRIANGLES = np.array(
@@ -141,6 +142,10 @@ class CollisionChecker:
                 )
             )
         self.geoms = tuple(geoms)
+        self._n_robot = len(robot.collision_geoms)
+        self._geom_ids = np.array([g.geom_id for g in robot.collision_geoms], dtype=np.intp)
+        self._pos = np.zeros((len(geoms), 3))
+        self._rot = np.zeros((len(geoms), 3, 3))
         cores = [_core(g) for g in self.geoms]
         self._core_objects = [fcl.CollisionObject(mesh, fcl.Transform()) for mesh, _, _ in cores]
         self._shape_objects = [fcl.CollisionObject(prim, fcl.Transform()) for _, prim, _ in cores]
@@ -160,7 +165,19 @@ class CollisionChecker:
         self._box_half = np.array([b.half for b in self.obstacles]).reshape(-1, 3)
         self._box_lower = np.array([b.lower for b in self.obstacles]).reshape(-1, 3)
         self._box_upper = np.array([b.upper for b in self.obstacles]).reshape(-1, 3)
+        # Pre-filter spheres: a capsule is covered by SUB_SPHERES spheres along its axis, at
+        # offsets t * half_length (t in (-1, 1)) with radius r + half_length / SUB_SPHERES;
+        # spheres and boxes by one bounding sphere (repeated).
         self._radius = np.array([g.bounding_radius for g in self.geoms])
+        k = SUB_SPHERES
+        t = -1.0 + (2.0 * np.arange(k) + 1.0) / k
+        self._sub_offset = np.array([t * h for h in self._core_half]).reshape(-1, k)
+        self._sub_radius = np.array(
+            [
+                np.full(k, g.size[0] + g.size[1] / k if g.shape == "capsule" else g.bounding_radius)
+                for g in self.geoms
+            ]
+        ).reshape(-1, k)
         n_geom, n_obs = len(self.geoms), len(self.obstacles)
         self.geom_index = np.repeat(np.arange(n_geom), n_obs)
         self.obstacle_index = np.tile(np.arange(n_obs), n_geom)
@@ -172,37 +189,58 @@ class CollisionChecker:
         """Number of (robot geom, obstacle) pairs."""
         return len(self.geoms) * len(self.obstacles)
 
-    def lower_bounds(self, centres: Array) -> Array:
-        """Bound from the geoms' bounding spheres, shape (P,): where positive, no more than the distance.
+    def lower_bounds(self, centres: Array, rotations: Array, max_distance: float = np.inf) -> Array:
+        """Bound from spheres covering each geom, shape (P,): where positive, no more than the distance.
 
-        (A negative bound says only that the bounding sphere meets the box.)
+        Two levels: one bounding sphere per geom for every pair, then, for the pairs that bound
+        leaves below ``max_distance``, the tighter chain of spheres along each capsule. (A negative
+        bound says only that a covering sphere meets the box.)
         """
-        nearest = np.clip(centres[:, None, :], self._box_lower[None], self._box_upper[None])
-        gap = np.linalg.norm(centres[:, None, :] - nearest, axis=-1) - self._radius[:, None]
-        return gap.reshape(-1)
+        delta = centres[:, None, :] - np.clip(centres[:, None, :], self._box_lower, self._box_upper)
+        bound = (np.sqrt(np.einsum("gok,gok->go", delta, delta)) - self._radius[:, None]).reshape(-1)
+        candidates = np.flatnonzero(bound < max_distance)
+        if candidates.size:
+            g, o = self.geom_index[candidates], self.obstacle_index[candidates]
+            spheres = (
+                centres[g, None, :] + self._sub_offset[g, :, None] * rotations[g, None, :, 2]
+            )  # (C, K, 3)
+            delta = spheres - np.clip(spheres, self._box_lower[o, None], self._box_upper[o, None])
+            fine = np.sqrt(np.einsum("ckx,ckx->ck", delta, delta)) - self._sub_radius[g]
+            bound[candidates] = np.maximum(bound[candidates], fine.min(axis=1))
+        return bound
 
-    def contained(self, centres: Array, rotations: Array) -> Array:
-        """Pairs where one of core and box holds the other whole, shape (P,) bool.
+    def contained(self, centres: Array, rotations: Array, pairs: NDArray[np.intp]) -> NDArray[np.bool_]:
+        """For each of ``pairs``: does one of core and box hold the other whole?
 
         Surface meshes miss that case. Tested by a point of each: an end of a capsule's or sphere's
         core inside the box; for a box geom, its centre inside the obstacle or the obstacle's
         centre inside it.
         """
-        tips = centres + self._core_half[:, None] * rotations[:, :, 2]
-        tip_in = np.all(np.abs(tips[:, None] - self._box_centre[None]) <= self._box_half[None], axis=-1)
-        centre_in = np.all(np.abs(centres[:, None] - self._box_centre[None]) <= self._box_half[None], axis=-1)
-        local = np.einsum("gji,goj->goi", rotations, self._box_centre[None] - centres[:, None])
-        holds = np.all(np.abs(local) <= self._box_geom_half[:, None], axis=-1)
-        return np.where(self._is_box[:, None], centre_in | holds, tip_in).reshape(-1)
+        g, o = self.geom_index[pairs], self.obstacle_index[pairs]
+        c, R, box_c, box_h = centres[g], rotations[g], self._box_centre[o], self._box_half[o]
+        tip_in = np.all(np.abs(c + self._core_half[g, None] * R[:, :, 2] - box_c) <= box_h, axis=-1)
+        centre_in = np.all(np.abs(c - box_c) <= box_h, axis=-1)
+        local = np.einsum("pji,pj->pi", R, box_c - c)
+        holds = np.all(np.abs(local) <= self._box_geom_half[g], axis=-1)
+        return np.where(self._is_box[g], centre_in | holds, tip_in)
 
     def geom_poses(self, q: ArrayLike) -> tuple[Array, Array]:
         """World positions (k, 3) and rotations (k, 3, 3) of every geom, the product's last."""
-        pos, rot = self.robot.geom_poses(q)
+        pos, rot = self._geom_poses(q)
+        return pos.copy(), rot.copy()
+
+    def _geom_poses(self, q: ArrayLike) -> tuple[Array, Array]:
+        """:meth:`geom_poses` into buffers that the next call overwrites."""
+        self.robot.forward(q)
+        data = self.robot.data
+        self._pos[: self._n_robot] = data.geom_xpos[self._geom_ids]
+        self._rot[: self._n_robot] = data.geom_xmat[self._geom_ids].reshape(-1, 3, 3)
         if self.product is not None:
-            T = self.robot.fk(q)
-            pos = np.vstack([pos, T[:3, 3] + T[:3, :3] @ self.product.offset])
-            rot = np.concatenate([rot, T[None, :3, :3]])
-        return pos, rot
+            tool = self.robot.tool_site
+            R = data.site_xmat[tool].reshape(3, 3)
+            self._pos[-1] = data.site_xpos[tool] + R @ self.product.offset
+            self._rot[-1] = R
+        return self._pos, self._rot
 
     def distances(self, q: ArrayLike, max_distance: float = np.inf, carrying: bool = False) -> Distances:
         """Signed distance, witness points and normal of every pair at ``q``.
@@ -210,25 +248,27 @@ class CollisionChecker:
         Pairs whose pre-filter bound is at least ``max_distance`` (and positive) are not sent to FCL.
         The product's pairs are measured only when ``carrying``; otherwise they read ``inf``.
         """
-        pos, rot = self.geom_poses(q)
+        pos, rot = self._geom_poses(q)
         n_pairs = self.n_pairs
-        distance = self.lower_bounds(pos) if n_pairs else np.zeros(0)
+        cutoff = max(max_distance, 0.0)
+        distance = self.lower_bounds(pos, rot, cutoff) if n_pairs else np.zeros(0)
         if self.product is not None and not carrying:
             distance[self.geom_index == len(self.geoms) - 1] = np.inf
-        exact = distance < max(max_distance, 0.0)
+        exact = distance < cutoff
         p_r = np.full((n_pairs, 3), np.nan)
         p_o = np.full((n_pairs, 3), np.nan)
         normal = np.full((n_pairs, 3), np.nan)
-        contained = self.contained(pos, rot) if n_pairs else np.zeros(0, dtype=bool)
+        near = np.flatnonzero(exact)
+        contained = self.contained(pos, rot, near) if near.size else np.zeros(0, dtype=bool)
         placed: set[int] = set()
-        for pair in np.flatnonzero(exact):
+        for pair, inside in zip(near, contained, strict=True):
             g, o = int(self.geom_index[pair]), int(self.obstacle_index[pair])
             if g not in placed:
                 transform = fcl.Transform(rot[g], pos[g])
                 self._core_objects[g].setTransform(transform)
                 self._shape_objects[g].setTransform(transform)
                 placed.add(g)
-            distance[pair], p_r[pair], p_o[pair], normal[pair] = self._pair(g, o, bool(contained[pair]))
+            distance[pair], p_r[pair], p_o[pair], normal[pair] = self._pair(g, o, bool(inside))
         return Distances(distance, exact, p_r, p_o, normal, self.geom_index, self.obstacle_index)
 
     def _pair(self, g: int, o: int, contained: bool) -> tuple[float, Array, Array, Array]:

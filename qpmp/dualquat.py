@@ -18,6 +18,7 @@ screws (:math:`D` and :math:`-D` are the same pose), so :math:`\theta \in [0, \p
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -31,9 +32,13 @@ _SMALL_ANGLE = 1e-3
 
 
 def quat_mul(a: ArrayLike, b: ArrayLike) -> Array:
-    r"""Hamilton product :math:`a \otimes b` of quaternions ``[w, x, y, z]``."""
+    r"""Hamilton product :math:`a \otimes b` of quaternions ``[w, x, y, z]`` (MuJoCo's for one pair)."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
+    if a.shape == (4,) and b.shape == (4,):
+        out1 = np.empty(4)
+        mujoco.mju_mulQuat(out1, a, b)
+        return out1
     aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))
@@ -63,8 +68,16 @@ def quat_to_matrix(q: ArrayLike) -> Array:
 
 
 def quat_from_matrix(R: ArrayLike) -> Array:
-    """Unit quaternion of a rotation matrix, with ``w >= 0`` (Shepperd's method, stable everywhere)."""
+    """Unit quaternion of a rotation matrix, with ``w >= 0``.
+
+    One matrix goes to MuJoCo's ``mju_mat2Quat``; a stack is converted by Shepperd's method,
+    vectorised (stable everywhere, like MuJoCo's).
+    """
     R = np.asarray(R, dtype=float)
+    if R.shape == (3, 3):
+        q1 = np.empty(4)
+        mujoco.mju_mat2Quat(q1, R.ravel())
+        return -q1 if q1[0] < 0.0 else q1
     m = R.reshape(-1, 3, 3)
     trace = np.trace(m, axis1=1, axis2=2)
     diag = np.stack([trace, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1)
@@ -149,6 +162,15 @@ def dq_to_matrix(D: ArrayLike) -> Array:
     return T
 
 
+def _cross(a: Array, b: Array) -> Array:
+    """Cross product over the last axis (numpy's ``cross`` costs ten times more on small arrays)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
 def _shorter(D: Array) -> Array:
     """``D`` or ``-D``, whichever has a non-negative real scalar part (the shorter screw)."""
     return D * np.where(D[..., :1] < 0.0, -1.0, 1.0)
@@ -177,8 +199,8 @@ def dq_log(D: ArrayLike) -> Array:
         1.0 / 12.0 + theta**2 / 720.0 + theta**4 / 30240.0,
         (1.0 - 0.5 * th / np.tan(0.5 * th)) / th**2,
     )
-    wxt = np.cross(omega, t)
-    v = t - 0.5 * wxt + alpha[..., None] * np.cross(omega, wxt)
+    wxt = _cross(omega, t)
+    v = t - 0.5 * wxt + alpha[..., None] * _cross(omega, wxt)
     return np.concatenate([omega, v], axis=-1)
 
 
@@ -199,8 +221,8 @@ def dq_exp(xi: ArrayLike) -> Array:
     beta1 = np.where(small, 0.5 - t2 / 24.0 + t2**2 / 720.0, (1.0 - np.cos(th)) / th**2)
     beta2 = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2**2 / 5040.0, (th - np.sin(th)) / th**3)
     r = np.concatenate([np.cos(0.5 * theta)[..., None], half_sinc[..., None] * omega], axis=-1)
-    wxv = np.cross(omega, v)
-    t = v + beta1[..., None] * wxv + beta2[..., None] * np.cross(omega, wxv)
+    wxv = _cross(omega, v)
+    t = v + beta1[..., None] * wxv + beta2[..., None] * _cross(omega, wxv)
     return dq_from_rt(r, t)
 
 

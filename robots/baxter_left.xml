@@ -22,7 +22,7 @@
   <worldbody>
     <geom name="torso_box" type="box" pos="-0.03 0 0.2" size="0.15 0.17 0.28" rgba="0.25 0.25 0.28 1"/>
     <geom name="pedestal_box" type="box" pos="-0.05 0 -0.55" size="0.23 0.23 0.45" rgba="0.25 0.25 0.28 1"/>
-    <body name="left_arm_mount" pos="0.024645 0.219645 0.118588" quat="0.9238791810922131 0 0 0.38268428076468186">
+    <body name="left_arm_mount" pos="0.024645 0.219645 0.118588" quat="0.923879181092213 0 0 0.3826842807646818">
       <body name="left_upper_shoulder" pos="0.055695 0 0.011038" quat="1.0 0 0 0">
         <joint name="left_s0" axis="0 0 1.0" range="-1.70167993878 1.70167993878"/>
         <geom name="left_upper_shoulder" type="capsule" fromto="0 0 0 0 0 0.2722" size="0.06"/>

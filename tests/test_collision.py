@@ -119,8 +119,8 @@ def test_prefilter_bounds_are_below_true_distances(robot: qpmp.Robot) -> None:
     for q in rng.uniform(robot.lower, robot.upper, size=(20, robot.n)):
         full = checker.distances(q)
         assert np.all(full.exact)
-        pos, _ = robot.geom_poses(q)
-        assert np.all(checker.lower_bounds(pos) <= np.maximum(full.distance, 0.0) + 1e-12)
+        pos, rot = robot.geom_poses(q)
+        assert np.all(checker.lower_bounds(pos, rot) <= np.maximum(full.distance, 0.0) + 1e-12)
         near = checker.distances(q, max_distance=0.1)
         assert np.all(near.exact[full.distance < 0.1])
         np.testing.assert_array_equal(near.distance[near.exact], full.distance[near.exact])

@@ -101,7 +101,7 @@ class RecordingQpStep(QpStep):
     def step(self, request: StepRequest) -> np.ndarray:
         x = super().step(request)
         lower, upper = self._constraints(request)
-        self.records.append((self._A.copy(), lower, upper, x))
+        self.records.append((self._A.copy(), lower.copy(), upper.copy(), x))
         return x
 
 

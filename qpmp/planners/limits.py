@@ -123,14 +123,12 @@ class CollisionRows:
         C[:] = 0.0
         lo = np.full(self.n_rows, -np.inf)
         dist = self.distances(q, carrying)
-        for k, pair in enumerate(self.pairs):
-            d = dist.distance[pair]
-            if not dist.exact[pair] or d >= s.d_influence:
-                continue
+        d = dist.distance[self.pairs]
+        for k in np.flatnonzero(dist.exact[self.pairs] & (d < s.d_influence)):
+            pair = self.pairs[k]
             geom = self.checker.geoms[dist.geom[pair]]
-            J = self.robot.point_jacobian(q, geom.body_id, dist.point_robot[pair])
-            C[k] = dist.normal[pair] @ J
-            lo[k] = -s.gain * (d - s.d_safe)
+            C[k] = dist.normal[pair] @ self.robot.point_jacobian(q, geom.body_id, dist.point_robot[pair])
+            lo[k] = -s.gain * (d[k] - s.d_safe)
         return C, lo
 
 

@@ -67,8 +67,11 @@ class QpOptions:
     gain: float = 0.3  # ξ
     posture: str = "auto"  # "ik" (null-space pull to IK targets), "none", or "auto" (ik when n > 6)
     posture_weight: float = 0.1  # μ, against task weights of 1
-    solver: str = PERSISTENT  # "osqp" (persistent workspace) or any qpsolvers solver name
+    solver: str = (
+        PERSISTENT  # "osqp" (persistent workspace), or a qpsolvers name ("qpsolvers:osqp", "daqp", ...)
+    )
     residual_tol: float = 1e-6  # every row must hold to this after each solve
+    fast_path: bool = True  # skip the solver when the unconstrained minimiser satisfies every row
     eps: float = 1e-9  # OSQP's absolute and relative tolerances
 
     def __post_init__(self) -> None:
@@ -82,13 +85,18 @@ class QpOptions:
                 raise OptionError(name, value, "must be >= 0")
         if self.posture not in ("auto", "ik", "none"):
             raise OptionError("posture", self.posture, 'must be "auto", "ik" or "none"')
-        if self.solver != PERSISTENT and self.solver not in qpsolvers.available_solvers:
+        if self.solver != PERSISTENT and self.backend not in qpsolvers.available_solvers:
             raise OptionError(
                 "solver",
                 self.solver,
-                f"not available; choose from {[PERSISTENT, *qpsolvers.available_solvers]}",
+                f"not available; choose from {[PERSISTENT, 'qpsolvers:osqp', *qpsolvers.available_solvers]}",
             )
         CollisionSettings(self.d_safe, self.d_influence, self.gain)
+
+    @property
+    def backend(self) -> str:
+        """The qpsolvers solver name (``"qpsolvers:osqp"`` -> ``"osqp"``)."""
+        return self.solver.removeprefix("qpsolvers:")
 
     @property
     def collision(self) -> CollisionSettings:
@@ -113,46 +121,70 @@ class QpStep:
         self.joints = JointRows(robot, opts.limit_margin)
         self.collisions = CollisionRows(robot, obstacles, opts.collision, product)
         self.posture = list(posture) if posture is not None else None
-        self.binding = ""
         n, r = robot.n, self.collisions.n_rows
-        self._W = np.diag([opts.w_pos] * 3 + [opts.w_rot] * 3)
+        self._w = np.array([opts.w_pos] * 3 + [opts.w_rot] * 3)
+        # The stacked least-squares system [W E J_s; sqrt(λ) I; sqrt(μ) I] Δθ ≈ [W E Δξ; 0; ...]:
+        # only the task rows (and the posture right-hand side) change from step to step.
+        self._M = np.zeros((6 + 2 * n, n))
+        self._M[6 : 6 + n] = np.sqrt(opts.damping) * np.eye(n)
+        self._M[6 + n :] = np.sqrt(opts.posture_weight) * np.eye(n)
+        self._b = np.zeros(6 + 2 * n)
         self._C = np.zeros((r, n))
         self._A = np.vstack([np.eye(n), self._C])
-        self._triu = np.triu_indices(n)
+        self._lower = np.zeros(n + r)
+        self._upper = np.full(n + r, np.inf)
+        triu = np.triu_indices(n)
         # CSC orders entries column by column: the upper triangle of P, all of A.
-        order = np.lexsort((self._triu[0], self._triu[1]))
-        self._P_rows, self._P_cols = self._triu[0][order], self._triu[1][order]
+        order = np.lexsort((triu[0], triu[1]))
+        self._P_rows, self._P_cols = triu[0][order], triu[1][order]
         self._solver: osqp.OSQP | None = None
+        self._polishing = True
+        self._last: tuple[Array, Array, Array] | None = None
         self.row_names = [f"joint {name}" for name in robot.joint_names] + [
             f"pair {name}" for name in self.collisions.names
         ]
+
+    @property
+    def binding(self) -> str:
+        """The rows at their bounds after the last step, named (for stall messages)."""
+        return self._describe(*self._last) if self._last is not None else ""
 
     # ----------------------------------------------------------------- QP data
 
     def _least_squares(self, request: StepRequest) -> tuple[Array, Array]:
         """The objective as one stacked residual ``‖M Δθ - b‖²`` (task, damping, posture rows)."""
-        opts = self.options
         n = self.robot.n
         J = self.robot.spatial_jacobian(request.q)
-        E = np.eye(6)
-        E[:3, 3:] = -dq.skew(request.pose[:3, 3])
+        p = request.pose[:3, 3]
         xi = request.beta * (dq.jacobian_j2(request.gamma) @ request.delta_gamma)
-        blocks = [self._W @ E @ J, np.sqrt(opts.damping) * np.eye(n)]
-        rhs = [self._W @ E @ xi, np.zeros(n)]
+        # E = [[I, -p̂], [0, I]]: spatial twist -> [tool-point velocity; angular velocity]
+        p_hat = dq.skew(p)
+        self._M[:3] = self._w[:3, None] * (J[:3] - p_hat @ J[3:])
+        self._M[3:6] = self._w[3:, None] * J[3:]
+        self._b[:3] = self._w[:3] * (xi[:3] - p_hat @ xi[3:])
+        self._b[3:6] = self._w[3:] * xi[3:]
         target = self.posture[request.segment] if self.posture else None
-        if target is not None and opts.posture_weight > 0.0:
-            blocks.append(np.sqrt(opts.posture_weight) * np.eye(n))
-            rhs.append(np.sqrt(opts.posture_weight) * request.tau * (target - request.q))
-        return np.vstack(blocks), np.concatenate(rhs)
+        rows = 6 + n
+        if target is not None and self.options.posture_weight > 0.0:
+            self._b[6 + n :] = np.sqrt(self.options.posture_weight) * request.tau * (target - request.q)
+            rows = 6 + 2 * n
+        return self._M[:rows], self._b[:rows]
+
+    def _minimiser(self, M: Array, b: Array) -> Array:
+        """Unconstrained minimiser of ‖M x - b‖²: normal equations when damped, else least squares."""
+        if self.options.damping >= 1e-8:
+            return np.asarray(np.linalg.solve(M.T @ M, M.T @ b), dtype=float)
+        return np.asarray(np.linalg.lstsq(M, b, rcond=None)[0], dtype=float)
 
     def _carrying(self, request: StepRequest) -> bool:
         return bool(self.product is not None and self.product.carried(request.segment))
 
     def _constraints(self, request: StepRequest) -> tuple[Array, Array]:
-        lb, ub = self.joints.bounds(request.q, request.dt)
-        C, lo = self.collisions.rows(request.q, self._carrying(request), out=self._C)
-        self._A[self.robot.n :] = C
-        return np.concatenate([lb, lo]), np.concatenate([ub, np.full(len(lo), np.inf)])
+        n = self.robot.n
+        self._lower[:n], self._upper[:n] = self.joints.bounds(request.q, request.dt)
+        C, self._lower[n:] = self.collisions.rows(request.q, self._carrying(request), out=self._C)
+        self._A[n:] = C
+        return self._lower, self._upper
 
     # ------------------------------------------------------------------- solve
 
@@ -162,14 +194,14 @@ class QpStep:
         A = self._A
         # The unconstrained minimiser (least squares, well conditioned even as λ -> 0) is the QP's
         # solution whenever it satisfies every row; only otherwise is the QP solver called.
-        x = np.linalg.lstsq(M, b, rcond=None)[0]
+        x = self._minimiser(M, b)
         Ax = A @ x
-        if np.any(Ax < lower - self.options.residual_tol * 1e-3) or np.any(
-            Ax > upper + self.options.residual_tol * 1e-3
-        ):
+        slack = 1e-3 * self.options.residual_tol
+        binds = bool(np.any(Ax < lower - slack) or np.any(Ax > upper + slack))
+        if binds or not self.options.fast_path:
             P, c = M.T @ M, -(M.T @ b)
             if self.options.solver == PERSISTENT:
-                x = self._solve_osqp(P, c, A, lower, upper)
+                x = self._solve_osqp(P, c, A, lower, upper, polish=binds)
             else:
                 x = self._solve_qpsolvers(P, c, A, lower, upper)
             Ax = A @ x
@@ -181,7 +213,7 @@ class QpStep:
                 f"the QP step violates {self.row_names[worst]} by {violation[worst]:.2e} "
                 f"(binding: {self._describe(Ax, lower, upper) or 'none'})",
             )
-        self.binding = self._describe(Ax, lower, upper)
+        self._last = (Ax, lower.copy(), upper.copy())
         return self._guard(request, np.asarray(x, dtype=float))
 
     def _guard(self, request: StepRequest, x: Array) -> Array:
@@ -208,7 +240,9 @@ class QpStep:
             f"{GUARD_HALVINGS} halvings of the step",
         )
 
-    def _solve_osqp(self, P: Array, c: Array, A: Array, lower: Array, upper: Array) -> Array:
+    def _solve_osqp(self, P: Array, c: Array, A: Array, lower: Array, upper: Array, polish: bool) -> Array:
+        """One solve in the persistent workspace (polishing only when some row binds: OSQP
+        prints a line when asked to polish a solution with no active row)."""
         Px = P[self._P_rows, self._P_cols]
         Ax = A.ravel(order="F")
         if self._solver is None:
@@ -224,15 +258,19 @@ class QpStep:
                 l=lower,
                 u=upper,
                 verbose=False,
-                polishing=True,
+                polishing=polish,
                 eps_abs=self.options.eps,
                 eps_rel=self.options.eps,
                 max_iter=20000,
                 warm_starting=True,
             )
             assert m == len(lower)
+            self._polishing = polish
         else:
             self._solver.update(q=c, l=lower, u=upper, Px=Px, Ax=Ax)
+            if polish != self._polishing:
+                self._solver.update_settings(polishing=polish)
+                self._polishing = polish
         result = self._solver.solve(raise_error=False)
         if result.info.status_val not in (
             osqp.SolverStatus.OSQP_SOLVED,
@@ -245,7 +283,7 @@ class QpStep:
         return np.asarray(result.x, dtype=float)
 
     def _solve_qpsolvers(self, P: Array, c: Array, A: Array, lower: Array, upper: Array) -> Array:
-        n, solver, eps = self.robot.n, self.options.solver, self.options.eps
+        n, solver, eps = self.robot.n, self.options.backend, self.options.eps
         rows = np.isfinite(lower[n:])
         G: Array | sp.csc_matrix | None = -A[n:][rows] if rows.any() else None
         h = -lower[n:][rows] if rows.any() else None
@@ -278,7 +316,7 @@ def _tolerances(solver: str, eps: float) -> dict[str, Any]:
     if solver == "proxqp":
         return {"eps_abs": eps, "eps_rel": 0.0}
     if solver == "osqp":
-        return {"eps_abs": eps, "eps_rel": eps, "polish": True}
+        return {"eps_abs": eps, "eps_rel": eps}  # no polishing: OSQP prints when nothing is active
     if solver == "clarabel":
         return {"tol_feas": eps, "tol_gap_abs": eps, "tol_gap_rel": eps}
     return {}
