@@ -12,6 +12,7 @@ import datetime
 import json
 import os
 import platform
+import statistics
 import sys
 import textwrap
 from collections.abc import Sequence
@@ -21,7 +22,7 @@ from typing import Any
 from tqdm import tqdm
 
 import qpmp
-from qpmp import summary, viz
+from qpmp import bench, summary, viz
 from qpmp._gl import can_render
 from qpmp.errors import OptionError, QpmpError
 from qpmp.evaluate import Report, evaluate
@@ -52,6 +53,11 @@ examples:
     "view": """
 examples:
   qpmp view runs/elbow/report_elbow_qp.npz     # needs a display
+""",
+    "bench": """
+examples:
+  qpmp bench                    # 200 states x 5 rounds on the Baxter report task
+  qpmp bench --rounds 2 --states 50
 """,
 }
 
@@ -107,6 +113,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=40, help="frames per animation (default 40)")
     p.add_argument("--size", default="320x240", help="render size WIDTHxHEIGHT (default 320x240)")
     p.add_argument("--no-render", action="store_true", help="skip MuJoCo renders (key moments, GIFs)")
+    p.add_argument("--repeat", type=int, default=1, help="plans per run; median planning time reported")
     p.set_defaults(run=_compare)
 
     p = command("plan", "Plan one task, evaluate it, save the trajectory (npz, CSV, JSON).")
@@ -129,6 +136,12 @@ def _parser() -> argparse.ArgumentParser:
     p = command("view", "Play a saved trajectory in the MuJoCo viewer (needs a display).")
     p.add_argument("trajectory", type=Path)
     p.set_defaults(run=_view)
+
+    p = command(
+        "bench", "Per-step cost of the step rules side by side, against mink.solve_ik and obstacle count."
+    )
+    bench.add_arguments(p)
+    p.set_defaults(run=bench.run)
     return parser
 
 
@@ -141,10 +154,12 @@ def _compare(args: argparse.Namespace) -> int:
     figures = out / "figures"
     tasks = [_load_task(name) for name in args.tasks]
     results: list[tuple[Task, Trajectory, Report]] = []
+    times: dict[tuple[str, str], float] = {}
     runs = [(task, method) for task in tasks for method in args.methods]
     for task, method in tqdm(runs, desc="planning", unit="plan", disable=None):
-        traj = plan(task, method=method)
-        results.append((task, traj, evaluate(traj, task)))
+        repeats = [plan(task, method=method) for _ in range(max(1, args.repeat))]
+        times[(task.name, method)] = statistics.median(t.compute_time for t in repeats)
+        results.append((task, repeats[-1], evaluate(repeats[-1], task)))
     for task in tqdm(tasks, desc="figures", unit="task", disable=None):
         trajs = {traj.method: traj for t, traj, _ in results if t is task}
         for method, traj in trajs.items():
@@ -158,7 +173,7 @@ def _compare(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(_results_json(results), indent=1))
     (out / "results.md").write_text(
-        _results_markdown(results, rows, figures.relative_to(out), not args.no_render)
+        _results_markdown(results, rows, figures.relative_to(out), not args.no_render, times, args.repeat)
     )
     print(f"\nwrote {out / 'results.md'}, {out / 'results.json'} and {figures}/")
     return 0
@@ -336,8 +351,28 @@ def _headline(results: list[tuple[Task, Trajectory, Report]]) -> str:
     return "\n".join(lines)
 
 
+REPORTED = {"report_elbow": (0.54346, 920), "report_baxter": (0.63648, 865)}  # Tables 4.1, 4.2
+
+
+def _timing_markdown(
+    times: dict[tuple[str, str], float], steps: dict[tuple[str, str], int], repeat: int
+) -> str:
+    header = ["task", "method", f"median planning time (s, {repeat} runs)", "steps", "report (MATLAB)"]
+    rows = []
+    for (task, method), t in times.items():
+        reported = REPORTED.get(task)
+        ref = f"{reported[0]:.3f} s, {reported[1]} steps" if reported else "—"
+        rows.append([task, method, f"{t:.3f}", str(steps[(task, method)]), ref])
+    return summary.markdown(header, rows)
+
+
 def _results_markdown(
-    results: list[tuple[Task, Trajectory, Report]], rows: list[list[str]], figures: Path, rendered: bool
+    results: list[tuple[Task, Trajectory, Report]],
+    rows: list[list[str]],
+    figures: Path,
+    rendered: bool,
+    times: dict[tuple[str, str], float],
+    repeat: int,
 ) -> str:
     now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     parts = [
@@ -354,6 +389,13 @@ def _results_markdown(
         _headline(results),
         "",
         summary.markdown(summary.COLUMNS, rows),
+        "",
+        "## Whole-task planning time",
+        "",
+        "Planning only (the QP's includes its IK posture targets), not model loading; the report's "
+        "Tables 4.1 / 4.2 were measured in MATLAB on another machine.",
+        "",
+        _timing_markdown(times, {(t.name, traj.method): traj.steps for t, traj, _ in results}, repeat),
         "",
     ]
     tasks: list[Task] = []

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from qpmp.collision import CollisionChecker
-from qpmp.errors import JointError, OptionError
+from qpmp.errors import JointError, OptionError, PoseError
 from qpmp.planners.bmatrix import BMatrixOptions, BMatrixStep
 from qpmp.planners.ik import posture_targets
 from qpmp.planners.loop import LoopOptions, StepRule, run
@@ -42,6 +42,14 @@ def _qp(task: Task, options: dict[str, Any]) -> tuple[StepRule, dict[str, Any]]:
             task.start.tolist(),
             f"in collision: {geom} penetrates {obstacle} by {-start.distance[worst]:.4f} m",
         )
+    for k, W in enumerate(task.waypoints):
+        for b, box in enumerate(task.obstacles):
+            if box.contains(W[:3, 3]):
+                raise PoseError(
+                    f"waypoints[{k}]",
+                    W[:3, 3].tolist(),
+                    f"the tool point lies inside obstacle {box.name or f'obstacle{b}'}",
+                )
     targets = None
     if opts.posture == "ik" or (opts.posture == "auto" and robot.n > 6):
         near = [

@@ -1,13 +1,14 @@
 """Seeded random tasks for constraint suites and stress runs.
 
-Each task starts at a random configuration within the joint limits and goes to the pose of
-another random configuration (so the goal is reachable), with boxes placed near the straight tool
-path between them, where a planner that ignores them would hit them. Start and goal
+Each task starts at a random configuration within the joint limits and visits the poses of
+further random configurations (so every waypoint is reachable), with boxes placed near the
+straight tool path between them, where a planner that ignores them would hit them. All these
 configurations are kept clear of every box.
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator
 
 import numpy as np
@@ -22,27 +23,31 @@ def random_task(
     robot: Robot,
     rng: np.random.Generator,
     boxes: tuple[int, int] = (1, 3),
+    waypoints: tuple[int, int] = (1, 1),
     clearance: float = 0.05,
     name: str = "random",
     max_tries: int = 200,
 ) -> Task:
-    """One random task for ``robot``: start, one reachable goal pose, 1–3 boxes near the path."""
+    """One random task for ``robot``: a start, reachable waypoint poses (the poses of random
+    configurations within the limits), boxes near the straight tool path of the segments."""
     margin = 0.1
     lower, upper = robot.lower + margin, robot.upper - margin
     for _ in range(max_tries):
-        q_start, q_goal = rng.uniform(lower, upper), rng.uniform(lower, upper)
-        p_start, T_goal = robot.fk(q_start)[:3, 3], robot.fk(q_goal)
-        p_goal = T_goal[:3, 3]
-        if np.linalg.norm(p_goal - p_start) < 0.2:
+        count = int(rng.integers(waypoints[0], waypoints[1] + 1))
+        configs = [rng.uniform(lower, upper) for _ in range(count + 1)]
+        poses = [robot.fk(q) for q in configs]
+        points = [T[:3, 3] for T in poses]
+        if min(np.linalg.norm(b - a) for a, b in itertools.pairwise(points)) < 0.2:
             continue
-        obstacles = [
-            _box_near(p_start, p_goal, rng, f"box{k}")
-            for k in range(int(rng.integers(boxes[0], boxes[1] + 1)))
-        ]
+        obstacles = []
+        for k in range(int(rng.integers(boxes[0], boxes[1] + 1))):
+            seg = int(rng.integers(0, count))
+            obstacles.append(_box_near(points[seg], points[seg + 1], rng, f"box{k}"))
         checker = CollisionChecker(robot, obstacles)
-        if min(checker.distances(q).min_distance() for q in (q_start, q_goal)) < clearance:
+        if min(checker.distances(q).min_distance() for q in configs) < clearance:
             continue
-        return Task(robot, q_start, [T_goal], obstacles, name=name, waypoint_names=["goal"])
+        names = [f"goal{k}" for k in range(count)] if count > 1 else ["goal"]
+        return Task(robot, configs[0], poses[1:], obstacles, name=name, waypoint_names=names)
     raise RuntimeError(f"no clear random task for {robot.name} in {max_tries} tries")
 
 
@@ -57,10 +62,16 @@ def _box_near(a: np.ndarray, b: np.ndarray, rng: np.random.Generator, name: str)
     return Box(point + rng.uniform(0.05, 0.25) * direction, size, name=name)
 
 
-def random_tasks(robot_names: tuple[str, ...], count: int, seed: int = 0) -> Iterator[Task]:
+def random_tasks(
+    robot_names: tuple[str, ...],
+    count: int,
+    seed: int = 0,
+    boxes: tuple[int, int] = (1, 3),
+    waypoints: tuple[int, int] = (1, 1),
+) -> Iterator[Task]:
     """``count`` tasks, alternating between the robots, reproducible from ``seed``."""
     robots = [Robot.load(name) for name in robot_names]
     rng = np.random.default_rng(seed)
     for k in range(count):
         robot = robots[k % len(robots)]
-        yield random_task(robot, rng, name=f"random{k:04d}_{robot.name}")
+        yield random_task(robot, rng, boxes, waypoints, name=f"random{k:04d}_{robot.name}")

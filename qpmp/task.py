@@ -53,6 +53,7 @@ else:  # pragma: no cover - Python 3.10
 Array = NDArray[np.float64]
 
 ORTHONORMAL_TOL = 1e-6
+DUPLICATE_TOL = 1e-9  # consecutive waypoints closer than this (every matrix entry) are refused
 _ELEMENTARY = re.compile(r"\s*R([xyz])\(\s*([-+0-9.eE]+)\s*\)\s*")
 _TOP_KEYS = {"name", "robot", "start", "start_deg", "workbench", "obstacles", "waypoints", "product"}
 _WAYPOINT_KEYS = {"name", "position", "rotation", "quat"}
@@ -107,6 +108,11 @@ class Task:
         if len(waypoints) == 0:
             raise PoseError("waypoints", list(waypoints), "a task needs at least one waypoint")
         self.waypoints = [check_pose(T, f"waypoints[{k}]") for k, T in enumerate(waypoints)]
+        for k in range(1, len(self.waypoints)):
+            if np.abs(self.waypoints[k] - self.waypoints[k - 1]).max() < DUPLICATE_TOL:
+                raise PoseError(
+                    f"waypoints[{k}]", self.waypoints[k].tolist(), f"the same pose as waypoints[{k - 1}]"
+                )
         for k, obstacle in enumerate(obstacles):
             if not isinstance(obstacle, Box):
                 raise TaskFileError(f"obstacles[{k}]", obstacle, "expected a qpmp.Box")

@@ -1,0 +1,191 @@
+"""Per-step cost of the step rules, side by side in one run, on the Baxter report task.
+
+Every rule is timed on the same states (configurations along the QP plan of report_baxter, with
+the ScLERP target algorithm M would give there), the same robot, scene and limits:
+
+* the report's B-matrix step;
+* the QP step: the default (unconstrained least squares when no row binds, else the persistent
+  OSQP workspace) and with the solver called every step (persistent OSQP; qpsolvers' osqp,
+  daqp, proxqp);
+* ``mink.solve_ik`` with mink's own ``CollisionAvoidanceLimit``, ``ConfigurationLimit`` and
+  ``VelocityLimit`` (daqp, osqp) and a ``FrameTask`` on the tool at the same target;
+
+then the default QP step against the number of boxes (3, 10, 30, 100). Rounds are interleaved so
+that machine noise hits every rule alike; medians and 95th percentiles; ratios to mink + daqp.
+
+    qpmp bench [--rounds 5] [--states 200]        # or: python experiments/bench_step.py
+
+Solvers that are not installed (the ``solvers`` extra: proxsuite) are left out with a note.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable, Sequence
+
+import mink
+import numpy as np
+import qpsolvers
+
+import qpmp
+from qpmp import dualquat as dq
+from qpmp import summary
+from qpmp.planners import BMatrixStep, StepRequest
+from qpmp.planners.qp import QpOptions, QpStep
+from qpmp.planning import _qp
+
+Array = np.ndarray
+
+
+def requests(task: qpmp.Task, count: int) -> list[StepRequest]:
+    """``count`` consecutive states of the QP plan of ``task`` (from its middle; all if 0), with the
+    algorithm-M request at each. Consecutive, so that the QP step's distance cache works as in a plan."""
+    traj = qpmp.plan(task, method="qp")
+    first = max(0, (traj.steps - count) // 2) if count else 0
+    rows = range(first, traj.steps if not count else min(traj.steps, first + count))
+    out = []
+    for i in rows:
+        q, seg = traj.q[i], int(traj.segment[i])
+        T, W = task.robot.fk(q), task.waypoints[seg]
+        tau, beta = (0.05, 0.9) if traj.d[i] < 0.1 else (0.01, 1.0)
+        A = dq.dq_from_matrix(T)
+        C = dq.sclerp(A, dq.dq_from_matrix(W), tau)
+        gA, gC = dq.gamma(A), dq.gamma(C)
+        gC[3:] *= np.sign(gC[3:] @ gA[3:]) or 1.0
+        out.append(StepRequest(q.copy(), T, gA, gC - gA, dq.dq_to_matrix(C), tau, beta, seg, W, traj.dt))
+    return out
+
+
+def mink_step(
+    task: qpmp.Task, solver: str, d_safe: float, d_influence: float
+) -> Callable[[StepRequest], Array]:
+    """A step of mink.solve_ik with mink's own limits on the same scene."""
+    robot = task.robot
+    model, obstacle_ids = qpmp.scene_model(robot, task.obstacles)
+    robot_geoms = [model.geom(g.name).id for g in robot.collision_geoms if not g.static]
+    for g in [*robot_geoms, *obstacle_ids]:  # mink pairs only geoms that pass contype/conaffinity
+        model.geom_contype[g] = model.geom_conaffinity[g] = 1
+    configuration = mink.Configuration(model)
+    frame = mink.FrameTask("tool", "site", position_cost=1.0, orientation_cost=1.0)
+    velocity = {name: float(v) for name, v in zip(robot.joint_names, robot.velocity_limit, strict=True)}
+    limits = [
+        mink.ConfigurationLimit(model, min_distance_from_limits=0.02),
+        mink.VelocityLimit(model, velocity),
+        mink.CollisionAvoidanceLimit(
+            model,
+            geom_pairs=[(robot_geoms, obstacle_ids)],
+            minimum_distance_from_collisions=d_safe,
+            collision_detection_distance=d_influence,
+        ),
+    ]
+
+    def step(request: StepRequest) -> Array:
+        configuration.update(q=request.q)
+        frame.set_target(mink.SE3.from_matrix(request.target))
+        v = mink.solve_ik(configuration, [frame], request.dt, solver=solver, damping=1e-4, limits=limits)
+        return np.asarray(v * request.dt)
+
+    return step
+
+
+def scattered_boxes(
+    count: int, rng: np.random.Generator, robot: qpmp.Robot, states: Sequence[StepRequest]
+) -> list[qpmp.Box]:
+    """``count`` 5–15 cm boxes around the workspace, each at least 0.15 m from the arm in every state."""
+    boxes: list[qpmp.Box] = []
+    while len(boxes) < count:
+        box = qpmp.Box(rng.uniform([-1.2, -0.6, -0.4], [1.4, 1.8, 1.4]), rng.uniform(0.05, 0.15, 3))
+        checker = qpmp.CollisionChecker(robot, [box])
+        if all(checker.distances(s.q, max_distance=0.15).min_distance() >= 0.15 for s in states[::10]):
+            boxes.append(qpmp.Box(box.center, box.size, name=f"scatter{len(boxes)}"))
+    return boxes
+
+
+def measure(
+    rules: dict[str, Callable[[StepRequest], Array]], states: Sequence[StepRequest], rounds: int
+) -> dict[str, Array]:
+    samples: dict[str, list[float]] = {name: [] for name in rules}
+    for _ in range(rounds):
+        for name, step in rules.items():
+            for request in states:
+                t0 = time.perf_counter()
+                step(request)
+                samples[name].append(time.perf_counter() - t0)
+    return {name: np.array(values) * 1e6 for name, values in samples.items()}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The benchmark's command-line options (shared by ``qpmp bench``)."""
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds (default 5)")
+    parser.add_argument("--states", type=int, default=200, help="consecutive states (0: the whole plan)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark and print its tables."""
+    task = qpmp.Task.load("report_baxter")
+    task = qpmp.Task(task.robot, task.start, task.waypoints, task.obstacles, task.name, task.waypoint_names)
+    states = requests(task, args.states)
+    opts = QpOptions()
+    default, _ = _qp(task, {})
+    assert isinstance(default, QpStep)
+    posture = default.posture
+
+    def qp(**kw: object) -> Callable[[StepRequest], Array]:
+        return QpStep(task.robot, task.obstacles, QpOptions(**kw), None, posture).step  # type: ignore[arg-type]
+
+    available = set(qpsolvers.available_solvers)
+    rules = {
+        "B-matrix (report)": BMatrixStep(task.robot).step,
+        "QP default (lstsq / persistent OSQP)": default.step,
+        "QP, persistent OSQP every step": qp(fast_path=False),
+        "QP, qpsolvers osqp every step": qp(fast_path=False, solver="qpsolvers:osqp"),
+    }
+    for solver in ("daqp", "proxqp"):
+        if solver in available:
+            rules[f"QP, qpsolvers {solver} every step"] = qp(fast_path=False, solver=solver)
+        else:
+            print(f"({solver} is not installed: pip install 'qpmp[solvers]')")
+    rules["mink.solve_ik + daqp"] = mink_step(task, "daqp", opts.d_safe, opts.d_influence)
+    rules["mink.solve_ik + osqp"] = mink_step(task, "osqp", opts.d_safe, opts.d_influence)
+    times = measure(rules, states, args.rounds)
+    reference = float(np.median(times["mink.solve_ik + daqp"]))
+    header = ["step rule", "median (µs)", "p95 (µs)", "ratio to mink+daqp"]
+    rows = [
+        [name, f"{np.median(t):.0f}", f"{np.percentile(t, 95):.0f}", f"{np.median(t) / reference:.2f}"]
+        for name, t in times.items()
+    ]
+    print(f"Baxter report task, {len(states)} states x {args.rounds} rounds, 3 workbench boxes\n")
+    print(summary.table(header, rows))
+
+    rng = np.random.default_rng(0)
+    extra = scattered_boxes(97, rng, task.robot, states)
+    scaling = {}
+    for count in (3, 10, 30, 100):
+        boxes = [*task.obstacles, *extra[: count - 3]]
+        rule = QpStep(task.robot, boxes, QpOptions(), None, posture)
+        scaling[count] = float(np.median(measure({"qp": rule.step}, states, args.rounds)["qp"]))
+    print("\nQP default step against the number of boxes (median µs):")
+    print(
+        summary.table(
+            ["boxes", "median (µs)", "ratio to 3 boxes"],
+            [[str(k), f"{v:.0f}", f"{v / scaling[3]:.2f}"] for k, v in scaling.items()],
+        )
+    )
+    qp_med = float(np.median(times["QP default (lstsq / persistent OSQP)"]))
+    bm_med = float(np.median(times["B-matrix (report)"]))
+    print(
+        f"\nTargets: QP <= 0.5x mink+daqp: {qp_med / reference:.2f};  QP <= 3x B-matrix: "
+        f"{qp_med / bm_med:.2f};  100 boxes <= 3x 3 boxes: {scaling[100] / scaling[3]:.2f}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,186 @@
+"""The bad-input battery: every way a user can hand us wrong data gets a typed error naming the
+field and the value, at once (a 2 s guard catches hangs), never a traceback from deep inside."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import qpmp
+from qpmp import dualquat as dq
+
+START6 = np.radians([3.0] * 6)
+
+
+def pose(p: tuple[float, float, float] = (0.5, 0.9, 0.6), R: Any = None) -> np.ndarray:
+    return dq.pose(np.eye(3) if R is None else R, p)
+
+
+def task(**kw: Any) -> qpmp.Task:
+    args: dict[str, Any] = {"robot": "elbow6", "start": START6, "waypoints": [pose()]}
+    args.update(kw)
+    return qpmp.Task(**args)
+
+
+def with_entry(i: int, j: int, value: float) -> np.ndarray:
+    T = pose()
+    T[i, j] = value
+    return T
+
+
+GOOD_TOML = """
+robot = "elbow6"
+start_deg = [3, 3, 3, 3, 3, 3]
+workbench = [0.0, 0.5, 0.0]
+[[waypoints]]
+position = [0.7, 0.5, 0.2]
+rotation = "start"
+"""
+
+CASES: dict[str, tuple[Callable[[Path], object], type[Exception], str]] = {
+    "non-orthonormal rotation": (
+        lambda _: task(waypoints=[pose(R=np.diag([1.0, 1.0, 1.01]))]),
+        qpmp.PoseError,
+        "orthonormal",
+    ),
+    "reflection": (
+        lambda _: task(waypoints=[pose(R=np.diag([1.0, -1.0, 1.0]))]),
+        qpmp.PoseError,
+        "reflection",
+    ),
+    "NaN in a waypoint": (lambda _: task(waypoints=[with_entry(1, 3, np.nan)]), qpmp.PoseError, "finite"),
+    "inf in a waypoint": (lambda _: task(waypoints=[with_entry(0, 0, np.inf)]), qpmp.PoseError, "finite"),
+    "NaN in the start": (
+        lambda _: task(start=[0.05, np.nan, 0.05, 0.05, 0.05, 0.05]),
+        qpmp.JointError,
+        "finite",
+    ),
+    "inf in a box": (lambda _: qpmp.Box((0, 0, np.inf), (1, 1, 1)), qpmp.ObstacleError, "finite"),
+    "waypoint of wrong shape": (lambda _: task(waypoints=[np.eye(3)]), qpmp.PoseError, "4x4"),
+    "bottom row": (lambda _: task(waypoints=[with_entry(3, 0, 0.5)]), qpmp.PoseError, "bottom row"),
+    "start of wrong length": (lambda _: task(start=np.zeros(7)), qpmp.JointError, "expected 6"),
+    "start outside the limits": (
+        lambda _: task(start=[4.0, 0, 0, 0, 0, 0]),
+        qpmp.JointError,
+        "outside the limits",
+    ),
+    "unknown robot": (lambda _: qpmp.Robot.load("kuka_lbr"), qpmp.RobotNotFoundError, "kuka_lbr"),
+    "unknown method": (lambda _: qpmp.plan(task(), method="rrt"), qpmp.OptionError, "method"),
+    "no waypoints": (lambda _: task(waypoints=[]), qpmp.PoseError, "at least one"),
+    "duplicate consecutive waypoints": (
+        lambda _: task(waypoints=[pose(), pose()]),
+        qpmp.PoseError,
+        "same pose",
+    ),
+    "waypoint inside an obstacle": (
+        lambda _: qpmp.plan(
+            task(obstacles=[qpmp.Box((0.5, 0.9, 0.6), (0.2, 0.2, 0.2), name="crate")]), method="qp"
+        ),
+        qpmp.PoseError,
+        "inside obstacle crate",
+    ),
+    "start in collision": (
+        lambda _: qpmp.plan(
+            task(obstacles=[qpmp.Box((0.0, 0.0, 0.4), (0.3, 0.3, 0.3), name="pillar")]), method="qp"
+        ),
+        qpmp.JointError,
+        "base_column penetrates pillar",
+    ),
+    "zero box size": (lambda _: qpmp.Box((0, 0, 0), (0.1, 0.0, 0.1)), qpmp.ObstacleError, "size"),
+    "negative box size": (lambda _: qpmp.Box((0, 0, 0), (-0.1, 0.1, 0.1)), qpmp.ObstacleError, "size"),
+    "tau zero": (lambda _: qpmp.plan(task(), tau=0.0), qpmp.OptionError, "tau"),
+    "tau above one": (lambda _: qpmp.plan(task(), tau=1.5), qpmp.OptionError, "tau"),
+    "beta zero": (lambda _: qpmp.plan(task(), beta=0.0), qpmp.OptionError, "beta"),
+    "beta above one": (lambda _: qpmp.plan(task(), beta=1.2), qpmp.OptionError, "beta"),
+    "NaN tau": (lambda _: qpmp.plan(task(), tau=float("nan")), qpmp.OptionError, "tau"),
+    "negative step budget": (lambda _: qpmp.plan(task(), max_steps=-5), qpmp.OptionError, "max_steps"),
+    "negative dt": (lambda _: qpmp.plan(task(), dt=-0.01), qpmp.OptionError, "dt"),
+    "unknown option": (lambda _: qpmp.plan(task(), colour="red"), qpmp.OptionError, "colour"),
+    "malformed TOML": (
+        lambda d: qpmp.Task.load(_write(d, "robot = [\n")),
+        qpmp.TaskFileError,
+        "not valid TOML",
+    ),
+    "TOML without waypoints": (
+        lambda d: qpmp.Task.load(_write(d, GOOD_TOML.split("[[waypoints]]")[0])),
+        qpmp.TaskFileError,
+        "waypoints",
+    ),
+    "TOML without a position": (
+        lambda d: qpmp.Task.load(_write(d, GOOD_TOML.replace("position = [0.7, 0.5, 0.2]\n", ""))),
+        qpmp.TaskFileError,
+        r"waypoints\[0\].position",
+    ),
+    "TOML with a typo'd key": (
+        lambda d: qpmp.Task.load(_write(d, GOOD_TOML.replace("workbench", "workbnech"))),
+        qpmp.TaskFileError,
+        "workbnech",
+    ),
+    "TOML with a short position": (
+        lambda d: qpmp.Task.load(_write(d, GOOD_TOML.replace("[0.7, 0.5, 0.2]", "[0.7, 0.5]"))),
+        qpmp.TaskFileError,
+        "expected 3 numbers",
+    ),
+    "missing task file": (
+        lambda d: qpmp.Task.load(d / "absent.toml"),
+        qpmp.TaskFileError,
+        "no such task file",
+    ),
+    "missing trajectory file": (
+        lambda d: qpmp.Trajectory.load(d / "absent.npz"),
+        qpmp.TaskFileError,
+        "no such trajectory",
+    ),
+    "MJCF that is not a robot": (
+        lambda d: qpmp.Robot.load(_write(d, "<mujoco/>", "x.xml")),
+        qpmp.ModelError,
+        "no joints",
+    ),
+    "singular start (B-matrix)": (
+        lambda _: qpmp.plan(task(start=np.zeros(6))),
+        qpmp.SingularityError,
+        "3 degrees",
+    ),
+}
+
+
+def _write(folder: Path, text: str, name: str = "task.toml") -> Path:
+    path = folder / name
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_bad_input_is_refused_with_a_typed_error(case: str, tmp_path: Path) -> None:
+    make, error, message = CASES[case]
+    t0 = time.perf_counter()
+    with pytest.raises(error, match=message) as info:
+        make(tmp_path)
+    assert time.perf_counter() - t0 < 2.0  # refused at once, no hang
+    assert isinstance(info.value, qpmp.QpmpError)
+    if isinstance(info.value, qpmp.InputError):
+        assert isinstance(info.value, ValueError)
+        assert info.value.field in str(info.value) and "got" in str(info.value)
+
+
+@pytest.mark.parametrize("robot", ["elbow6", "baxter_left"])
+@pytest.mark.parametrize("method", ["bmatrix", "qp"])
+def test_an_unreachable_waypoint_ends_without_success_inside_the_budget(robot: str, method: str) -> None:
+    start = np.radians([3.0] * 6) if robot == "elbow6" else np.radians([5.0] * 7)
+    traj = qpmp.plan(qpmp.Task(robot, start, [pose((2.5, 0.0, 0.8))]), method=method, max_steps=300)
+    assert traj.status is not qpmp.Status.SUCCESS
+    assert traj.steps <= 300
+
+
+def test_the_cli_reports_bad_input_without_a_traceback(tmp_path: Path) -> None:
+    bad = _write(tmp_path, GOOD_TOML.replace('rotation = "start"', 'rotation = "Rq(4)"'))
+    result = subprocess.run([sys.executable, "-m", "qpmp", "plan", str(bad)], capture_output=True, text=True)
+    assert result.returncode == 2
+    assert "waypoints[0].rotation" in result.stderr and "Traceback" not in result.stderr

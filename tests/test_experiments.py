@@ -1,0 +1,48 @@
+"""The experiment scripts run (small sizes; the full runs' figures are in docs/results.md)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True, cwd=cwd)
+
+
+def test_stress_small_n(tmp_path: Path) -> None:
+    out = tmp_path / "stress.json"
+    result = run(str(ROOT / "experiments" / "stress.py"), "--n", "6", "--out", str(out))
+    assert result.returncode == 0, result.stdout + result.stderr
+    data = json.loads(out.read_text())["results"]
+    for robot in ("elbow6", "baxter_left"):
+        qp = data[f"{robot}/qp"]
+        assert qp["plans"] == 3
+        assert qp["penetrating_plans"] == 0 and qp["plans_outside_joint_limits"] == 0
+        assert f"{robot}/bmatrix" in data
+
+
+def test_bench_prints_ratios() -> None:
+    result = run("-m", "qpmp", "bench", "--rounds", "1", "--states", "8")
+    assert result.returncode == 0, result.stderr
+    for text in ("B-matrix (report)", "mink.solve_ik + daqp", "ratio to mink+daqp", "100", "Targets:"):
+        assert text in result.stdout
+
+
+def test_step_size_study_small_grid(tmp_path: Path) -> None:
+    result = run(
+        str(ROOT / "experiments" / "step_size_study.py"),
+        "--out",
+        str(tmp_path),
+        "--taus",
+        "0.05",
+        "--betas",
+        "1.0",
+    )
+    assert result.returncode == 0, result.stderr
+    assert (tmp_path / "step_size_study.png").is_file() and (tmp_path / "step_size_study.csv").is_file()
+    assert "report_baxter" in result.stdout and "qp" in result.stdout
