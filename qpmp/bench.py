@@ -21,8 +21,10 @@ Solvers that are not installed (the ``solvers`` extra: proxsuite) are left out w
 from __future__ import annotations
 
 import argparse
+import platform
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import mink
 import numpy as np
@@ -119,6 +121,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The benchmark's command-line options (shared by ``qpmp bench``)."""
     parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds (default 5)")
     parser.add_argument("--states", type=int, default=200, help="consecutive states (0: the whole plan)")
+    parser.add_argument("--out", type=Path, default=None, help="also write the tables as Markdown here")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -171,19 +174,33 @@ def run(args: argparse.Namespace) -> int:
         boxes = [*task.obstacles, *extra[: count - 3]]
         rule = QpStep(task.robot, boxes, QpOptions(), None, posture)
         scaling[count] = float(np.median(measure({"qp": rule.step}, states, args.rounds)["qp"]))
+    scale_header = ["boxes", "median (µs)", "ratio to 3 boxes"]
+    scale_rows = [[str(k), f"{v:.0f}", f"{v / scaling[3]:.2f}"] for k, v in scaling.items()]
     print("\nQP default step against the number of boxes (median µs):")
-    print(
-        summary.table(
-            ["boxes", "median (µs)", "ratio to 3 boxes"],
-            [[str(k), f"{v:.0f}", f"{v / scaling[3]:.2f}"] for k, v in scaling.items()],
-        )
-    )
+    print(summary.table(scale_header, scale_rows))
     qp_med = float(np.median(times["QP default (lstsq / persistent OSQP)"]))
     bm_med = float(np.median(times["B-matrix (report)"]))
-    print(
-        f"\nTargets: QP <= 0.5x mink+daqp: {qp_med / reference:.2f};  QP <= 3x B-matrix: "
+    targets = (
+        f"Targets: QP <= 0.5x mink+daqp: {qp_med / reference:.2f};  QP <= 3x B-matrix: "
         f"{qp_med / bm_med:.2f};  100 boxes <= 3x 3 boxes: {scaling[100] / scaling[3]:.2f}"
     )
+    print("\n" + targets)
+    if args.out is not None:
+        machine = platform.processor() or platform.machine()
+        intro = (
+            f"`qpmp bench --rounds {args.rounds} --states {args.states}` on {machine} "
+            f"({len(states)} consecutive states of the Baxter report task's QP plan, {args.rounds} "
+            "interleaved rounds; medians and 95th percentiles in µs):"
+        )
+        scale_intro = (
+            "The default QP step against the number of boxes (the workbench plus boxes scattered at "
+            "least 0.15 m from the arm):"
+        )
+        args.out.write_text(
+            f"{intro}\n\n{summary.markdown(header, rows)}\n\n{scale_intro}\n\n"
+            f"{summary.markdown(scale_header, scale_rows)}\n\n{targets}.\n"
+        )
+        print(f"wrote {args.out}")
     return 0
 
 

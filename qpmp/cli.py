@@ -22,7 +22,7 @@ from typing import Any
 from tqdm import tqdm
 
 import qpmp
-from qpmp import bench, summary, viz
+from qpmp import bench, stress, summary, viz
 from qpmp._gl import can_render
 from qpmp.errors import OptionError, QpmpError
 from qpmp.evaluate import Report, evaluate
@@ -173,7 +173,9 @@ def _compare(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(_results_json(results), indent=1))
     (out / "results.md").write_text(
-        _results_markdown(results, rows, figures.relative_to(out), not args.no_render, times, args.repeat)
+        _results_markdown(
+            results, rows, figures.relative_to(out), not args.no_render, times, args.repeat, out
+        )
     )
     print(f"\nwrote {out / 'results.md'}, {out / 'results.json'} and {figures}/")
     return 0
@@ -319,6 +321,28 @@ def _machine() -> str:
     )
 
 
+def _extra_sections(out: Path) -> list[str]:
+    """The stress run (``stress.json``) and the step benchmark (``bench.md``) found in ``out``."""
+    parts = []
+    stress_file = out / "stress.json"
+    if stress_file.is_file():
+        data = json.loads(stress_file.read_text())
+        parts += [
+            "## Stress run",
+            "",
+            f"`python experiments/stress.py --n {data['n']} --seed {data['seed']} --out {stress_file}`: "
+            f"{data['n']} random tasks (1–3 reachable waypoints, 1–5 boxes near the path), options "
+            f"`{data['options']}`. Penetration and clearance are MuJoCo's whole-arm measurements.",
+            "",
+            summary.markdown(stress.HEADER, stress.rows(data["results"])),
+            "",
+        ]
+    bench_file = out / "bench.md"
+    if bench_file.is_file():
+        parts += ["## Per-step cost", "", bench_file.read_text().strip(), ""]
+    return parts
+
+
 def _results_json(results: list[tuple[Task, Trajectory, Report]]) -> dict[str, Any]:
     return {
         "generated": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -373,6 +397,7 @@ def _results_markdown(
     rendered: bool,
     times: dict[tuple[str, str], float],
     repeat: int,
+    out: Path,
 ) -> str:
     now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     parts = [
@@ -397,6 +422,7 @@ def _results_markdown(
         "",
         _timing_markdown(times, {(t.name, traj.method): traj.steps for t, traj, _ in results}, repeat),
         "",
+        *_extra_sections(out),
     ]
     tasks: list[Task] = []
     for task, _, _ in results:

@@ -1,0 +1,127 @@
+"""Stress run: N seeded random tasks on both robots, both methods, every plan evaluated.
+
+Tasks: a random start, 1–3 reachable waypoints, 1–5 boxes near the straight tool path (see
+qpmp.random_tasks). Per robot and method it prints and writes (JSON) the success rate, status
+counts, penetrations (plans with negative whole-arm clearance, MuJoCo's measurement, and the
+deepest), joint-limit and velocity violations, the smallest clearance and planning-time
+percentiles. The QP method must show no penetration and no limit violation.
+
+    python experiments/stress.py [--n 1000] [--seed 7] [--out stress.json]
+
+``qpmp compare --out DIR`` embeds ``DIR/stress.json`` in its results.md when the file exists.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+import qpmp
+from qpmp import summary
+from qpmp.random_tasks import random_tasks
+
+OPTIONS: dict[str, Any] = {"max_steps": 200, "dt": 0.02, "stall_time": 0.5, "tau": 0.05, "near_tau": 0.2}
+METHODS = ("bmatrix", "qp")
+
+
+def run(n: int, seed: int) -> dict[str, dict[str, Any]]:
+    """Plan and evaluate ``n`` tasks with both methods; aggregate per robot and method."""
+    raw: dict[str, dict[str, list[Any]]] = collections.defaultdict(lambda: collections.defaultdict(list))
+    tasks = random_tasks(("elbow6", "baxter_left"), n, seed=seed, boxes=(1, 5), waypoints=(1, 3))
+    for task in tqdm(tasks, total=n, desc="stress", unit="task", disable=None):
+        for method in METHODS:
+            key = f"{task.robot.name}/{method}"
+            try:
+                traj = qpmp.plan(task, method=method, **OPTIONS)
+            except qpmp.SingularityError:
+                raw[key]["status"].append("SINGULAR_START")
+                continue
+            report = qpmp.evaluate(traj, task)
+            raw[key]["status"].append(traj.status.name)
+            raw[key]["clearance"].append(report.clearance)
+            raw[key]["limits"].append(report.joint_limit_violations)
+            raw[key]["speed"].append(report.velocity_violations)
+            raw[key]["time"].append(traj.compute_time)
+    out = {}
+    for key, r in sorted(raw.items()):
+        clearance, times = np.array(r["clearance"]), np.array(r["time"]) * 1000
+        counts = collections.Counter(r["status"])
+        out[key] = {
+            "plans": len(r["status"]),
+            "success_rate": counts["SUCCESS"] / len(r["status"]),
+            "statuses": dict(counts),
+            "penetrating_plans": int(np.sum(clearance < 0.0)),
+            "deepest_penetration_m": float(max(0.0, -clearance.min())) if clearance.size else 0.0,
+            "min_clearance_m": float(clearance.min()) if clearance.size else None,
+            "plans_outside_joint_limits": int(np.sum(np.array(r["limits"]) > 0)),
+            "plans_over_velocity_limits": int(np.sum(np.array(r["speed"]) > 0)),
+            "time_ms_p50_p90_p99": [float(np.percentile(times, p)) for p in (50, 90, 99)]
+            if times.size
+            else None,
+        }
+    return out
+
+
+HEADER = [
+    "robot/method",
+    "plans",
+    "success",
+    "statuses",
+    "penetrating (deepest)",
+    "min clearance",
+    "outside limits",
+    "over speed",
+    "time p50/p90/p99 (ms)",
+]
+
+
+def rows(results: dict[str, dict[str, Any]]) -> list[list[str]]:
+    """One table row (:data:`HEADER`) per robot and method."""
+    out = []
+    for key, r in results.items():
+        t = r["time_ms_p50_p90_p99"] or [float("nan")] * 3
+        out.append(
+            [
+                key,
+                str(r["plans"]),
+                f"{r['success_rate']:.1%}",
+                " ".join(f"{k}:{v}" for k, v in r["statuses"].items()),
+                f"{r['penetrating_plans']} ({r['deepest_penetration_m'] * 1000:.0f} mm)",
+                f"{(r['min_clearance_m'] or 0.0) * 1000:+.1f} mm",
+                str(r["plans_outside_joint_limits"]),
+                str(r["plans_over_velocity_limits"]),
+                "/".join(f"{v:.0f}" for v in t),
+            ]
+        )
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=1000, help="number of tasks (alternating robots)")
+    parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--out", type=Path, default=Path("stress.json"))
+    args = parser.parse_args(argv)
+    results = run(args.n, args.seed)
+    print(f"{args.n} random tasks, seed {args.seed}, options {OPTIONS}\n")
+    print(summary.table(HEADER, rows(results)))
+    args.out.write_text(
+        json.dumps({"n": args.n, "seed": args.seed, "options": OPTIONS, "results": results}, indent=1)
+    )
+    print(f"\nwrote {args.out}")
+    qp_bad = sum(
+        r["penetrating_plans"] + r["plans_outside_joint_limits"]
+        for k, r in results.items()
+        if k.endswith("/qp")
+    )
+    return 1 if qp_bad else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
