@@ -42,6 +42,7 @@ Array = NDArray[np.float64]
 # Core distances below this count as touching: the normal comes from the deep-penetration path.
 _TOUCH = 1e-9
 SUB_SPHERES = 4  # spheres per capsule in the pre-filter
+AXIS_SAMPLES = 5  # spheres along a capsule's axis that add collision rows (qpmp.planners.limits)
 
 _CUBE_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
 _CUBE_TRIANGLES = np.array(
@@ -150,6 +151,7 @@ class CollisionChecker:
         self._core_objects = [fcl.CollisionObject(mesh, fcl.Transform()) for mesh, _, _ in cores]
         self._shape_objects = [fcl.CollisionObject(prim, fcl.Transform()) for _, prim, _ in cores]
         self._inflation = np.array([radius for _, _, radius in cores])
+        self._end_sphere = [fcl.CollisionObject(fcl.Sphere(g.size[0]), fcl.Transform()) for g in self.geoms]
         self._core_half = np.array([g.size[1] if g.shape == "capsule" else 0.0 for g in self.geoms])
         self._is_box = np.array([g.shape == "box" for g in self.geoms], dtype=bool)
         self._box_geom_half = np.array(
@@ -270,6 +272,32 @@ class CollisionChecker:
                 placed.add(g)
             distance[pair], p_r[pair], p_o[pair], normal[pair] = self._pair(g, o, bool(inside))
         return Distances(distance, exact, p_r, p_o, normal, self.geom_index, self.obstacle_index)
+
+    def axis_distances(self, q: ArrayLike, pair: int) -> list[tuple[float, Array, Array]]:
+        """For a capsule's pair: distance, witness point and normal of spheres along the capsule's axis.
+
+        The spheres (radius r, centred at AXIS_SAMPLES points from one end of the segment to the
+        other) lie inside the capsule, so each distance bounds the capsule's from above. Where the
+        segment lies parallel to a box face or edge, the capsule's closest points form a whole
+        interval and one witness point's gradient misses how a rotation brings the rest closer;
+        the spheres' gradients see it. FCL's sphere–box distance is closed-form. Empty for
+        spheres and boxes.
+        """
+        g, o = int(self.geom_index[pair]), int(self.obstacle_index[pair])
+        geom = self.geoms[g]
+        if geom.shape != "capsule":
+            return []
+        pos, rot = self._geom_poses(q)
+        out = []
+        for t in np.linspace(-1.0, 1.0, AXIS_SAMPLES):
+            centre = pos[g] + t * geom.size[1] * rot[g][:, 2]
+            self._end_sphere[g].setTranslation(centre)
+            result = fcl.DistanceResult()
+            d = fcl.distance(self._end_sphere[g], self._obstacle_shapes[o], self._signed_request, result)
+            a, b = (np.asarray(x, dtype=float) for x in result.nearest_points)
+            n = (a - b) / d if abs(d) > _TOUCH else box_face_normal(self.obstacles[o], b)
+            out.append((float(d), a, n))
+        return out
 
     def _pair(self, g: int, o: int, contained: bool) -> tuple[float, Array, Array, Array]:
         result = fcl.DistanceResult()

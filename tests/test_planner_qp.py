@@ -205,6 +205,7 @@ def test_other_solvers_through_qpsolvers(solver: str) -> None:
         ({"posture": "maybe"}, "posture"),
         ({"solver": "cplex"}, "solver"),
         ({"limit_margin": 5.0}, "limit_margin"),
+        ({"fallback": "gurobi"}, "fallback"),
     ],
 )
 def test_bad_qp_options(options: dict, field: str) -> None:

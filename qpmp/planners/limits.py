@@ -26,7 +26,7 @@ import mink
 import numpy as np
 from numpy.typing import NDArray
 
-from qpmp.collision import CollisionChecker, Distances
+from qpmp.collision import AXIS_SAMPLES, CollisionChecker, Distances
 from qpmp.errors import OptionError
 from qpmp.robot import Robot
 from qpmp.scene import Box, Product
@@ -96,16 +96,26 @@ class CollisionRows:
         )
         geom_names = [g.name for g in self.checker.geoms]
         obstacle_names = [b.name or f"obstacle{k}" for k, b in enumerate(obstacles)]
-        self.names = [
-            f"({geom_names[self.checker.geom_index[p]]}, {obstacle_names[self.checker.obstacle_index[p]]})"
-            for p in self.pairs
-        ]
+        # Rows: one per pair (the FCL witness), and for capsules AXIS_SAMPLES more (spheres along
+        # the axis, see CollisionChecker.axis_distances).
+        row_pair, row_end, self.names, self.pair_names = [], [], [], []
+        for p in self.pairs:
+            g, o = self.checker.geom_index[p], self.checker.obstacle_index[p]
+            label = f"({geom_names[g]}, {obstacle_names[o]})"
+            self.pair_names.append(label)
+            ends = AXIS_SAMPLES if self.checker.geoms[self.checker.geom_index[p]].shape == "capsule" else 0
+            for end in range(ends + 1):
+                row_pair.append(p)
+                row_end.append(end)
+                self.names.append(label if end == 0 else f"{label} axis point {end}")
+        self._row_pair = np.array(row_pair, dtype=np.intp)
+        self._row_end = np.array(row_end, dtype=np.intp)
         self._cache: tuple[bytes, bool, Distances] | None = None
 
     @property
     def n_rows(self) -> int:
         """Number of rows (fixed for the lifetime of the object)."""
-        return len(self.pairs)
+        return len(self._row_pair)
 
     def distances(self, q: Array, carrying: bool = False) -> Distances:
         """FCL distances at ``q`` (pairs beyond the influence distance not refined); the last is cached."""
@@ -123,12 +133,16 @@ class CollisionRows:
         C[:] = 0.0
         lo = np.full(self.n_rows, -np.inf)
         dist = self.distances(q, carrying)
-        d = dist.distance[self.pairs]
-        for k in np.flatnonzero(dist.exact[self.pairs] & (d < s.d_influence)):
-            pair = self.pairs[k]
-            geom = self.checker.geoms[dist.geom[pair]]
-            C[k] = dist.normal[pair] @ self.robot.point_jacobian(q, geom.body_id, dist.point_robot[pair])
+        d = dist.distance[self._row_pair]
+        for k in np.flatnonzero(dist.exact[self._row_pair] & (d < s.d_influence) & (self._row_end == 0)):
+            pair = self._row_pair[k]
+            body = self.checker.geoms[dist.geom[pair]].body_id
+            C[k] = dist.normal[pair] @ self.robot.point_jacobian(q, body, dist.point_robot[pair])
             lo[k] = -s.gain * (d[k] - s.d_safe)
+            samples = self.checker.axis_distances(q, int(pair))
+            for e, (d_end, point, normal) in enumerate(samples, start=1):
+                C[k + e] = normal @ self.robot.point_jacobian(q, body, point)
+                lo[k + e] = -s.gain * (d_end - s.d_safe)
         return C, lo
 
 

@@ -51,6 +51,7 @@ Array = NDArray[np.float64]
 PERSISTENT = "osqp"
 SPARSE_SOLVERS = ("clarabel", "osqp")
 GUARD_TOL = 1e-4  # m: how far below min(d_s, d) the linearised rows may let a pair fall
+GUARD_CREEP = 1e-6  # m: how far a pair in the band below d_s - GUARD_TOL may creep per step
 GUARD_HALVINGS = 6
 
 
@@ -72,6 +73,7 @@ class QpOptions:
     )
     residual_tol: float = 1e-6  # every row must hold to this after each solve
     fast_path: bool = True  # skip the solver when the unconstrained minimiser satisfies every row
+    fallback: str | None = "daqp"  # tried once when the persistent OSQP solve fails; None: no retry
     eps: float = 1e-9  # OSQP's absolute and relative tolerances
 
     def __post_init__(self) -> None:
@@ -90,6 +92,10 @@ class QpOptions:
                 "solver",
                 self.solver,
                 f"not available; choose from {[PERSISTENT, 'qpsolvers:osqp', *qpsolvers.available_solvers]}",
+            )
+        if self.fallback is not None and self.fallback not in qpsolvers.available_solvers:
+            raise OptionError(
+                "fallback", self.fallback, f"not available; choose from {qpsolvers.available_solvers}"
             )
         CollisionSettings(self.d_safe, self.d_influence, self.gain)
 
@@ -200,10 +206,7 @@ class QpStep:
         binds = bool(np.any(Ax < lower - slack) or np.any(Ax > upper + slack))
         if binds or not self.options.fast_path:
             P, c = M.T @ M, -(M.T @ b)
-            if self.options.solver == PERSISTENT:
-                x = self._solve_osqp(P, c, A, lower, upper, polish=binds)
-            else:
-                x = self._solve_qpsolvers(P, c, A, lower, upper)
+            x = self._solve(P, c, A, lower, upper, binds)
             Ax = A @ x
         violation = np.maximum(lower - Ax, Ax - upper)
         worst = int(np.argmax(violation))
@@ -217,16 +220,24 @@ class QpStep:
         return self._guard(request, np.asarray(x, dtype=float))
 
     def _guard(self, request: StepRequest, x: Array) -> Array:
-        """Halve the step while a pair would end closer than min(d_s - GUARD_TOL, its distance now).
+        """Halve the step while a pair would end below its floor.
 
         The rows are first-order; on curved paths the true distance after a long step can fall a
         little short of the linear prediction. Checking the next configuration with FCL (cached for
-        the next step's rows) and shortening the step keeps the safety distance exact to 0.1 mm.
-        Shortening keeps every joint row and every row of a pair at d >= d_s satisfied.
+        the next step's rows) and shortening the step keeps the safety distance to 0.1–0.2 mm.
+        A pair at d >= d_s - GUARD_TOL may not go below that; a pair in the band down to
+        d_s - 2 GUARD_TOL (sliding along an obstacle at the safety distance) may creep by 1 µm a
+        step but not leave the band; a pair below the band (a start closer than d_s) may not get
+        closer. Shortening keeps every joint row and every row of a pair at d >= d_s satisfied.
         """
         carrying = self._carrying(request)
         before = self.collisions.distances(request.q, carrying).distance[self.collisions.pairs]
-        floor = np.minimum(self.options.d_safe - GUARD_TOL, before)
+        top, bottom = self.options.d_safe - GUARD_TOL, self.options.d_safe - 2 * GUARD_TOL
+        floor = np.where(
+            before >= top,
+            top,
+            np.where(before >= bottom, np.maximum(before - GUARD_CREEP, bottom), before - GUARD_CREEP),
+        )
         for _ in range(GUARD_HALVINGS):
             after = self.collisions.distances(request.q + x, carrying).distance[self.collisions.pairs]
             short = after < floor
@@ -236,9 +247,24 @@ class QpStep:
         k = int(np.argmax(floor - after))
         raise StepFailed(
             Status.INFEASIBLE,
-            f"pair {self.collisions.names[k]} would close to {after[k]:.4f} m even after "
+            f"pair {self.collisions.pair_names[k]} would close to {after[k]:.4f} m even after "
             f"{GUARD_HALVINGS} halvings of the step",
         )
+
+    def _solve(self, P: Array, c: Array, A: Array, lower: Array, upper: Array, binds: bool) -> Array:
+        """The configured solver; when the persistent OSQP workspace fails (ADMM can stall on many
+        nearly parallel rows), the ``fallback`` solver (active-set daqp by default) gets one try."""
+        if self.options.solver != PERSISTENT:
+            return self._solve_qpsolvers(P, c, A, lower, upper, self.options.backend)
+        try:
+            return self._solve_osqp(P, c, A, lower, upper, polish=binds)
+        except StepFailed as failure:
+            if self.options.fallback is None:
+                raise
+            try:
+                return self._solve_qpsolvers(P, c, A, lower, upper, self.options.fallback)
+            except StepFailed as second:
+                raise StepFailed(Status.INFEASIBLE, f"{failure}; then {second}") from failure
 
     def _solve_osqp(self, P: Array, c: Array, A: Array, lower: Array, upper: Array, polish: bool) -> Array:
         """One solve in the persistent workspace (polishing only when some row binds: OSQP
@@ -282,8 +308,10 @@ class QpStep:
             )
         return np.asarray(result.x, dtype=float)
 
-    def _solve_qpsolvers(self, P: Array, c: Array, A: Array, lower: Array, upper: Array) -> Array:
-        n, solver, eps = self.robot.n, self.options.backend, self.options.eps
+    def _solve_qpsolvers(
+        self, P: Array, c: Array, A: Array, lower: Array, upper: Array, solver: str
+    ) -> Array:
+        n, eps = self.robot.n, self.options.eps
         rows = np.isfinite(lower[n:])
         G: Array | sp.csc_matrix | None = -A[n:][rows] if rows.any() else None
         h = -lower[n:][rows] if rows.any() else None
@@ -295,7 +323,7 @@ class QpStep:
             P_arg, c, G=G, h=h, lb=lower[:n], ub=upper[:n], solver=solver, **_tolerances(solver, eps)
         )
         if x is None:
-            raise StepFailed(Status.INFEASIBLE, f"{self.options.solver}: no solution")
+            raise StepFailed(Status.INFEASIBLE, f"{solver}: no solution")
         return np.asarray(x, dtype=float)
 
     def _describe(self, Ax: Array, lower: Array, upper: Array, tol: float = 1e-7) -> str:
