@@ -23,12 +23,14 @@ from __future__ import annotations
 import argparse
 import platform
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import mink
 import numpy as np
 import qpsolvers
+from qpsolvers.warnings import SparseConversionWarning
 
 import qpmp
 from qpmp import dualquat as dq
@@ -132,6 +134,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark and print its tables."""
+    # qpsolvers' osqp turns the dense box rows into sparse ones and says so at every call
+    warnings.filterwarnings("ignore", category=SparseConversionWarning)
     task = qpmp.Task.load("report_baxter")
     task = qpmp.Task(task.robot, task.start, task.waypoints, task.obstacles, task.name, task.waypoint_names)
     states = requests(task, args.states)
@@ -157,7 +161,14 @@ def run(args: argparse.Namespace) -> int:
             print(f"({solver} is not installed: pip install 'qpmp[solvers]')")
     rules["mink.solve_ik + daqp"] = mink_step(task, "daqp", opts.d_safe, opts.d_influence)
     rules["mink.solve_ik + osqp"] = mink_step(task, "osqp", opts.d_safe, opts.d_influence)
+    # the obstacle-count runs share the interleaved rounds, so the same noise hits them all
+    extra = scattered_boxes(97, np.random.default_rng(0), task.robot, states)
+    counts = (3, 10, 30, 100)
+    for count in counts:
+        boxes = [*task.obstacles, *extra[: count - 3]]
+        rules[f"QP default, {count} boxes"] = QpStep(task.robot, boxes, QpOptions(), None, posture).step
     times = measure(rules, states, args.rounds)
+    scaling = {count: float(np.median(times.pop(f"QP default, {count} boxes"))) for count in counts}
     reference = float(np.median(times["mink.solve_ik + daqp"]))
     header = ["step rule", "median (µs)", "p95 (µs)", "ratio to mink+daqp"]
     rows = [
@@ -167,13 +178,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"Baxter report task, {len(states)} states x {args.rounds} rounds, 3 workbench boxes\n")
     print(summary.table(header, rows))
 
-    rng = np.random.default_rng(0)
-    extra = scattered_boxes(97, rng, task.robot, states)
-    scaling = {}
-    for count in (3, 10, 30, 100):
-        boxes = [*task.obstacles, *extra[: count - 3]]
-        rule = QpStep(task.robot, boxes, QpOptions(), None, posture)
-        scaling[count] = float(np.median(measure({"qp": rule.step}, states, args.rounds)["qp"]))
     scale_header = ["boxes", "median (µs)", "ratio to 3 boxes"]
     scale_rows = [[str(k), f"{v:.0f}", f"{v / scaling[3]:.2f}"] for k, v in scaling.items()]
     print("\nQP default step against the number of boxes (median µs):")

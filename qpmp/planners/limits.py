@@ -33,6 +33,11 @@ from qpmp.scene import Box, Product
 
 Array = NDArray[np.float64]
 
+# Capsule pairs closer than d_s + this get the axis-sphere rows (CollisionChecker.axis_distances):
+# a step closes a pair by at most ξ (d - d_s) to first order, so beyond the band the witness row
+# alone cannot bind, and the rows' ambiguity near parallel contact (millimetres) cannot matter.
+AXIS_ROW_BAND = 0.03
+
 
 @dataclass(frozen=True)
 class CollisionSettings:
@@ -111,6 +116,7 @@ class CollisionRows:
         self._row_pair = np.array(row_pair, dtype=np.intp)
         self._row_end = np.array(row_end, dtype=np.intp)
         self._cache: tuple[bytes, bool, Distances] | None = None
+        self._active = np.zeros(0, dtype=np.intp)  # rows filled by the last call of rows()
 
     @property
     def n_rows(self) -> int:
@@ -126,12 +132,22 @@ class CollisionRows:
         self._cache = (key, carrying, dist)
         return dist
 
-    def rows(self, q: Array, carrying: bool = False, out: Array | None = None) -> tuple[Array, Array]:
-        """(C, lo) at ``q``: ``C`` (n_rows, n), ``lo`` (n_rows,) with ``-inf`` on inactive rows."""
+    def rows(
+        self, q: Array, carrying: bool = False, out: tuple[Array, Array] | None = None
+    ) -> tuple[Array, Array]:
+        """(C, lo) at ``q``: ``C`` (n_rows, n), ``lo`` (n_rows,) with ``-inf`` on inactive rows.
+
+        With ``out`` (buffers from the previous call, as the QP step passes them), only the rows
+        that were active last time are cleared: no pass over the far pairs.
+        """
         s = self.settings
-        C = np.zeros((self.n_rows, self.robot.n)) if out is None else out
-        C[:] = 0.0
-        lo = np.full(self.n_rows, -np.inf)
+        if out is None:
+            C, lo = np.zeros((self.n_rows, self.robot.n)), np.full(self.n_rows, -np.inf)
+        else:
+            C, lo = out
+            C[self._active] = 0.0
+            lo[self._active] = -np.inf
+        active: list[int] = []
         dist = self.distances(q, carrying)
         d = dist.distance[self._row_pair]
         for k in np.flatnonzero(dist.exact[self._row_pair] & (d < s.d_influence) & (self._row_end == 0)):
@@ -139,10 +155,15 @@ class CollisionRows:
             body = self.checker.geoms[dist.geom[pair]].body_id
             C[k] = dist.normal[pair] @ self.robot.point_jacobian(q, body, dist.point_robot[pair])
             lo[k] = -s.gain * (d[k] - s.d_safe)
+            active.append(int(k))
+            if d[k] >= s.d_safe + AXIS_ROW_BAND:
+                continue  # far enough that the witness row's slack covers its ambiguity
             samples = self.checker.axis_distances(q, int(pair))
             for e, (d_end, point, normal) in enumerate(samples, start=1):
                 C[k + e] = normal @ self.robot.point_jacobian(q, body, point)
                 lo[k + e] = -s.gain * (d_end - s.d_safe)
+                active.append(int(k + e))
+        self._active = np.array(active, dtype=np.intp)
         return C, lo
 
 

@@ -135,9 +135,8 @@ class QpStep:
         self._M[6 : 6 + n] = np.sqrt(opts.damping) * np.eye(n)
         self._M[6 + n :] = np.sqrt(opts.posture_weight) * np.eye(n)
         self._b = np.zeros(6 + 2 * n)
-        self._C = np.zeros((r, n))
-        self._A = np.vstack([np.eye(n), self._C])
-        self._lower = np.zeros(n + r)
+        self._A = np.vstack([np.eye(n), np.zeros((r, n))])
+        self._lower = np.concatenate([np.zeros(n), np.full(r, -np.inf)])
         self._upper = np.full(n + r, np.inf)
         triu = np.triu_indices(n)
         # CSC orders entries column by column: the upper triangle of P, all of A.
@@ -145,7 +144,7 @@ class QpStep:
         self._P_rows, self._P_cols = triu[0][order], triu[1][order]
         self._solver: osqp.OSQP | None = None
         self._polishing = True
-        self._last: tuple[Array, Array, Array] | None = None
+        self._last: tuple[Array, Array, Array, NDArray[np.intp]] | None = None
         self.row_names = [f"joint {name}" for name in robot.joint_names] + [
             f"pair {name}" for name in self.collisions.names
         ]
@@ -188,8 +187,7 @@ class QpStep:
     def _constraints(self, request: StepRequest) -> tuple[Array, Array]:
         n = self.robot.n
         self._lower[:n], self._upper[:n] = self.joints.bounds(request.q, request.dt)
-        C, self._lower[n:] = self.collisions.rows(request.q, self._carrying(request), out=self._C)
-        self._A[n:] = C
+        self.collisions.rows(request.q, self._carrying(request), out=(self._A[n:], self._lower[n:]))
         return self._lower, self._upper
 
     # ------------------------------------------------------------------- solve
@@ -216,7 +214,8 @@ class QpStep:
                 f"the QP step violates {self.row_names[worst]} by {violation[worst]:.2e} "
                 f"(binding: {self._describe(Ax, lower, upper) or 'none'})",
             )
-        self._last = (Ax, lower.copy(), upper.copy())
+        rows = np.flatnonzero(np.isfinite(lower) | np.isfinite(upper))
+        self._last = (Ax[rows], lower[rows], upper[rows], rows)
         return self._guard(request, np.asarray(x, dtype=float))
 
     def _guard(self, request: StepRequest, x: Array) -> Array:
@@ -302,7 +301,7 @@ class QpStep:
             osqp.SolverStatus.OSQP_SOLVED,
             osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
         ):
-            still = self._describe(np.zeros(len(lower)), lower, upper, 0.0)
+            still = self._describe(np.zeros(len(lower)), lower, upper, tol=0.0)
             raise StepFailed(
                 Status.INFEASIBLE, f"OSQP: {result.info.status} (rows that forbid standing still: {still})"
             )
@@ -326,14 +325,18 @@ class QpStep:
             raise StepFailed(Status.INFEASIBLE, f"{solver}: no solution")
         return np.asarray(x, dtype=float)
 
-    def _describe(self, Ax: Array, lower: Array, upper: Array, tol: float = 1e-7) -> str:
-        """Rows at their bounds, named."""
+    def _describe(
+        self, Ax: Array, lower: Array, upper: Array, rows: NDArray[np.intp] | None = None, tol: float = 1e-7
+    ) -> str:
+        """Rows at their bounds, named (``rows``: the row numbers of the given entries, default all)."""
+        index = np.arange(len(Ax)) if rows is None else rows
         at_lower = np.isfinite(lower) & (Ax - lower <= tol)
         at_upper = np.isfinite(upper) & (upper - Ax <= tol)
         names = []
-        for k in np.flatnonzero(at_lower | at_upper):
+        for i in np.flatnonzero(at_lower | at_upper):
+            k = int(index[i])
             if k < self.robot.n:
-                names.append(f"{self.row_names[k]} {'lower' if at_lower[k] else 'upper'} bound")
+                names.append(f"{self.row_names[k]} {'lower' if at_lower[i] else 'upper'} bound")
             else:
                 names.append(self.row_names[k])
         return ", ".join(names)
