@@ -37,7 +37,7 @@ from qpmp import dualquat as dq
 from qpmp import summary
 from qpmp.planners import BMatrixStep, StepRequest
 from qpmp.planners.qp import QpOptions, QpStep
-from qpmp.planning import _qp
+from qpmp.planning import qp_rule
 
 Array = np.ndarray
 
@@ -140,8 +140,7 @@ def run(args: argparse.Namespace) -> int:
     task = qpmp.Task(task.robot, task.start, task.waypoints, task.obstacles, task.name, task.waypoint_names)
     states = requests(task, args.states)
     opts = QpOptions()
-    default, _ = _qp(task, {})
-    assert isinstance(default, QpStep)
+    default, _ = qp_rule(task, {})
     posture = default.posture
 
     def qp(**kw: object) -> Callable[[StepRequest], Array]:

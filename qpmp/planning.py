@@ -19,7 +19,8 @@ from qpmp.task import Task
 from qpmp.trajectory import Trajectory
 
 
-def _bmatrix(task: Task, options: dict[str, Any]) -> tuple[StepRule, dict[str, Any]]:
+def bmatrix_rule(task: Task, options: dict[str, Any]) -> tuple[BMatrixStep, dict[str, Any]]:
+    """The B-matrix step rule for ``task``, taking its options out of ``options``; a singular start raises."""
     own = {f.name for f in fields(BMatrixOptions)}
     opts = BMatrixOptions(**{k: options.pop(k) for k in list(options) if k in own})
     rule = BMatrixStep(task.robot, opts)
@@ -27,7 +28,12 @@ def _bmatrix(task: Task, options: dict[str, Any]) -> tuple[StepRule, dict[str, A
     return rule, asdict(opts)
 
 
-def _qp(task: Task, options: dict[str, Any]) -> tuple[StepRule, dict[str, Any]]:
+def qp_rule(task: Task, options: dict[str, Any]) -> tuple[QpStep, dict[str, Any]]:
+    """The QP step rule for ``task``, taking its options out of ``options``; also what to record.
+
+    Refuses a start in collision and waypoints inside obstacles, and computes the IK posture
+    targets (7-DOF arms by default).
+    """
     own = {f.name for f in fields(QpOptions)}
     opts = QpOptions(**{k: options.pop(k) for k in list(options) if k in own})
     robot, product = task.robot, task.product
@@ -67,8 +73,8 @@ def _qp(task: Task, options: dict[str, Any]) -> tuple[StepRule, dict[str, Any]]:
 
 Builder = Callable[[Task, dict[str, Any]], tuple[StepRule, dict[str, Any]]]
 METHODS: dict[str, tuple[Builder, set[str]]] = {
-    "bmatrix": (_bmatrix, {f.name for f in fields(BMatrixOptions)}),
-    "qp": (_qp, {f.name for f in fields(QpOptions)}),
+    "bmatrix": (bmatrix_rule, {f.name for f in fields(BMatrixOptions)}),
+    "qp": (qp_rule, {f.name for f in fields(QpOptions)}),
 }
 
 
