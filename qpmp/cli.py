@@ -152,7 +152,7 @@ def _compare(args: argparse.Namespace) -> int:
     width, height = _size(args.size)
     out: Path = args.out
     figures = out / "figures"
-    tasks = [_load_task(name) for name in args.tasks]
+    tasks = [Task.load(name) for name in args.tasks]
     results: list[tuple[Task, Trajectory, Report]] = []
     times: dict[tuple[str, str], float] = {}
     runs = [(task, method) for task in tasks for method in args.methods]
@@ -182,7 +182,7 @@ def _compare(args: argparse.Namespace) -> int:
 
 
 def _plan(args: argparse.Namespace) -> int:
-    task = _load_task(args.task)
+    task = Task.load(args.task)
     options = _options(args.options)
     with tqdm(desc=f"{task.name} ({args.method})", unit="step", disable=None) as bar:
         traj = plan(task, method=args.method, on_step=lambda _: bar.update(1), **options)
@@ -243,10 +243,6 @@ def _view(args: argparse.Namespace) -> int:
 
 
 # ----------------------------------------------------------------------- helpers
-
-
-def _load_task(name: str) -> Task:
-    return Task.load(name)
 
 
 def _trajectory_task(traj: Trajectory) -> Task:

@@ -262,15 +262,13 @@ class CollisionChecker:
         normal = np.full((n_pairs, 3), np.nan)
         near = np.flatnonzero(exact)
         contained = self.contained(pos, rot, near) if near.size else np.zeros(0, dtype=bool)
-        placed: set[int] = set()
+        placed: dict[int, fcl.Transform] = {}
         for pair, inside in zip(near, contained, strict=True):
             g, o = int(self.geom_index[pair]), int(self.obstacle_index[pair])
             if g not in placed:
-                transform = fcl.Transform(rot[g], pos[g])
-                self._core_objects[g].setTransform(transform)
-                self._shape_objects[g].setTransform(transform)
-                placed.add(g)
-            distance[pair], p_r[pair], p_o[pair], normal[pair] = self._pair(g, o, bool(inside))
+                placed[g] = fcl.Transform(rot[g], pos[g])
+                self._core_objects[g].setTransform(placed[g])
+            distance[pair], p_r[pair], p_o[pair], normal[pair] = self._pair(g, o, bool(inside), placed[g])
         return Distances(distance, exact, p_r, p_o, normal, self.geom_index, self.obstacle_index)
 
     def axis_distances(self, q: ArrayLike, pair: int) -> list[tuple[float, Array, Array]]:
@@ -299,7 +297,9 @@ class CollisionChecker:
             out.append((float(d), a, n))
         return out
 
-    def _pair(self, g: int, o: int, contained: bool) -> tuple[float, Array, Array, Array]:
+    def _pair(
+        self, g: int, o: int, contained: bool, pose: fcl.Transform
+    ) -> tuple[float, Array, Array, Array]:
         result = fcl.DistanceResult()
         d_core = fcl.distance(self._core_objects[g], self._obstacle_meshes[o], self._mesh_request, result)
         a, b = (np.asarray(x, dtype=float) for x in result.nearest_points)
@@ -308,6 +308,7 @@ class CollisionChecker:
             n = (a - b) / d_core
             return d_core - radius, a - radius * n, b, n
         # The core touches or enters the box: penetration deeper than the radius.
+        self._shape_objects[g].setTransform(pose)
         result = fcl.DistanceResult()
         d = fcl.distance(self._shape_objects[g], self._obstacle_shapes[o], self._signed_request, result)
         a, b = (np.asarray(x, dtype=float) for x in result.nearest_points)
