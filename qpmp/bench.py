@@ -98,11 +98,15 @@ def scattered_boxes(
 ) -> list[qpmp.Box]:
     """``count`` 5–15 cm boxes around the workspace, each at least 0.15 m from the arm in every state."""
     boxes: list[qpmp.Box] = []
-    while len(boxes) < count:
+    for _ in range(100 * count):
+        if len(boxes) == count:
+            break
         box = qpmp.Box(rng.uniform([-1.2, -0.6, -0.4], [1.4, 1.8, 1.4]), rng.uniform(0.05, 0.15, 3))
         checker = qpmp.CollisionChecker(robot, [box])
         if all(checker.distances(s.q, max_distance=0.15).min_distance() >= 0.15 for s in states[::10]):
             boxes.append(qpmp.Box(box.center, box.size, name=f"scatter{len(boxes)}"))
+    if len(boxes) < count:
+        raise qpmp.QpmpError(f"placed only {len(boxes)} of {count} boxes clear of the arm")
     return boxes
 
 

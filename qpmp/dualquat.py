@@ -22,6 +22,8 @@ import mujoco
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from qpmp.errors import InputError
+
 Array = NDArray[np.float64]
 
 # Below this rotation angle the trigonometric ratios switch to their Taylor series.
@@ -338,7 +340,7 @@ def rotation(axis: str, angle: float) -> Array:
         return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
     if axis == "z":
         return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    raise ValueError(f"axis: expected 'x', 'y' or 'z' (got {axis!r})")
+    raise InputError("axis", axis, "expected 'x', 'y' or 'z'")
 
 
 def pose(R: ArrayLike, p: ArrayLike) -> Array:

@@ -14,6 +14,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from qpmp.collision import CollisionChecker
+from qpmp.errors import QpmpError
 from qpmp.robot import Robot
 from qpmp.scene import Box
 from qpmp.task import Task
@@ -48,7 +49,7 @@ def random_task(
             continue
         names = [f"goal{k}" for k in range(count)] if count > 1 else ["goal"]
         return Task(robot, configs[0], poses[1:], obstacles, name=name, waypoint_names=names)
-    raise RuntimeError(f"no clear random task for {robot.name} in {max_tries} tries")
+    raise QpmpError(f"no clear random task for {robot.name} in {max_tries} tries")
 
 
 def _box_near(a: np.ndarray, b: np.ndarray, rng: np.random.Generator, name: str) -> Box:

@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from qpmp.errors import ObstacleError
+from qpmp.errors import ModelError, ObstacleError
 from qpmp.robot import Robot
 
 Array = NDArray[np.float64]
@@ -157,7 +157,7 @@ def scene_spec(
 ) -> tuple[mujoco.MjSpec, list[str]]:
     """The uncompiled :func:`scene_model` (an ``MjSpec``) and the obstacles' geom names."""
     if robot.path is None:
-        raise ValueError("scene_model needs a robot loaded from an MJCF file")
+        raise ModelError("robot", robot.name, "a scene model needs a robot loaded from an MJCF file")
     spec = mujoco.MjSpec.from_file(str(robot.path))
     names = []
     for k, box in enumerate(obstacles):
