@@ -171,6 +171,7 @@ class CollisionChecker:
         # offsets t * half_length (t in (-1, 1)) with radius r + half_length / SUB_SPHERES;
         # spheres and boxes by one bounding sphere (repeated).
         self._radius = np.array([g.bounding_radius for g in self.geoms])
+        self._capsule_pair = np.repeat([g.shape == "capsule" for g in self.geoms], len(self.obstacles))
         k = SUB_SPHERES
         t = -1.0 + (2.0 * np.arange(k) + 1.0) / k
         self._sub_offset = np.array([t * h for h in self._core_half]).reshape(-1, k)
@@ -200,7 +201,7 @@ class CollisionChecker:
         """
         delta = centres[:, None, :] - np.clip(centres[:, None, :], self._box_lower, self._box_upper)
         bound = (np.sqrt(np.einsum("gok,gok->go", delta, delta)) - self._radius[:, None]).reshape(-1)
-        candidates = np.flatnonzero(bound < max_distance)
+        candidates = np.flatnonzero((bound < max_distance) & self._capsule_pair)
         if candidates.size:
             g, o = self.geom_index[candidates], self.obstacle_index[candidates]
             spheres = (

@@ -82,7 +82,7 @@ class Robot:
         self.velocity_limit = np.array(model.numeric("velocity_limit").data, dtype=float)
         self.tool_site = model.site(TOOL_SITE).id
         self.collision_geoms = tuple(self._collision_geoms())
-        self._q = np.full(self.n, np.nan)
+        self._q = b""  # bytes of the configuration ``data`` holds (none yet)
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
         for arr in (self.lower, self.upper, self.velocity_limit):
@@ -174,12 +174,13 @@ class Robot:
     def forward(self, q: ArrayLike) -> None:
         """Update ``data`` (frames and the quantities Jacobians need) to configuration ``q``."""
         arr = np.asarray(q, dtype=float)
-        if np.array_equal(arr, self._q):
+        key = arr.tobytes()
+        if key == self._q:
             return
         self.data.qpos[:] = arr
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_comPos(self.model, self.data)
-        self._q = arr.copy()
+        self._q = key
 
     def fk(self, q: ArrayLike) -> Array:
         """4×4 pose of the tool frame at ``q``."""
