@@ -117,6 +117,13 @@ class Measurements:
     carrying: NDArray[np.bool_]
 
 
+def carried_rows(traj: Trajectory, task: Task) -> NDArray[np.bool_]:
+    """For every row of ``traj``: is the task's product held at the tool?"""
+    if task.product is None:
+        return np.zeros(len(traj.q), dtype=bool)
+    return task.product.carried(traj.segment)
+
+
 def measure(traj: Trajectory, task: Task) -> Measurements:
     """Tool poses and clearances of every row of ``traj``, from a fresh MuJoCo model of the scene."""
     robot = task.robot
@@ -126,10 +133,9 @@ def measure(traj: Trajectory, task: Task) -> Measurements:
     q = np.asarray(traj.q, dtype=float)
     rows = len(q)
     geom_names = [g.name for g in robot.collision_geoms]
-    carrying = np.zeros(rows, dtype=bool)
     if task.product is not None:
         geom_names.append(PRODUCT_GEOM)
-        carrying = task.product.carried(traj.segment)
+    carrying = carried_rows(traj, task)
     robot_geoms = [model.geom(name).id for name in geom_names]
 
     positions = np.empty((rows, 3))

@@ -102,7 +102,7 @@ def plan(
         raise OptionError("method", method, f"unknown method; choose one of {sorted(METHODS)}")
     build, rule_names = METHODS[method]
     remaining = dict(options)
-    unknown = sorted(set(remaining) - LoopOptions.names() - rule_names - {"schedule"})
+    unknown = sorted(set(remaining) - LoopOptions.names() - rule_names)
     if unknown:
         allowed = sorted(LoopOptions.names() | rule_names)
         raise OptionError(

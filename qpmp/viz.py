@@ -19,7 +19,7 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 from numpy.typing import NDArray
 from PIL import Image
 
-from qpmp.evaluate import DIST_MAX, measure
+from qpmp.evaluate import DIST_MAX, carried_rows, measure
 from qpmp.scene import PRODUCT_GEOM, Box, scene_spec
 from qpmp.task import Task
 from qpmp.trajectory import Trajectory
@@ -160,17 +160,11 @@ class SceneRenderer:
         self.close()
 
 
-def _carrying(traj: Trajectory, task: Task) -> NDArray[np.bool_]:
-    if task.product is None:
-        return np.zeros(len(traj.q), dtype=bool)
-    return task.product.carried(traj.segment)
-
-
 def key_moments(traj: Trajectory, task: Task, path: str | Path, width: int = 320, height: int = 240) -> Path:
     """The robot at the start and at every waypoint reached (report Fig. 4.2 / 4.4), one PNG."""
     rows = [0, *traj.segment_ends()]
     labels = ["start", *task.waypoint_names[: len(rows) - 1]]
-    carrying = _carrying(traj, task)
+    carrying = carried_rows(traj, task)
     with SceneRenderer(task, width, height) as scene:
         images = [scene.frame(traj.q[r], bool(carrying[r])) for r in rows]
     fig = Figure(figsize=(2.6 * len(images), 2.4), dpi=110)
@@ -190,7 +184,7 @@ def animation(
 ) -> Path:
     """An animated GIF of the run with ``frames`` frames, timed to the trajectory."""
     rows = np.unique(np.linspace(0, len(traj.q) - 1, max(2, frames)).round().astype(int))
-    carrying = _carrying(traj, task)
+    carrying = carried_rows(traj, task)
     with SceneRenderer(task, width, height) as scene:
         images = [Image.fromarray(scene.frame(traj.q[r], bool(carrying[r]))) for r in rows]
     duration = max(40, int(1000 * float(traj.t[-1]) / max(1, len(rows) - 1)))

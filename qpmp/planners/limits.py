@@ -83,7 +83,8 @@ class JointRows:
 
 
 class CollisionRows:
-    """One row ``C[k] Δθ ≥ lo[k]`` per (moving geom, obstacle) pair; far pairs get ``lo = -inf``."""
+    """Rows ``C[k] Δθ ≥ lo[k]`` for every (moving geom, obstacle) pair: one for the FCL witness
+    point, and for capsules AXIS_SAMPLES more; rows of far pairs get ``lo = -inf``."""
 
     def __init__(
         self,
@@ -108,7 +109,7 @@ class CollisionRows:
             g, o = self.checker.geom_index[p], self.checker.obstacle_index[p]
             label = f"({geom_names[g]}, {obstacle_names[o]})"
             self.pair_names.append(label)
-            ends = AXIS_SAMPLES if self.checker.geoms[self.checker.geom_index[p]].shape == "capsule" else 0
+            ends = AXIS_SAMPLES if self.checker.geoms[g].shape == "capsule" else 0
             for end in range(ends + 1):
                 row_pair.append(p)
                 row_end.append(end)

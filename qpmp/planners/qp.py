@@ -21,8 +21,9 @@ leaves a 1-D null space, too little to carry the elbow off its limit onto the IK
 reaches the pick pose (with the projection the plan stalls 0.31 m short, ``left_e1`` pinned).
 With no row active, no posture and :math:`\lambda \to 0` the step is the B-matrix step.
 
-One OSQP workspace per plan: fixed sparsity (every row present, inactive collision rows with
-infinite bounds), updated in place and warm-started every step. Every returned step is checked
+The unconstrained least-squares minimiser is the step whenever it satisfies every row; otherwise
+one OSQP workspace per plan (fixed sparsity: every row present, inactive collision rows with
+infinite bounds) is updated in place and warm-started, never rebuilt. Every returned step is checked
 against every row to ``residual_tol``; a failed or inaccurate solve ends the plan INFEASIBLE,
 naming what binds. Other solvers run through qpsolvers for comparison (``solver="daqp"``, …).
 """
@@ -50,7 +51,7 @@ Array = NDArray[np.float64]
 
 PERSISTENT = "osqp"
 SPARSE_SOLVERS = ("clarabel", "osqp")
-GUARD_TOL = 1e-4  # m: how far below min(d_s, d) the linearised rows may let a pair fall
+GUARD_TOL = 1e-4  # m: how far below d_s a pair may end a step (see QpStep._guard)
 GUARD_CREEP = 1e-6  # m: how far a pair in the band below d_s - GUARD_TOL may creep per step
 GUARD_HALVINGS = 6
 
@@ -62,11 +63,11 @@ class QpOptions:
     w_pos: float = 1.0  # weight of tool-position error (per metre)
     w_rot: float = 3.0  # weight of orientation error (per radian)
     damping: float = 1e-4  # λ
-    limit_margin: float = 0.02  # m: joints stay this far inside their position limits (rad)
+    limit_margin: float = 0.02  # rad: joints stay this far inside their position limits
     d_safe: float = 0.02  # m
     d_influence: float = 0.10  # m
     gain: float = 0.3  # ξ
-    posture: str = "auto"  # "ik" (null-space pull to IK targets), "none", or "auto" (ik when n > 6)
+    posture: str = "auto"  # "ik" (weighted pull to IK targets), "none", or "auto" (ik when n > 6)
     posture_weight: float = 0.1  # μ, against task weights of 1
     solver: str = (
         PERSISTENT  # "osqp" (persistent workspace), or a qpsolvers name ("qpsolvers:osqp", "daqp", ...)
@@ -271,7 +272,7 @@ class QpStep:
         Px = P[self._P_rows, self._P_cols]
         Ax = A.ravel(order="F")
         if self._solver is None:
-            n, m = A.shape[1], A.shape[0]
+            n = A.shape[1]
             P_csc = sp.csc_matrix((Px, (self._P_rows, self._P_cols)), shape=(n, n))
             A_csc = sp.csc_matrix(np.ones_like(A))
             A_csc.data[:] = Ax
@@ -289,7 +290,6 @@ class QpStep:
                 max_iter=20000,
                 warm_starting=True,
             )
-            assert m == len(lower)
             self._polishing = polish
         else:
             self._solver.update(q=c, l=lower, u=upper, Px=Px, Ax=Ax)
