@@ -121,14 +121,23 @@ class CollisionChecker:
     """FCL distance queries between one robot's collision geoms and a fixed set of boxes.
 
     With a ``product``, the carried box is one more geom (the last), attached to the tool's body;
-    its pairs count only when ``distances(..., carrying=True)``.
+    its pairs count only when ``distances(..., carrying=True)``. With ``moving_only``, the robot's
+    static geoms (welded to the world: a base column, a pedestal) are left out, as a planner's
+    rows never need them; ``geoms`` lists the geoms the pairs refer to.
     """
 
-    def __init__(self, robot: Robot, obstacles: Sequence[Box], product: Product | None = None) -> None:
+    def __init__(
+        self,
+        robot: Robot,
+        obstacles: Sequence[Box],
+        product: Product | None = None,
+        moving_only: bool = False,
+    ) -> None:
         self.robot = robot
         self.obstacles = tuple(obstacles)
         self.product = product
-        geoms = list(robot.collision_geoms)
+        robot_geoms = [g for g in robot.collision_geoms if not (moving_only and g.static)]
+        geoms = list(robot_geoms)
         if product is not None:
             body = int(robot.model.site_bodyid[robot.tool_site])
             geoms.append(
@@ -143,10 +152,11 @@ class CollisionChecker:
                 )
             )
         self.geoms = tuple(geoms)
-        self._n_robot = len(robot.collision_geoms)
-        self._geom_ids = np.array([g.geom_id for g in robot.collision_geoms], dtype=np.intp)
+        self._n_robot = len(robot_geoms)
+        self._geom_ids = np.array([g.geom_id for g in robot_geoms], dtype=np.intp)
         self._pos = np.zeros((len(geoms), 3))
-        self._rot = np.zeros((len(geoms), 3, 3))
+        self._mat = np.zeros((len(geoms), 9))
+        self._rot = self._mat.reshape(-1, 3, 3)  # a view of _mat
         cores = [_core(g) for g in self.geoms]
         self._core_objects = [fcl.CollisionObject(mesh, fcl.Transform()) for mesh, _, _ in cores]
         self._shape_objects = [fcl.CollisionObject(prim, fcl.Transform()) for _, prim, _ in cores]
@@ -168,22 +178,39 @@ class CollisionChecker:
         self._box_lower = np.array([b.lower for b in self.obstacles]).reshape(-1, 3)
         self._box_upper = np.array([b.upper for b in self.obstacles]).reshape(-1, 3)
         # Pre-filter spheres: a capsule is covered by SUB_SPHERES spheres along its axis, at
-        # offsets t * half_length (t in (-1, 1)) with radius r + half_length / SUB_SPHERES;
-        # spheres and boxes by one bounding sphere (repeated).
-        self._radius = np.array([g.bounding_radius for g in self.geoms])
-        self._capsule_pair = np.repeat([g.shape == "capsule" for g in self.geoms], len(self.obstacles))
+        # offsets t * half_length (t in (-1, 1)) with radius r + half_length / SUB_SPHERES; a
+        # sphere or box by one bounding sphere. One row per (pair, sphere), pair-major.
         k = SUB_SPHERES
-        t = -1.0 + (2.0 * np.arange(k) + 1.0) / k
-        self._sub_offset = np.array([t * h for h in self._core_half]).reshape(-1, k)
-        self._sub_radius = np.array(
-            [
-                np.full(k, g.size[0] + g.size[1] / k if g.shape == "capsule" else g.bounding_radius)
-                for g in self.geoms
-            ]
-        ).reshape(-1, k)
+        spheres = [
+            ((-1.0 + (2.0 * np.arange(k) + 1.0) / k) * g.size[1], np.full(k, g.size[0] + g.size[1] / k))
+            if g.shape == "capsule"
+            else (np.zeros(1), np.full(1, g.bounding_radius))
+            for g in self.geoms
+        ]
+        row_geom: list[int] = []
+        row_obstacle: list[int] = []
+        row_offset: list[float] = []
+        row_radius: list[float] = []
+        starts: list[int] = []
+        for g, (offset, radius) in enumerate(spheres):
+            for o in range(len(self.obstacles)):
+                starts.append(len(row_geom))
+                row_geom += [g] * len(offset)
+                row_obstacle += [o] * len(offset)
+                row_offset += list(offset)
+                row_radius += list(radius)
+        self._row_geom = np.array(row_geom, dtype=np.intp)
+        self._row_offset = np.array(row_offset).reshape(-1, 1)
+        self._row_radius = np.array(row_radius)
+        self._row_box_centre = self._box_centre[row_obstacle] if row_obstacle else np.zeros((0, 3))
+        self._row_box_half = self._box_half[row_obstacle] if row_obstacle else np.zeros((0, 3))
+        self._pair_start = np.array(starts, dtype=np.intp)
+        self._row_centre = np.zeros((len(row_geom), 3))
+        self._row_axis = np.zeros((len(row_geom), 3))
         n_geom, n_obs = len(self.geoms), len(self.obstacles)
         self.geom_index = np.repeat(np.arange(n_geom), n_obs)
         self.obstacle_index = np.tile(np.arange(n_obs), n_geom)
+        self._product_pairs = self.geom_index == len(geoms) - 1 if product is not None else None
         self._mesh_request = fcl.DistanceRequest(enable_nearest_points=True)
         self._signed_request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
 
@@ -192,25 +219,25 @@ class CollisionChecker:
         """Number of (robot geom, obstacle) pairs."""
         return len(self.geoms) * len(self.obstacles)
 
-    def lower_bounds(self, centres: Array, rotations: Array, max_distance: float = np.inf) -> Array:
+    def lower_bounds(self, centres: Array, rotations: Array) -> Array:
         """Bound from spheres covering each geom, shape (P,): where positive, no more than the distance.
 
-        Two levels: one bounding sphere per geom for every pair, then, for the pairs that bound
-        leaves below ``max_distance``, the tighter chain of spheres along each capsule. (A negative
+        ``min_s (‖max(|c_s - m| - h, 0)‖ - r_s)`` over the geom's covering spheres ``s`` (centre
+        ``c_s``, radius ``r_s``), for the box of centre ``m`` and half extents ``h``. (A negative
         bound says only that a covering sphere meets the box.)
         """
-        delta = centres[:, None, :] - np.clip(centres[:, None, :], self._box_lower, self._box_upper)
-        bound = (np.sqrt(np.einsum("gok,gok->go", delta, delta)) - self._radius[:, None]).reshape(-1)
-        candidates = np.flatnonzero((bound < max_distance) & self._capsule_pair)
-        if candidates.size:
-            g, o = self.geom_index[candidates], self.obstacle_index[candidates]
-            spheres = (
-                centres[g, None, :] + self._sub_offset[g, :, None] * rotations[g, None, :, 2]
-            )  # (C, K, 3)
-            delta = spheres - np.clip(spheres, self._box_lower[o, None], self._box_upper[o, None])
-            fine = np.sqrt(np.einsum("ckx,ckx->ck", delta, delta)) - self._sub_radius[g]
-            bound[candidates] = np.maximum(bound[candidates], fine.min(axis=1))
-        return bound
+        c, axis = self._row_centre, self._row_axis
+        np.take(centres, self._row_geom, axis=0, out=c)
+        np.take(rotations[:, :, 2], self._row_geom, axis=0, out=axis)
+        axis *= self._row_offset
+        c += axis
+        c -= self._row_box_centre  # the sphere's centre relative to the box, then per axis
+        np.abs(c, out=c)  # how far it lies outside the box's slab (0 inside)
+        c -= self._row_box_half
+        np.maximum(c, 0.0, out=c)
+        gap = np.sqrt(np.vecdot(c, c))
+        gap -= self._row_radius
+        return np.minimum.reduceat(gap, self._pair_start)
 
     def contained(self, centres: Array, rotations: Array, pairs: NDArray[np.intp]) -> NDArray[np.bool_]:
         """For each of ``pairs``: does one of core and box hold the other whole?
@@ -236,8 +263,8 @@ class CollisionChecker:
         """:meth:`geom_poses` into buffers that the next call overwrites."""
         self.robot.forward(q)
         data = self.robot.data
-        self._pos[: self._n_robot] = data.geom_xpos[self._geom_ids]
-        self._rot[: self._n_robot] = data.geom_xmat[self._geom_ids].reshape(-1, 3, 3)
+        np.take(data.geom_xpos, self._geom_ids, axis=0, out=self._pos[: self._n_robot])
+        np.take(data.geom_xmat, self._geom_ids, axis=0, out=self._mat[: self._n_robot])
         if self.product is not None:
             tool = self.robot.tool_site
             R = data.site_xmat[tool].reshape(3, 3)
@@ -254,22 +281,27 @@ class CollisionChecker:
         pos, rot = self._geom_poses(q)
         n_pairs = self.n_pairs
         cutoff = max(max_distance, 0.0)
-        distance = self.lower_bounds(pos, rot, cutoff) if n_pairs else np.zeros(0)
-        if self.product is not None and not carrying:
-            distance[self.geom_index == len(self.geoms) - 1] = np.inf
+        distance = self.lower_bounds(pos, rot) if n_pairs else np.zeros(0)
+        if self._product_pairs is not None and not carrying:
+            distance[self._product_pairs] = np.inf
         exact = distance < cutoff
-        p_r = np.full((n_pairs, 3), np.nan)
-        p_o = np.full((n_pairs, 3), np.nan)
-        normal = np.full((n_pairs, 3), np.nan)
-        near = np.flatnonzero(exact)
-        contained = self.contained(pos, rot, near) if near.size else np.zeros(0, dtype=bool)
+        witness = np.full((3, n_pairs, 3), np.nan)
+        p_r, p_o, normal = witness[0], witness[1], witness[2]
+        near = np.flatnonzero(exact).tolist()
+        contained: set[int] = set()
+        if near:
+            # A core wholly inside its box puts a covering sphere's centre in the box: bound < 0.
+            overlapping = np.flatnonzero(distance < 0.0)
+            if overlapping.size:
+                contained = set(overlapping[self.contained(pos, rot, overlapping)].tolist())
         placed: dict[int, fcl.Transform] = {}
-        for pair, inside in zip(near, contained, strict=True):
+        for pair in near:
             g, o = int(self.geom_index[pair]), int(self.obstacle_index[pair])
             if g not in placed:
                 placed[g] = fcl.Transform(rot[g], pos[g])
                 self._core_objects[g].setTransform(placed[g])
-            distance[pair], p_r[pair], p_o[pair], normal[pair] = self._pair(g, o, bool(inside), placed[g])
+            inside = pair in contained
+            distance[pair], p_r[pair], p_o[pair], normal[pair] = self._pair(g, o, inside, placed[g])
         return Distances(distance, exact, p_r, p_o, normal, self.geom_index, self.obstacle_index)
 
     def axis_distances(self, q: ArrayLike, pair: int) -> list[tuple[float, Array, Array]]:

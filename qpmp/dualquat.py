@@ -307,6 +307,31 @@ def jacobian_j2(g: ArrayLike) -> Array:
     return out
 
 
+def twist_from_gamma_rate(g: ArrayLike, g_dot: ArrayLike, point: ArrayLike | None = None) -> Array:
+    r""":math:`J_2(\gamma)\,\dot\gamma = [v_s; \omega_s]` (length 6) without forming :math:`J_2`.
+
+    :math:`\omega_s = 2\operatorname{vec}(\dot Q \otimes Q^*)` and :math:`v_s = \dot p + p \times \omega_s`
+    (for one ``γ``). With ``point`` :math:`c`, the linear part is instead the velocity of the point
+    :math:`c` moving with the body, :math:`v_s - c \times \omega_s = \dot p + (p - c)\times\omega_s`
+    (so ``point = p`` gives :math:`[\dot p; \omega_s]`).
+    """
+    g = np.asarray(g, dtype=float)
+    g_dot = np.asarray(g_dot, dtype=float)
+    if g.shape != (7,) or g_dot.shape != (7,):
+        raise InputError("gamma", g.shape, "twist_from_gamma_rate takes one 7-vector γ and one γ̇")
+    # scalar arithmetic: numpy's per-call cost dominates on 7-vectors
+    px, py, pz, q0, q1, q2, q3 = g.tolist()
+    dx, dy, dz, d0, d1, d2, d3 = g_dot.tolist()
+    if point is not None:
+        cx, cy, cz = np.asarray(point, dtype=float).tolist()
+        px, py, pz = px - cx, py - cy, pz - cz
+    # ω = 2 vec(Q̇ ⊗ Q*) = 2 (q0 Q̇_v - Q̇_0 q_v + q_v × Q̇_v)
+    wx = 2.0 * (q0 * d1 - d0 * q1 + q2 * d3 - q3 * d2)
+    wy = 2.0 * (q0 * d2 - d0 * q2 + q3 * d1 - q1 * d3)
+    wz = 2.0 * (q0 * d3 - d0 * q3 + q1 * d2 - q2 * d1)
+    return np.array([dx + py * wz - pz * wy, dy + pz * wx - px * wz, dz + px * wy - py * wx, wx, wy, wz])
+
+
 def pose_distance(Ta: ArrayLike, Tb: ArrayLike) -> tuple[float, float]:
     r"""The report's stop criteria between two poses: :math:`(d, \phi)`.
 

@@ -197,10 +197,21 @@ class Robot:
 
     def spatial_jacobian(self, q: ArrayLike) -> Array:
         r""":math:`J_s(q)` (6×n), rows :math:`[v_s; \omega_s]`, :math:`v_s = \dot p + p\times\omega_s`."""
-        self.forward(q)
-        mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, self.tool_site)
+        jacp, jacr = self.tool_jacobian(q)
         p = self.data.site_xpos[self.tool_site]
-        return np.vstack([self._jacp + skew(p) @ self._jacr, self._jacr])
+        return np.vstack([jacp + skew(p) @ jacr, jacr])
+
+    def tool_jacobian(self, q: ArrayLike, out: tuple[Array, Array] | None = None) -> tuple[Array, Array]:
+        r"""MuJoCo's site Jacobian of the tool, :math:`(J_p, J_r)` (3×n each): :math:`\dot p = J_p\dot q`
+        (the tool point's velocity) and :math:`\omega_s = J_r\dot q`.
+
+        Written into ``out`` (two C-contiguous 3×n arrays) if given, else into buffers that the next
+        call overwrites; copy them to keep them.
+        """
+        self.forward(q)
+        jacp, jacr = out if out is not None else (self._jacp, self._jacr)
+        mujoco.mj_jacSite(self.model, self.data, jacp, jacr, self.tool_site)
+        return jacp, jacr
 
     def point_jacobian(self, q: ArrayLike, body: int | str, point: ArrayLike) -> Array:
         """3×n Jacobian of the world-frame velocity of ``point`` (world coordinates) fixed to ``body``."""

@@ -150,3 +150,15 @@ def test_capsule_core_wholly_inside_an_obstacle(elbow: qpmp.Robot) -> None:
     column = [g.name for g in elbow.collision_geoms].index("base_column")
     # the shortest way out is sideways: 0.5 to a face from the axis plus the radius 0.1
     assert d.distance[column] == pytest.approx(-0.6, abs=1e-6)
+
+
+def test_moving_only_leaves_out_the_static_geoms_and_nothing_else(robot: qpmp.Robot) -> None:
+    full = CollisionChecker(robot, OBSTACLES)
+    moving = CollisionChecker(robot, OBSTACLES, moving_only=True)
+    keep = [k for k, g in enumerate(robot.collision_geoms) if not g.static]
+    assert [g.name for g in moving.geoms] == [robot.collision_geoms[k].name for k in keep]
+    pairs = np.flatnonzero(np.isin(full.geom_index, keep))
+    for q in np.random.default_rng(3).uniform(robot.lower, robot.upper, size=(10, robot.n)):
+        a, b = full.distances(q), moving.distances(q)
+        np.testing.assert_array_equal(b.distance, a.distance[pairs])
+        np.testing.assert_array_equal(b.normal, a.normal[pairs])

@@ -160,6 +160,36 @@ def test_qp_step_is_the_bmatrix_step_when_no_row_binds(robot_name: str) -> None:
         np.testing.assert_allclose(rule.step(request), bmatrix.step(request), atol=1e-6)
 
 
+def test_unconstrained_step_is_the_stacked_least_squares_solution() -> None:
+    """Away from every row the step is argmin |W E (J_s x - xi)|^2 + lam |x|^2 + mu |x - x_p|^2,
+    solved here by numpy's lstsq on the stacked residual from J_s and J_2 as the report writes them."""
+    task = qpmp.Task.load("report_baxter")
+    robot = task.robot
+    opts = QpOptions(posture="ik")
+    rng = np.random.default_rng(1)
+    target = task.start + 0.1
+    rule = QpStep(robot, [], opts, None, [target])
+    for _ in range(10):
+        q = rng.uniform(robot.lower + 0.3, robot.upper - 0.3)
+        T = robot.fk(q)
+        W = T.copy()
+        W[:3, 3] += rng.normal(size=3) * 0.2
+        A = dq.dq_from_matrix(T)
+        C = dq.sclerp(A, dq.dq_from_matrix(W), 0.01)
+        gA, gC = dq.gamma(A), dq.gamma(C)
+        gC[3:] *= np.sign(gC[3:] @ gA[3:])
+        request = StepRequest(q, T, gA, gC - gA, dq.dq_to_matrix(C), 0.01, 0.9, 0, W, dt=10.0)
+        xi = 0.9 * dq.jacobian_j2(gA) @ (gC - gA)
+        E = np.block([[np.eye(3), -dq.skew(T[:3, 3])], [np.zeros((3, 3)), np.eye(3)]])
+        w = np.diag([opts.w_pos] * 3 + [opts.w_rot] * 3)
+        M = np.vstack(
+            [w @ E @ robot.spatial_jacobian(q), np.sqrt(opts.damping) * np.eye(7), np.sqrt(0.1) * np.eye(7)]
+        )
+        b = np.concatenate([w @ E @ xi, np.zeros(7), np.sqrt(0.1) * 0.01 * (target - q)])
+        expected = np.linalg.lstsq(M, b, rcond=None)[0]
+        np.testing.assert_allclose(rule.step(request), expected, atol=1e-9)
+
+
 def test_infeasible_rows_end_the_plan_naming_the_pair(elbow: qpmp.Robot) -> None:
     """A box 1 mm from the forearm, inside d_s, and steps too short (dt) to push out in time."""
     q0 = np.radians([3.0] * 6)

@@ -186,6 +186,31 @@ def test_j2_maps_gamma_rate_to_spatial_velocity_settling_j1(robot: qpmp.Robot) -
     assert min(report_errors) > 1e-3
 
 
+def test_twist_from_gamma_rate_is_j2_applied(robot: qpmp.Robot) -> None:
+    """The J_2-free form equals J_2 gamma_dot, and about the tool point it is MuJoCo's site velocity."""
+    rng = np.random.default_rng(6)
+    h = 1e-6
+    for q in random_configs(robot, 10, seed=8):
+        v = rng.normal(size=robot.n)
+        g = gamma_of(robot, q)
+        gdot = (gamma_of(robot, q + h * v, g[3:]) - gamma_of(robot, q - h * v, g[3:])) / (2 * h)
+        np.testing.assert_allclose(dq.twist_from_gamma_rate(g, gdot), dq.jacobian_j2(g) @ gdot, atol=1e-14)
+        jacp, jacr = (J.copy() for J in robot.tool_jacobian(q))
+        at_tool = dq.twist_from_gamma_rate(g, gdot, point=robot.fk(q)[:3, 3])
+        np.testing.assert_allclose(at_tool, np.concatenate([jacp @ v, jacr @ v]), atol=1e-6)
+
+
+def test_tool_jacobian_is_the_spatial_jacobian_seen_at_the_tool(robot: qpmp.Robot) -> None:
+    """J_s = [J_p + p^ J_r; J_r], and ``out`` buffers receive the same matrices."""
+    for q in random_configs(robot, 5, seed=9):
+        p = robot.fk(q)[:3, 3]
+        jacp, jacr = np.zeros((3, robot.n)), np.zeros((3, robot.n))
+        robot.tool_jacobian(q, out=(jacp, jacr))
+        J_s = fd_spatial_jacobian(robot, q)
+        np.testing.assert_allclose(jacr, J_s[3:], atol=1e-6)
+        np.testing.assert_allclose(jacp + np.cross(p, jacr.T).T, J_s[:3], atol=1e-6)
+
+
 def test_j1_is_the_quaternion_rate_identity() -> None:
     """1/2 omega_s = vec(Q_dot Q*), checked on scipy's rotation of a fixed spatial rate."""
     omega = np.array([0.3, -0.5, 0.7])

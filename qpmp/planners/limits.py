@@ -66,6 +66,9 @@ class JointRows:
         self.lower = robot.lower + margin
         self.upper = robot.upper - margin
         self.velocity = np.asarray(robot.velocity_limit)
+        self._limits = np.stack([self.lower, self.upper])
+        self._bounds = np.zeros((2, robot.n))
+        self._step: tuple[float, Array] = (0.0, np.zeros(robot.n))  # dt and v_max dt
 
     def position_bounds(self, q: Array) -> tuple[Array, Array]:
         """(lb, ub) on Δθ from the position limits; never forcing a move out of the margin band."""
@@ -76,10 +79,18 @@ class JointRows:
         return -self.velocity * dt, self.velocity * dt
 
     def bounds(self, q: Array, dt: float) -> tuple[Array, Array]:
-        """Both bounds intersected."""
-        pl, pu = self.position_bounds(q)
-        vl, vu = self.velocity_bounds(dt)
-        return np.maximum(pl, vl), np.minimum(pu, vu)
+        """Both bounds intersected (views of one buffer that the next call overwrites)."""
+        if self._step[0] != dt:
+            self._step = (dt, self.velocity * dt)
+        reach = self._step[1]
+        out = self._bounds
+        np.subtract(self._limits, q, out=out)
+        lb, ub = out
+        np.minimum(lb, 0.0, out=lb)
+        np.maximum(lb, -reach, out=lb)
+        np.maximum(ub, 0.0, out=ub)
+        np.minimum(ub, reach, out=ub)
+        return lb, ub
 
 
 class CollisionRows:
@@ -95,34 +106,35 @@ class CollisionRows:
     ) -> None:
         self.robot = robot
         self.settings = settings or CollisionSettings()
-        self.checker = CollisionChecker(robot, obstacles, product)
-        moving = np.array([not g.static for g in self.checker.geoms], dtype=bool)
-        self.pairs = (
-            np.flatnonzero(moving[self.checker.geom_index]) if self.checker.n_pairs else np.zeros(0, int)
-        )
+        self.checker = CollisionChecker(robot, obstacles, product, moving_only=True)
         geom_names = [g.name for g in self.checker.geoms]
         obstacle_names = [b.name or f"obstacle{k}" for k, b in enumerate(obstacles)]
         # Rows: one per pair (the FCL witness), and for capsules AXIS_SAMPLES more (spheres along
         # the axis, see CollisionChecker.axis_distances).
-        row_pair, row_end, self.names, self.pair_names = [], [], [], []
-        for p in self.pairs:
-            g, o = self.checker.geom_index[p], self.checker.obstacle_index[p]
+        witness_row: list[int] = []
+        self.names: list[str] = []
+        self.pair_names: list[str] = []
+        for g, o in zip(self.checker.geom_index, self.checker.obstacle_index, strict=True):
             label = f"({geom_names[g]}, {obstacle_names[o]})"
             self.pair_names.append(label)
-            ends = AXIS_SAMPLES if self.checker.geoms[g].shape == "capsule" else 0
-            for end in range(ends + 1):
-                row_pair.append(p)
-                row_end.append(end)
-                self.names.append(label if end == 0 else f"{label} axis point {end}")
-        self._row_pair = np.array(row_pair, dtype=np.intp)
-        self._row_end = np.array(row_end, dtype=np.intp)
+            witness_row.append(len(self.names))
+            self.names.append(label)
+            if self.checker.geoms[g].shape == "capsule":
+                self.names += [f"{label} axis point {end}" for end in range(1, AXIS_SAMPLES + 1)]
+        self._witness_row = np.array(witness_row, dtype=np.intp)
+        self._body = np.array([g.body_id for g in self.checker.geoms], dtype=np.intp)
         self._cache: tuple[bytes, bool, Distances] | None = None
         self._active = np.zeros(0, dtype=np.intp)  # rows filled by the last call of rows()
 
     @property
+    def active(self) -> NDArray[np.intp]:
+        """Row numbers filled by the last call of :meth:`rows` (every other row reads ``-inf``)."""
+        return self._active
+
+    @property
     def n_rows(self) -> int:
         """Number of rows (fixed for the lifetime of the object)."""
-        return len(self._row_pair)
+        return len(self.names)
 
     def distances(self, q: Array, carrying: bool = False) -> Distances:
         """FCL distances at ``q`` (pairs beyond the influence distance not refined); the last is cached."""
@@ -150,20 +162,20 @@ class CollisionRows:
             lo[self._active] = -np.inf
         active: list[int] = []
         dist = self.distances(q, carrying)
-        d = dist.distance[self._row_pair]
-        for k in np.flatnonzero(dist.exact[self._row_pair] & (d < s.d_influence) & (self._row_end == 0)):
-            pair = self._row_pair[k]
-            body = self.checker.geoms[dist.geom[pair]].body_id
+        near = np.flatnonzero(dist.exact & (dist.distance < s.d_influence)) if dist.exact.any() else ()
+        for pair in near:
+            k, d = int(self._witness_row[pair]), float(dist.distance[pair])
+            body = int(self._body[dist.geom[pair]])
             C[k] = dist.normal[pair] @ self.robot.point_jacobian(q, body, dist.point_robot[pair])
-            lo[k] = -s.gain * (d[k] - s.d_safe)
-            active.append(int(k))
-            if d[k] >= s.d_safe + AXIS_ROW_BAND:
+            lo[k] = -s.gain * (d - s.d_safe)
+            active.append(k)
+            if d >= s.d_safe + AXIS_ROW_BAND:
                 continue  # far enough that the witness row's slack covers its ambiguity
             samples = self.checker.axis_distances(q, int(pair))
             for e, (d_end, point, normal) in enumerate(samples, start=1):
                 C[k + e] = normal @ self.robot.point_jacobian(q, body, point)
                 lo[k + e] = -s.gain * (d_end - s.d_safe)
-                active.append(int(k + e))
+                active.append(k + e)
         self._active = np.array(active, dtype=np.intp)
         return C, lo
 

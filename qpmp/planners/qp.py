@@ -34,6 +34,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import mujoco
 import numpy as np
 import osqp
 import qpsolvers
@@ -54,6 +55,7 @@ SPARSE_SOLVERS = ("clarabel", "osqp")
 GUARD_TOL = 1e-4  # m: how far below d_s a pair may end a step (see QpStep._guard)
 GUARD_CREEP = 1e-6  # m: how far a pair in the band below d_s - GUARD_TOL may creep per step
 GUARD_HALVINGS = 6
+CHOLESKY_MIN_DIAGONAL = 1e-8  # λ + μ from which the normal equations are solved directly
 
 
 @dataclass(frozen=True)
@@ -130,15 +132,26 @@ class QpStep:
         self.posture = list(posture) if posture is not None else None
         n, r = robot.n, self.collisions.n_rows
         self._w = np.array([opts.w_pos] * 3 + [opts.w_rot] * 3)
-        # The stacked least-squares system [W E J_s; sqrt(λ) I; sqrt(μ) I] Δθ ≈ [W E Δξ; 0; ...]:
-        # only the task rows (and the posture right-hand side) change from step to step.
-        self._M = np.zeros((6 + 2 * n, n))
-        self._M[6 : 6 + n] = np.sqrt(opts.damping) * np.eye(n)
-        self._M[6 + n :] = np.sqrt(opts.posture_weight) * np.eye(n)
-        self._b = np.zeros(6 + 2 * n)
+        # Task rows W E J_s = W [J_p; J_r] (E turns the spatial twist into the tool point's velocity
+        # and the angular velocity, which is MuJoCo's site Jacobian), then the normal equations
+        # H Δθ = g with H = (W E J_s)ᵀ(W E J_s) + (λ + μ) I and g = (W E J_s)ᵀ W E Δξ + μ Δθ_p.
+        self._task = np.zeros((6, n))
+        self._rhs = np.zeros(6)
+        self._H = np.zeros((n, n))
+        self._factor = np.zeros((n, n))
+        self._g = np.zeros(n)
+        self._x = np.zeros(n)
+        self._jac = (self._task[:3], self._task[3:])  # MuJoCo writes the site Jacobian here
+        self._w_col = self._w[:, None]
+        self._beta: tuple[float, Array] = (1.0, self._w)
+        self._diagonal = opts.damping * np.eye(n)
+        self._diagonal_posture = (opts.damping + opts.posture_weight) * np.eye(n)
+        self._pull: Array | None = None  # the posture pull Δθ_p of the current step
         self._A = np.vstack([np.eye(n), np.zeros((r, n))])
+        self._joint_rows = np.arange(n)
         self._lower = np.concatenate([np.zeros(n), np.full(r, -np.inf)])
         self._upper = np.full(n + r, np.inf)
+        self._collision_block = (self._A[n:], self._lower[n:])  # views: the collision rows' part
         triu = np.triu_indices(n)
         # CSC orders entries column by column: the upper triangle of P, all of A.
         order = np.lexsort((triu[0], triu[1]))
@@ -157,29 +170,49 @@ class QpStep:
 
     # ----------------------------------------------------------------- QP data
 
-    def _least_squares(self, request: StepRequest) -> tuple[Array, Array]:
-        """The objective as one stacked residual ``‖M Δθ - b‖²`` (task, damping, posture rows)."""
-        n = self.robot.n
-        J = self.robot.spatial_jacobian(request.q)
-        p = request.pose[:3, 3]
-        xi = request.beta * (dq.jacobian_j2(request.gamma) @ request.delta_gamma)
-        # E = [[I, -p̂], [0, I]]: spatial twist -> [tool-point velocity; angular velocity]
-        p_hat = dq.skew(p)
-        self._M[:3] = self._w[:3, None] * (J[:3] - p_hat @ J[3:])
-        self._M[3:6] = self._w[3:, None] * J[3:]
-        self._b[:3] = self._w[:3] * (xi[:3] - p_hat @ xi[3:])
-        self._b[3:6] = self._w[3:] * xi[3:]
+    def _objective(self, request: StepRequest) -> tuple[Array, Array]:
+        """The objective ``½ Δθᵀ H Δθ - gᵀ Δθ`` (task, damping and posture terms) as ``(H, g)``."""
+        opts = self.options
+        robot = self.robot
+        robot.tool_jacobian(request.q, out=self._jac)
+        # E Δξ = [v_s - p x ω_s; ω_s]: the tool point's displacement and the rotation
+        tool = robot.data.site_xpos[robot.tool_site]
+        xi = dq.twist_from_gamma_rate(request.gamma, request.delta_gamma, point=tool)
+        self._task *= self._w_col
+        np.multiply(xi, self._w_beta(request.beta), out=self._rhs)
+        mujoco.mju_mulMatTMat(self._H, self._task, self._task)  # numpy's matmul costs 3x on 6×7
+        mujoco.mju_mulMatTVec(self._g, self._task, self._rhs)
         target = self.posture[request.segment] if self.posture else None
-        rows = 6 + n
-        if target is not None and self.options.posture_weight > 0.0:
-            self._b[6 + n :] = np.sqrt(self.options.posture_weight) * request.tau * (target - request.q)
-            rows = 6 + 2 * n
-        return self._M[:rows], self._b[:rows]
+        self._pull = None
+        if target is not None and opts.posture_weight > 0.0:
+            self._pull = request.tau * (target - request.q)
+            self._g += opts.posture_weight * self._pull
+            self._H += self._diagonal_posture
+        else:
+            self._H += self._diagonal
+        return self._H, self._g
 
-    def _minimiser(self, M: Array, b: Array) -> Array:
-        """Unconstrained minimiser of ‖M x - b‖²: normal equations when damped, else least squares."""
-        if self.options.damping >= 1e-8:
-            return np.asarray(np.linalg.solve(M.T @ M, M.T @ b), dtype=float)
+    def _w_beta(self, beta: float) -> Array:
+        """``β W`` (cached for the last β)."""
+        if self._beta[0] != beta:
+            self._beta = (beta, beta * self._w)
+        return self._beta[1]
+
+    def _minimiser(self, H: Array, g: Array) -> Array:
+        """Unconstrained minimiser ``H⁻¹ g``: MuJoCo's Cholesky of ``H``, or with ``λ + μ`` below
+        ``CHOLESKY_MIN_DIAGONAL`` (nearly the report's undamped step) least squares on the stacked
+        residual ``[W E J_s; √λ I; √μ I] Δθ ≈ [W E Δξ; 0; √μ Δθ_p]``, which stays well conditioned."""
+        opts = self.options
+        weight = opts.posture_weight if self._pull is not None else 0.0
+        if opts.damping + weight >= CHOLESKY_MIN_DIAGONAL:
+            self._factor[:] = H
+            mujoco.mju_cholFactor(self._factor, 0.0)
+            mujoco.mju_cholSolve(self._x, self._factor, g)
+            return self._x.copy()
+        eye = np.eye(self.robot.n)
+        M = np.vstack([self._task, np.sqrt(opts.damping) * eye, np.sqrt(weight) * eye])
+        pull = self._pull if self._pull is not None else np.zeros(self.robot.n)
+        b = np.concatenate([self._rhs, np.zeros(self.robot.n), np.sqrt(weight) * pull])
         return np.asarray(np.linalg.lstsq(M, b, rcond=None)[0], dtype=float)
 
     def _carrying(self, request: StepRequest) -> bool:
@@ -188,36 +221,43 @@ class QpStep:
     def _constraints(self, request: StepRequest) -> tuple[Array, Array]:
         n = self.robot.n
         self._lower[:n], self._upper[:n] = self.joints.bounds(request.q, request.dt)
-        self.collisions.rows(request.q, self._carrying(request), out=(self._A[n:], self._lower[n:]))
+        self.collisions.rows(request.q, self._carrying(request), out=self._collision_block)
         return self._lower, self._upper
 
     # ------------------------------------------------------------------- solve
 
     def step(self, request: StepRequest) -> Array:
-        M, b = self._least_squares(request)
+        H, g = self._objective(request)
         lower, upper = self._constraints(request)
-        A = self._A
-        # The unconstrained minimiser (least squares, well conditioned even as λ -> 0) is the QP's
-        # solution whenever it satisfies every row; only otherwise is the QP solver called.
-        x = self._minimiser(M, b)
-        Ax = A @ x
-        slack = 1e-3 * self.options.residual_tol
-        binds = bool(np.any(Ax < lower - slack) or np.any(Ax > upper + slack))
+        n, A = self.robot.n, self._A
+        # Rows that can bind: the joints' and the active collision rows (the rest are -inf).
+        active = self.collisions.active
+        if active.size:
+            rows = np.concatenate([self._joint_rows, n + active])
+            A_rows: Array | None = A[rows]
+            lower_rows, upper_rows = lower[rows], upper[rows]
+        else:
+            rows, A_rows = self._joint_rows, None
+            lower_rows, upper_rows = lower[:n].copy(), upper[:n].copy()
+        # The unconstrained minimiser is the QP's solution whenever it satisfies every row; only
+        # otherwise is the QP solver called.
+        x = self._minimiser(H, g)
+        Ax = x if A_rows is None else A_rows @ x
+        violation = np.maximum(lower_rows - Ax, Ax - upper_rows)
+        binds = bool(violation.max() > 1e-3 * self.options.residual_tol)
         if binds or not self.options.fast_path:
-            P, c = M.T @ M, -(M.T @ b)
-            x = self._solve(P, c, A, lower, upper, binds)
-            Ax = A @ x
-        violation = np.maximum(lower - Ax, Ax - upper)
-        worst = int(np.argmax(violation))
-        if violation[worst] > self.options.residual_tol:
-            raise StepFailed(
-                Status.INFEASIBLE,
-                f"the QP step violates {self.row_names[worst]} by {violation[worst]:.2e} "
-                f"(binding: {self._describe(Ax, lower, upper) or 'none'})",
-            )
-        rows = np.flatnonzero(np.isfinite(lower) | np.isfinite(upper))
-        self._last = (Ax[rows], lower[rows], upper[rows], rows)
-        return self._guard(request, np.asarray(x, dtype=float))
+            x = self._solve(H, -g, A, lower, upper, binds)
+            Ax = x if A_rows is None else A_rows @ x
+            violation = np.maximum(lower_rows - Ax, Ax - upper_rows)
+            worst = int(np.argmax(violation))
+            if violation[worst] > self.options.residual_tol:
+                raise StepFailed(
+                    Status.INFEASIBLE,
+                    f"the QP step violates {self.row_names[rows[worst]]} by {violation[worst]:.2e} "
+                    f"(binding: {self._describe(Ax, lower_rows, upper_rows, rows) or 'none'})",
+                )
+        self._last = (Ax, lower_rows, upper_rows, rows)
+        return self._guard(request, x)
 
     def _guard(self, request: StepRequest, x: Array) -> Array:
         """Halve the step while a pair would end below its floor.
@@ -231,17 +271,18 @@ class QpStep:
         closer. Shortening keeps every joint row and every row of a pair at d >= d_s satisfied.
         """
         carrying = self._carrying(request)
-        before = self.collisions.distances(request.q, carrying).distance[self.collisions.pairs]
+        before = self.collisions.distances(request.q, carrying).distance
         top, bottom = self.options.d_safe - GUARD_TOL, self.options.d_safe - 2 * GUARD_TOL
-        floor = np.where(
-            before >= top,
-            top,
-            np.where(before >= bottom, np.maximum(before - GUARD_CREEP, bottom), before - GUARD_CREEP),
-        )
+        floor: Array | float = top
+        if before.size and before.min() < top:  # only then does the floor differ between pairs
+            floor = np.where(
+                before >= top,
+                top,
+                np.where(before >= bottom, np.maximum(before - GUARD_CREEP, bottom), before - GUARD_CREEP),
+            )
         for _ in range(GUARD_HALVINGS):
-            after = self.collisions.distances(request.q + x, carrying).distance[self.collisions.pairs]
-            short = after < floor
-            if not np.any(short):
+            after = self.collisions.distances(request.q + x, carrying).distance
+            if not (after < floor).any():
                 return x
             x = 0.5 * x
         k = int(np.argmax(floor - after))
