@@ -20,9 +20,11 @@ binding passes the solver type where FCL expects ``rel_err``, so ``GST_INDEP`` c
 When a core touches or enters its obstacle (penetration deeper than :math:`r`), FCL's signed
 distance on the primitive shapes (GJK + EPA) gives the depth, bounded above by :math:`-r`.
 
-A vectorised pre-filter bounds every pair from below, ``dist(centre, box) - bounding radius``,
+A vectorised pre-filter bounds every pair from below by spheres that cover the geom (a chain of
+SUB_SPHERES along a capsule, one bounding sphere otherwise), ``min_s (dist(c_s, box) - r_s)``,
 and skips FCL for pairs whose bound is at least ``max_distance``: their distance is reported as
-that lower bound with ``exact = False`` and NaN witness points.
+that lower bound with ``exact = False`` and NaN witness points. From BROADPHASE_OBSTACLES boxes
+on, one bounding sphere per geom first picks the boxes that get the chains.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ Array = NDArray[np.float64]
 # Core distances below this count as touching: the normal comes from the deep-penetration path.
 _TOUCH = 1e-9
 SUB_SPHERES = 4  # spheres per capsule in the pre-filter
+BROADPHASE_OBSTACLES = 8  # from this many obstacles on, the pre-filter starts with one sphere per geom
 AXIS_SAMPLES = 5  # spheres along a capsule's axis that add collision rows (qpmp.planners.limits)
 
 _CUBE_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
@@ -106,6 +109,17 @@ def _core(geom: CollisionGeom) -> tuple[fcl.BVHModel, fcl.CollisionGeometry, flo
     segment = np.array([[0.0, 0.0, -half], [0.0, 0.0, half], [0.0, 0.0, half]])
     primitive = fcl.Capsule(radius, 2.0 * half) if half > 0.0 else fcl.Sphere(radius)
     return _mesh(segment, np.array([[0, 1, 2]])), primitive, radius
+
+
+def _sphere_box_gaps(centres: Array, radius: Array, box_centre: Array, box_half: Array) -> Array:
+    """``‖max(|c - m| - h, 0)‖ - r`` for every sphere (rows) and axis-aligned box (columns)."""
+    rel = centres[:, None, :] - box_centre
+    np.abs(rel, out=rel)  # per axis, how far the centre lies outside the box's slab (0 inside)
+    rel -= box_half
+    np.maximum(rel, 0.0, out=rel)
+    gaps = np.sqrt(np.einsum("sbk,sbk->sb", rel, rel))
+    gaps -= radius[:, None]
+    return gaps
 
 
 def box_face_normal(box: Box, point: ArrayLike) -> Array:
@@ -177,9 +191,9 @@ class CollisionChecker:
         self._box_half = np.array([b.half for b in self.obstacles]).reshape(-1, 3)
         self._box_lower = np.array([b.lower for b in self.obstacles]).reshape(-1, 3)
         self._box_upper = np.array([b.upper for b in self.obstacles]).reshape(-1, 3)
-        # Pre-filter spheres: a capsule is covered by SUB_SPHERES spheres along its axis, at
-        # offsets t * half_length (t in (-1, 1)) with radius r + half_length / SUB_SPHERES; a
-        # sphere or box by one bounding sphere. One row per (pair, sphere), pair-major.
+        # Pre-filter spheres, ordered by geom: a capsule is covered by SUB_SPHERES spheres along
+        # its axis, at offsets t * half_length (t in (-1, 1)) with radius r + half_length /
+        # SUB_SPHERES; a sphere or box by one bounding sphere.
         k = SUB_SPHERES
         spheres = [
             ((-1.0 + (2.0 * np.arange(k) + 1.0) / k) * g.size[1], np.full(k, g.size[0] + g.size[1] / k))
@@ -187,26 +201,32 @@ class CollisionChecker:
             else (np.zeros(1), np.full(1, g.bounding_radius))
             for g in self.geoms
         ]
-        row_geom: list[int] = []
+        self._sphere_geom = np.concatenate(
+            [np.full(len(o), g, dtype=np.intp) for g, (o, _) in enumerate(spheres)]
+        )
+        self._sphere_offset = np.concatenate([o for o, _ in spheres]).reshape(-1, 1)
+        self._sphere_radius = np.concatenate([r for _, r in spheres])
+        self._sphere_start = np.searchsorted(self._sphere_geom, np.arange(len(self.geoms)))
+        self._sphere_centre = np.zeros((len(self._sphere_geom), 3))
+        self._sphere_axis = np.zeros((len(self._sphere_geom), 3))
+        self._bounding_radius = np.array([g.bounding_radius for g in self.geoms])
+        # Every (pair, covering sphere) as one row, pair-major, for scenes below BROADPHASE_OBSTACLES:
+        # flat arrays cost fewer numpy calls than broadcasting spheres against boxes.
+        row_sphere: list[int] = []
         row_obstacle: list[int] = []
-        row_offset: list[float] = []
-        row_radius: list[float] = []
-        starts: list[int] = []
-        for g, (offset, radius) in enumerate(spheres):
+        row_start: list[int] = []
+        for g in range(len(self.geoms) if len(self.obstacles) < BROADPHASE_OBSTACLES else 0):
+            own = np.flatnonzero(self._sphere_geom == g).tolist()
             for o in range(len(self.obstacles)):
-                starts.append(len(row_geom))
-                row_geom += [g] * len(offset)
-                row_obstacle += [o] * len(offset)
-                row_offset += list(offset)
-                row_radius += list(radius)
-        self._row_geom = np.array(row_geom, dtype=np.intp)
-        self._row_offset = np.array(row_offset).reshape(-1, 1)
-        self._row_radius = np.array(row_radius)
-        self._row_box_centre = self._box_centre[row_obstacle] if row_obstacle else np.zeros((0, 3))
-        self._row_box_half = self._box_half[row_obstacle] if row_obstacle else np.zeros((0, 3))
-        self._pair_start = np.array(starts, dtype=np.intp)
-        self._row_centre = np.zeros((len(row_geom), 3))
-        self._row_axis = np.zeros((len(row_geom), 3))
+                row_start.append(len(row_sphere))
+                row_sphere += own
+                row_obstacle += [o] * len(own)
+        self._row_sphere = np.array(row_sphere, dtype=np.intp)
+        self._row_box_centre = self._box_centre[row_obstacle].reshape(-1, 3)
+        self._row_box_half = self._box_half[row_obstacle].reshape(-1, 3)
+        self._row_radius = self._sphere_radius[self._row_sphere]
+        self._row_start = np.array(row_start, dtype=np.intp)
+        self._row_gap = np.zeros((len(row_sphere), 3))
         n_geom, n_obs = len(self.geoms), len(self.obstacles)
         self.geom_index = np.repeat(np.arange(n_geom), n_obs)
         self.obstacle_index = np.tile(np.arange(n_obs), n_geom)
@@ -219,25 +239,43 @@ class CollisionChecker:
         """Number of (robot geom, obstacle) pairs."""
         return len(self.geoms) * len(self.obstacles)
 
-    def lower_bounds(self, centres: Array, rotations: Array) -> Array:
+    def lower_bounds(self, centres: Array, rotations: Array, max_distance: float = np.inf) -> Array:
         """Bound from spheres covering each geom, shape (P,): where positive, no more than the distance.
 
         ``min_s (‖max(|c_s - m| - h, 0)‖ - r_s)`` over the geom's covering spheres ``s`` (centre
-        ``c_s``, radius ``r_s``), for the box of centre ``m`` and half extents ``h``. (A negative
-        bound says only that a covering sphere meets the box.)
+        ``c_s``, radius ``r_s``), for the box of centre ``m`` and half extents ``h``. From
+        BROADPHASE_OBSTACLES obstacles on, one bounding sphere per geom is tried first, and only
+        boxes within ``max_distance`` of some geom's bounding sphere get the covering spheres; the
+        rest keep the (looser, still valid) bounding-sphere bound. (A negative bound says only that
+        a covering sphere meets the box.)
         """
-        c, axis = self._row_centre, self._row_axis
-        np.take(centres, self._row_geom, axis=0, out=c)
-        np.take(rotations[:, :, 2], self._row_geom, axis=0, out=axis)
-        axis *= self._row_offset
+        box_centre, box_half = self._box_centre, self._box_half
+        coarse: Array | None = None
+        if len(self.obstacles) >= BROADPHASE_OBSTACLES:
+            coarse = _sphere_box_gaps(centres, self._bounding_radius, box_centre, box_half)
+            near = np.flatnonzero((coarse < max_distance).any(axis=0))
+            if near.size == 0:
+                return coarse.reshape(-1)
+            box_centre, box_half = box_centre[near], box_half[near]
+        c, axis = self._sphere_centre, self._sphere_axis
+        np.take(centres, self._sphere_geom, axis=0, out=c)
+        np.take(rotations[:, :, 2], self._sphere_geom, axis=0, out=axis)
+        axis *= self._sphere_offset
         c += axis
-        c -= self._row_box_centre  # the sphere's centre relative to the box, then per axis
-        np.abs(c, out=c)  # how far it lies outside the box's slab (0 inside)
-        c -= self._row_box_half
-        np.maximum(c, 0.0, out=c)
-        gap = np.sqrt(np.vecdot(c, c))
-        gap -= self._row_radius
-        return np.minimum.reduceat(gap, self._pair_start)
+        if coarse is None:  # every pair: the flat rows
+            rel = self._row_gap
+            np.take(c, self._row_sphere, axis=0, out=rel)
+            rel -= self._row_box_centre
+            np.abs(rel, out=rel)  # per axis, how far the centre lies outside the box's slab
+            rel -= self._row_box_half
+            np.maximum(rel, 0.0, out=rel)
+            gap = np.sqrt(np.vecdot(rel, rel))
+            gap -= self._row_radius
+            return np.minimum.reduceat(gap, self._row_start)
+        gaps = _sphere_box_gaps(c, self._sphere_radius, box_centre, box_half)
+        fine = np.minimum.reduceat(gaps, self._sphere_start, axis=0)  # (geoms, near boxes)
+        coarse[:, near] = fine  # a covering chain's bound is never below the bounding sphere's
+        return coarse.reshape(-1)
 
     def contained(self, centres: Array, rotations: Array, pairs: NDArray[np.intp]) -> NDArray[np.bool_]:
         """For each of ``pairs``: does one of core and box hold the other whole?
@@ -281,7 +319,7 @@ class CollisionChecker:
         pos, rot = self._geom_poses(q)
         n_pairs = self.n_pairs
         cutoff = max(max_distance, 0.0)
-        distance = self.lower_bounds(pos, rot) if n_pairs else np.zeros(0)
+        distance = self.lower_bounds(pos, rot, cutoff) if n_pairs else np.zeros(0)
         if self._product_pairs is not None and not carrying:
             distance[self._product_pairs] = np.inf
         exact = distance < cutoff

@@ -162,3 +162,30 @@ def test_moving_only_leaves_out_the_static_geoms_and_nothing_else(robot: qpmp.Ro
         a, b = full.distances(q), moving.distances(q)
         np.testing.assert_array_equal(b.distance, a.distance[pairs])
         np.testing.assert_array_equal(b.normal, a.normal[pairs])
+
+
+def test_broadphase_of_many_obstacles_keeps_bounds_and_distances(robot: qpmp.Robot) -> None:
+    """From BROADPHASE_OBSTACLES boxes on, the pre-filter starts from one sphere per geom. Its bounds
+    must stay below MuJoCo's distances, match the covering-sphere bounds of one box at a time where
+    they are refined, and the near pairs' distances must not change."""
+    from qpmp.collision import BROADPHASE_OBSTACLES
+
+    rng = np.random.default_rng(11)
+    boxes = [
+        qpmp.Box(rng.uniform([-1.0, -1.0, -0.5], [1.0, 1.5, 1.5]), rng.uniform(0.05, 0.3, 3))
+        for _ in range(2 * BROADPHASE_OBSTACLES)
+    ]
+    many = CollisionChecker(robot, boxes)
+    singles = [CollisionChecker(robot, [b]) for b in boxes]
+    for q in rng.uniform(robot.lower, robot.upper, size=(10, robot.n)):
+        pos, rot = robot.geom_poses(q)
+        each = np.column_stack([s.lower_bounds(pos, rot) for s in singles]).reshape(-1)
+        # with no cutoff every box is refined: the same bounds as one box at a time
+        np.testing.assert_allclose(many.lower_bounds(pos, rot), each, atol=1e-15)
+        coarse = many.lower_bounds(pos, rot, max_distance=0.1)
+        true = mujoco_distances(robot, many, q)
+        assert np.all(coarse <= np.maximum(true, 0.0) + 1e-9)
+        near, full = many.distances(q, max_distance=0.1), many.distances(q)
+        refined = full.distance < 0.1
+        assert np.all(near.exact[refined])
+        np.testing.assert_array_equal(near.distance[refined], full.distance[refined])

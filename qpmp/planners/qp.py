@@ -21,8 +21,9 @@ leaves a 1-D null space, too little to carry the elbow off its limit onto the IK
 reaches the pick pose (with the projection the plan stalls 0.31 m short, ``left_e1`` pinned).
 With no row active, no posture and :math:`\lambda \to 0` the step is the B-matrix step.
 
-The unconstrained least-squares minimiser is the step whenever it satisfies every row; otherwise
-one OSQP workspace per plan (fixed sparsity: every row present, inactive collision rows with
+``E J_s`` is MuJoCo's site Jacobian of the tool, and the objective is kept as its normal equations
+(MuJoCo's Cholesky). Their unconstrained minimiser is the step whenever it satisfies every row;
+otherwise one OSQP workspace per plan (fixed sparsity: every row present, inactive collision rows with
 infinite bounds) is updated in place and warm-started, never rebuilt. Every returned step is checked
 against every row to ``residual_tol``; a failed or inaccurate solve ends the plan INFEASIBLE,
 naming what binds. Other solvers run through qpsolvers for comparison (``solver="daqp"``, …).
