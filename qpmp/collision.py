@@ -258,13 +258,13 @@ class CollisionChecker:
                 return coarse.reshape(-1)
             box_centre, box_half = box_centre[near], box_half[near]
         c, axis = self._sphere_centre, self._sphere_axis
-        np.take(centres, self._sphere_geom, axis=0, out=c)
-        np.take(rotations[:, :, 2], self._sphere_geom, axis=0, out=axis)
+        centres.take(self._sphere_geom, axis=0, out=c)
+        rotations[:, :, 2].take(self._sphere_geom, axis=0, out=axis)
         axis *= self._sphere_offset
         c += axis
         if coarse is None:  # every pair: the flat rows
             rel = self._row_gap
-            np.take(c, self._row_sphere, axis=0, out=rel)
+            c.take(self._row_sphere, axis=0, out=rel)
             rel -= self._row_box_centre
             np.abs(rel, out=rel)  # per axis, how far the centre lies outside the box's slab
             rel -= self._row_box_half
@@ -301,8 +301,8 @@ class CollisionChecker:
         """:meth:`geom_poses` into buffers that the next call overwrites."""
         self.robot.forward(q)
         data = self.robot.data
-        np.take(data.geom_xpos, self._geom_ids, axis=0, out=self._pos[: self._n_robot])
-        np.take(data.geom_xmat, self._geom_ids, axis=0, out=self._mat[: self._n_robot])
+        data.geom_xpos.take(self._geom_ids, axis=0, out=self._pos[: self._n_robot])
+        data.geom_xmat.take(self._geom_ids, axis=0, out=self._mat[: self._n_robot])
         if self.product is not None:
             tool = self.robot.tool_site
             R = data.site_xmat[tool].reshape(3, 3)
@@ -323,9 +323,10 @@ class CollisionChecker:
         if self._product_pairs is not None and not carrying:
             distance[self._product_pairs] = np.inf
         exact = distance < cutoff
-        witness = np.full((3, n_pairs, 3), np.nan)
+        witness = np.empty((3, n_pairs, 3))
+        witness.fill(np.nan)
         p_r, p_o, normal = witness[0], witness[1], witness[2]
-        near = np.flatnonzero(exact).tolist()
+        near = exact.nonzero()[0].tolist()
         contained: set[int] = set()
         if near:
             # A core wholly inside its box puts a covering sphere's centre in the box: bound < 0.

@@ -158,11 +158,12 @@ class CollisionRows:
             C, lo = np.zeros((self.n_rows, self.robot.n)), np.full(self.n_rows, -np.inf)
         else:
             C, lo = out
-            C[self._active] = 0.0
-            lo[self._active] = -np.inf
+            if self._active.size:
+                C[self._active] = 0.0
+                lo[self._active] = -np.inf
         active: list[int] = []
         dist = self.distances(q, carrying)
-        near = np.flatnonzero(dist.exact & (dist.distance < s.d_influence)) if dist.exact.any() else ()
+        near = (dist.exact & (dist.distance < s.d_influence)).nonzero()[0] if dist.exact.any() else ()
         for pair in near:
             k, d = int(self._witness_row[pair]), float(dist.distance[pair])
             body = int(self._body[dist.geom[pair]])
