@@ -153,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
     available = set(qpsolvers.available_solvers)
     rules = {
         "B-matrix (report)": BMatrixStep(task.robot).step,
-        "QP default (lstsq / persistent OSQP)": default.step,
+        "QP default (closed form / persistent OSQP)": default.step,
         "QP, persistent OSQP every step": qp(fast_path=False),
         "QP, qpsolvers osqp every step": qp(fast_path=False, solver="qpsolvers:osqp"),
     }
@@ -185,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
     scale_rows = [[str(k), f"{v:.0f}", f"{v / scaling[3]:.2f}"] for k, v in scaling.items()]
     print("\nQP default step against the number of boxes (median µs):")
     print(summary.table(scale_header, scale_rows))
-    qp_med = float(np.median(times["QP default (lstsq / persistent OSQP)"]))
+    qp_med = float(np.median(times["QP default (closed form / persistent OSQP)"]))
     bm_med = float(np.median(times["B-matrix (report)"]))
     targets = (
         f"Targets: QP <= 0.5x mink+daqp: {qp_med / reference:.2f};  QP <= 3x B-matrix: "
@@ -197,7 +197,9 @@ def run(args: argparse.Namespace) -> int:
         intro = (
             f"`qpmp bench --rounds {args.rounds} --states {args.states}` on {machine} "
             f"({len(states)} consecutive states of the Baxter report task's QP plan, {args.rounds} "
-            "interleaved rounds; medians and 95th percentiles in µs):"
+            "interleaved rounds; medians and 95th percentiles in µs). The default QP step takes the "
+            "closed-form minimiser when it satisfies every row and calls the persistent OSQP "
+            "workspace otherwise (near the workbench): its p95 is those OSQP steps."
         )
         scale_intro = (
             "The default QP step against the number of boxes (the workbench plus boxes scattered at "
