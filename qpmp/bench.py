@@ -42,6 +42,12 @@ from qpmp.planning import qp_rule
 Array = np.ndarray
 
 
+# the rules the targets are measured against
+BMATRIX = "B-matrix (report)"
+QP_DEFAULT = "QP default (closed form / persistent OSQP)"
+MINK_DAQP = "mink.solve_ik + daqp"
+
+
 def requests(task: qpmp.Task, count: int) -> list[StepRequest]:
     """``count`` consecutive states of the QP plan of ``task`` (from its middle; all if 0), with the
     algorithm-M request at each. Consecutive, so that the QP step's distance cache works as in a plan."""
@@ -152,8 +158,8 @@ def run(args: argparse.Namespace) -> int:
 
     available = set(qpsolvers.available_solvers)
     rules = {
-        "B-matrix (report)": BMatrixStep(task.robot).step,
-        "QP default (closed form / persistent OSQP)": default.step,
+        BMATRIX: BMatrixStep(task.robot).step,
+        QP_DEFAULT: default.step,
         "QP, persistent OSQP every step": qp(fast_path=False),
         "QP, qpsolvers osqp every step": qp(fast_path=False, solver="qpsolvers:osqp"),
     }
@@ -162,7 +168,7 @@ def run(args: argparse.Namespace) -> int:
             rules[f"QP, qpsolvers {solver} every step"] = qp(fast_path=False, solver=solver)
         else:
             print(f"({solver} is not installed: pip install 'qpmp[solvers]')")
-    rules["mink.solve_ik + daqp"] = mink_step(task, "daqp", opts.d_safe, opts.d_influence)
+    rules[MINK_DAQP] = mink_step(task, "daqp", opts.d_safe, opts.d_influence)
     rules["mink.solve_ik + osqp"] = mink_step(task, "osqp", opts.d_safe, opts.d_influence)
     # the obstacle-count runs share the interleaved rounds, so the same noise hits them all
     extra = scattered_boxes(97, np.random.default_rng(0), task.robot, states)
@@ -172,7 +178,7 @@ def run(args: argparse.Namespace) -> int:
         rules[f"QP default, {count} boxes"] = QpStep(task.robot, boxes, QpOptions(), None, posture).step
     times = measure(rules, states, args.rounds)
     scaling = {count: float(np.median(times.pop(f"QP default, {count} boxes"))) for count in counts}
-    reference = float(np.median(times["mink.solve_ik + daqp"]))
+    reference = float(np.median(times[MINK_DAQP]))
     header = ["step rule", "median (µs)", "p95 (µs)", "ratio to mink+daqp"]
     rows = [
         [name, f"{np.median(t):.0f}", f"{np.percentile(t, 95):.0f}", f"{np.median(t) / reference:.2f}"]
@@ -185,8 +191,8 @@ def run(args: argparse.Namespace) -> int:
     scale_rows = [[str(k), f"{v:.0f}", f"{v / scaling[3]:.2f}"] for k, v in scaling.items()]
     print("\nQP default step against the number of boxes (median µs):")
     print(summary.table(scale_header, scale_rows))
-    qp_med = float(np.median(times["QP default (closed form / persistent OSQP)"]))
-    bm_med = float(np.median(times["B-matrix (report)"]))
+    qp_med = float(np.median(times[QP_DEFAULT]))
+    bm_med = float(np.median(times[BMATRIX]))
     targets = (
         f"Targets: QP <= 0.5x mink+daqp: {qp_med / reference:.2f};  QP <= 3x B-matrix: "
         f"{qp_med / bm_med:.2f};  100 boxes <= 3x 3 boxes: {scaling[100] / scaling[3]:.2f}"
