@@ -35,12 +35,10 @@ from qpsolvers.warnings import SparseConversionWarning
 import qpmp
 from qpmp import dualquat as dq
 from qpmp import summary
+from qpmp._typing import Array
 from qpmp.planners import BMatrixStep, StepRequest
 from qpmp.planners.qp import QpOptions, QpStep
 from qpmp.planning import qp_rule
-
-Array = np.ndarray
-
 
 # the rules the targets are measured against
 BMATRIX = "B-matrix (report)"

@@ -36,10 +36,9 @@ import fcl
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from qpmp._typing import Array
 from qpmp.robot import CollisionGeom, Robot
 from qpmp.scene import PRODUCT_GEOM, Box, Product
-
-Array = NDArray[np.float64]
 
 # Core distances below this count as touching: the normal comes from the deep-penetration path.
 _TOUCH = 1e-9
@@ -189,8 +188,6 @@ class CollisionChecker:
         ]
         self._box_centre = np.array([b.center for b in self.obstacles]).reshape(-1, 3)
         self._box_half = np.array([b.half for b in self.obstacles]).reshape(-1, 3)
-        self._box_lower = np.array([b.lower for b in self.obstacles]).reshape(-1, 3)
-        self._box_upper = np.array([b.upper for b in self.obstacles]).reshape(-1, 3)
         # Pre-filter spheres, ordered by geom: a capsule is covered by SUB_SPHERES spheres along
         # its axis, at offsets t * half_length (t in (-1, 1)) with radius r + half_length /
         # SUB_SPHERES; a sphere or box by one bounding sphere.
@@ -292,13 +289,9 @@ class CollisionChecker:
         holds = np.all(np.abs(local) <= self._box_geom_half[g], axis=-1)
         return np.where(self._is_box[g], centre_in | holds, tip_in)
 
-    def geom_poses(self, q: ArrayLike) -> tuple[Array, Array]:
-        """World positions (k, 3) and rotations (k, 3, 3) of every geom, the product's last."""
-        pos, rot = self._geom_poses(q)
-        return pos.copy(), rot.copy()
-
     def _geom_poses(self, q: ArrayLike) -> tuple[Array, Array]:
-        """:meth:`geom_poses` into buffers that the next call overwrites."""
+        """World positions (k, 3) and rotations (k, 3, 3) of every geom, the product's last, in buffers
+        that the next call overwrites."""
         self.robot.forward(q)
         data = self.robot.data
         data.geom_xpos.take(self._geom_ids, axis=0, out=self._pos[: self._n_robot])

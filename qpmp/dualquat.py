@@ -20,11 +20,10 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from qpmp._typing import Array
 from qpmp.errors import InputError
-
-Array = NDArray[np.float64]
 
 # Below this rotation angle the trigonometric ratios switch to their Taylor series.
 _SMALL_ANGLE = 1e-3

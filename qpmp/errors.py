@@ -51,6 +51,10 @@ class OptionError(InputError):
     """A planner option is unknown or out of range."""
 
 
+class ConstraintError(InputError):
+    """A constraint block is malformed: its names, or the rows it returned."""
+
+
 def _short(value: Any, limit: int = 120) -> str:
     text = repr(value)
     return text if len(text) <= limit else text[: limit - 3] + "..."

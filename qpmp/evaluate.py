@@ -15,11 +15,10 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from qpmp._typing import Array
 from qpmp.scene import PRODUCT_GEOM, scene_model
 from qpmp.task import Task
 from qpmp.trajectory import Trajectory
-
-Array = NDArray[np.float64]
 
 DIST_MAX = 10.0  # metres: clearances beyond this are reported as this
 LIMIT_TOL = 1e-9  # rad: a joint further than this outside its range is a violation
@@ -197,7 +196,7 @@ def evaluate(traj: Trajectory, task: Task) -> Report:
     if clearance.size:
         worst_row, a, b = (int(x) for x in np.unravel_index(int(np.argmin(clearance)), clearance.shape))
         min_clear = float(clearance[worst_row, a, b])
-        pair = (geom_names[a], task.obstacles[b].name or f"obstacle{b}")
+        pair = (geom_names[a], task.obstacle_names[b])
         per_link = {name: float(clearance[:, k].min()) for k, name in enumerate(geom_names)}
         penetrating = int(np.sum(clearance.min(axis=(1, 2)) < 0.0))
     else:

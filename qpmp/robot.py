@@ -20,13 +20,12 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from qpmp._paths import robots_dir
+from qpmp._typing import Array
 from qpmp.dualquat import skew
 from qpmp.errors import JointError, ModelError, RobotNotFoundError
-
-Array = NDArray[np.float64]
 
 SHIPPED_ROBOTS = ("elbow6", "baxter_left")
 COLLISION_GROUP = 3

@@ -12,10 +12,9 @@ import mujoco
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from qpmp._typing import Array
 from qpmp.errors import ModelError, ObstacleError
 from qpmp.robot import Robot
-
-Array = NDArray[np.float64]
 
 # The report's Table 1.2: (width, length, height) of the bottom, middle and top block, metres.
 WORKBENCH_BLOCKS = ((0.35, 0.35, 0.3), (0.3, 0.3, 0.1), (0.2, 0.2, 0.1))
@@ -150,6 +149,11 @@ def scene_model(
     spec, names = scene_spec(robot, obstacles, product)
     model = spec.compile()
     return model, [model.geom(name).id for name in names]
+
+
+def obstacle_names(obstacles: Sequence[Box]) -> list[str]:
+    """Each obstacle's name, ``obstacle{k}`` for an unnamed one (the one place these defaults live)."""
+    return [box.name or f"obstacle{k}" for k, box in enumerate(obstacles)]
 
 
 def scene_spec(

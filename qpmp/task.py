@@ -37,20 +37,20 @@ from typing import Any
 
 import numpy as np
 import tomli_w
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from qpmp._paths import tasks_dir
+from qpmp._typing import Array
 from qpmp.dualquat import quat_to_matrix, rotation
 from qpmp.errors import JointError, ObstacleError, PoseError, TaskFileError
 from qpmp.robot import SHIPPED_ROBOTS, Robot
-from qpmp.scene import Box, Product, workbench
+from qpmp.scene import Box, Product, obstacle_names, workbench
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-Array = NDArray[np.float64]
 
 ORTHONORMAL_TOL = 1e-6
 DUPLICATE_TOL = 1e-9  # consecutive waypoints closer than this (every matrix entry) are refused
@@ -117,6 +117,7 @@ class Task:
             if not isinstance(obstacle, Box):
                 raise TaskFileError(f"obstacles[{k}]", obstacle, "expected a qpmp.Box")
         self.obstacles = list(obstacles)
+        self.obstacle_names = obstacle_names(self.obstacles)
         self.name = name
         names = list(waypoint_names) if waypoint_names is not None else []
         if waypoint_names is not None and len(names) != len(self.waypoints):

@@ -15,11 +15,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from qpmp._typing import Array
 from qpmp.errors import JointError, TaskFileError
 from qpmp.planners.loop import LoopResult, Status
 from qpmp.robot import Robot
-
-Array = NDArray[np.float64]
 
 
 @dataclass(eq=False)

@@ -19,12 +19,11 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 from numpy.typing import NDArray
 from PIL import Image
 
+from qpmp._typing import Array
 from qpmp.evaluate import DIST_MAX, carried_rows, measure
 from qpmp.scene import PRODUCT_GEOM, Box, scene_spec
 from qpmp.task import Task
 from qpmp.trajectory import Trajectory
-
-Array = NDArray[np.float64]
 
 _AXIS_COLOURS = ("tab:red", "tab:green", "tab:blue")  # tool x, y (approach), z
 _FACES = ((0, 1, 3, 2), (4, 5, 7, 6), (0, 1, 5, 4), (2, 3, 7, 6), (0, 2, 6, 4), (1, 3, 7, 5))

@@ -5,22 +5,31 @@ r"""Step rule 1, the report's update (Eq. 3.3–3.5).
 
 with :math:`J_2 = [[I, 2\hat p J_1], [0, 2 J_1]]` and the spatial-frame :math:`J_1` of
 docs/conventions.md. No damping by default (this is the reproduction); ``damping = λ`` gives the
-damped least-squares variant :math:`J_s^\top (J_s J_s^\top + \lambda^2 I)^{-1} J_2`.
+damped least-squares variant :math:`J_s^\top (J_s J_s^\top + \lambda I)^{-1} J_2`, the minimiser of
+:math:`\lVert J_s\Delta\theta - \beta J_2\Delta\gamma\rVert^2 + \lambda\lVert\Delta\theta\rVert^2`:
+λ is the weight of :math:`\lVert\Delta\theta\rVert^2`, added to the normal equations, as in the QP
+rule and in ``mink.solve_ik`` (qpmp before 0.2 squared it here; see :data:`DAMPING_CONVENTION`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from qpmp import dualquat as dq
+from qpmp._options import option
+from qpmp._typing import Array
 from qpmp.errors import OptionError
 from qpmp.planners.loop import Status, StepFailed, StepRequest
 from qpmp.robot import Robot
 
-Array = NDArray[np.float64]
+
+DAMPING_CONVENTION = 2
+"""How ``damping`` is recorded: 2 = λ added to the normal equations (both rules). Trajectories of
+convention 1 (no ``damping_convention`` in their options) squared the B-matrix rule's λ; loading
+one converts it (:meth:`qpmp.Trajectory.load`)."""
 
 
 class SingularityError(StepFailed):
@@ -44,8 +53,8 @@ class SingularityError(StepFailed):
 class BMatrixOptions:
     """Options of the B-matrix step rule."""
 
-    singular_cond: float = 1e6  # condition number of J_s beyond which a step is refused
-    damping: float = 0.0  # λ of the damped variant; 0 is the report's update
+    singular_cond: float = option(1e6, "condition number of J_s beyond which a step is refused")
+    damping: float = option(0.0, "λ: weight of |Δθ|² (added to the normal equations); 0 is the report's")
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.singular_cond) and self.singular_cond > 1.0):
@@ -53,16 +62,20 @@ class BMatrixOptions:
         if not (np.isfinite(self.damping) and self.damping >= 0.0):
             raise OptionError("damping", self.damping, "must be >= 0")
 
+    def record(self) -> dict[str, Any]:
+        """The options as JSON-able values."""
+        return asdict(self)
+
 
 def b_matrix(J_s: Array, J_2: Array, damping: float = 0.0) -> Array:
     r"""The report's :math:`B` (n×7).
 
     :math:`J_s^{-1} J_2` when :math:`J_s` is square and undamped, else
-    :math:`J_s^\top (J_s J_s^\top + \lambda^2 I)^{-1} J_2`.
+    :math:`J_s^\top (J_s J_s^\top + \lambda I)^{-1} J_2`.
     """
     if J_s.shape[0] == J_s.shape[1] and damping == 0.0:
         return np.asarray(np.linalg.solve(J_s, J_2), dtype=float)
-    gram = J_s @ J_s.T + damping**2 * np.eye(J_s.shape[0])
+    gram = J_s @ J_s.T + damping * np.eye(J_s.shape[0])
     return J_s.T @ np.linalg.solve(gram, J_2)
 
 

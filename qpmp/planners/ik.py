@@ -12,13 +12,11 @@ from collections.abc import Sequence
 
 import mink
 import numpy as np
-from numpy.typing import NDArray
 
+from qpmp._typing import Array
 from qpmp.collision import CollisionChecker
 from qpmp.planners.limits import JointPositionLimit
 from qpmp.robot import Robot
-
-Array = NDArray[np.float64]
 
 
 class IkSolver:

@@ -12,8 +12,10 @@ All rows bound the joint displacement :math:`\Delta\theta` of one step (mink's :
   same at every dt; it lets a pair approach by the fraction :math:`\xi` of its distance beyond
   the safety distance :math:`d_s` per step, and pushes out when :math:`d < d_s`.
 
-:class:`JointRows` and :class:`CollisionRows` compute the arrays; the QP step stacks them into
-one persistent OSQP workspace. :class:`JointPositionLimit`, :class:`JointVelocityLimit` and
+:class:`JointRows` and :class:`CollisionRows` compute the arrays. As constraint blocks
+(:mod:`qpmp.planners.blocks`) they are :class:`JointPositionBlock`, :class:`JointVelocityBlock`
+and :class:`CollisionBlock` (whose ``accept`` is the FCL guard), which the QP step stacks into one
+persistent OSQP workspace. :class:`JointPositionLimit`, :class:`JointVelocityLimit` and
 :class:`FclCollisionLimit` wrap the same code as mink limits, so they also work in ``mink.solve_ik``.
 """
 
@@ -26,12 +28,17 @@ import mink
 import numpy as np
 from numpy.typing import NDArray
 
+from qpmp._typing import Array
 from qpmp.collision import AXIS_SAMPLES, CollisionChecker, Distances
 from qpmp.errors import OptionError
+from qpmp.planners.blocks import BoundBlock, RowBlock
+from qpmp.planners.loop import Status, StepFailed, StepRequest
 from qpmp.robot import Robot
-from qpmp.scene import Box, Product
+from qpmp.scene import Box, Product, obstacle_names
 
-Array = NDArray[np.float64]
+GUARD_TOL = 1e-4  # m: how far below d_s a pair may end a step (see CollisionBlock.accept)
+GUARD_CREEP = 1e-6  # m: how far a pair in the band below d_s - GUARD_TOL may creep per step
+GUARD_HALVINGS = 6
 
 # Capsule pairs closer than d_s + this get the axis-sphere rows (CollisionChecker.axis_distances):
 # a step closes a pair by at most ξ (d - d_s) to first order, so beyond the band the witness row
@@ -66,9 +73,6 @@ class JointRows:
         self.lower = robot.lower + margin
         self.upper = robot.upper - margin
         self.velocity = np.asarray(robot.velocity_limit)
-        self._limits = np.stack([self.lower, self.upper])
-        self._bounds = np.zeros((2, robot.n))
-        self._step: tuple[float, Array] = (0.0, np.zeros(robot.n))  # dt and v_max dt
 
     def position_bounds(self, q: Array) -> tuple[Array, Array]:
         """(lb, ub) on Δθ from the position limits; never forcing a move out of the margin band."""
@@ -77,20 +81,6 @@ class JointRows:
     def velocity_bounds(self, dt: float) -> tuple[Array, Array]:
         """(lb, ub) on Δθ from the velocity limits over one step of ``dt`` seconds."""
         return -self.velocity * dt, self.velocity * dt
-
-    def bounds(self, q: Array, dt: float) -> tuple[Array, Array]:
-        """Both bounds intersected (views of one buffer that the next call overwrites)."""
-        if self._step[0] != dt:
-            self._step = (dt, self.velocity * dt)
-        reach = self._step[1]
-        out = self._bounds
-        np.subtract(self._limits, q, out=out)
-        lb, ub = out
-        np.minimum(lb, 0.0, out=lb)
-        np.maximum(lb, -reach, out=lb)
-        np.maximum(ub, 0.0, out=ub)
-        np.minimum(ub, reach, out=ub)
-        return lb, ub
 
 
 class CollisionRows:
@@ -108,14 +98,14 @@ class CollisionRows:
         self.settings = settings or CollisionSettings()
         self.checker = CollisionChecker(robot, obstacles, product, moving_only=True)
         geom_names = [g.name for g in self.checker.geoms]
-        obstacle_names = [b.name or f"obstacle{k}" for k, b in enumerate(obstacles)]
+        names = obstacle_names(obstacles)
         # Rows: one per pair (the FCL witness), and for capsules AXIS_SAMPLES more (spheres along
         # the axis, see CollisionChecker.axis_distances).
         witness_row: list[int] = []
         self.names: list[str] = []
         self.pair_names: list[str] = []
         for g, o in zip(self.checker.geom_index, self.checker.obstacle_index, strict=True):
-            label = f"({geom_names[g]}, {obstacle_names[o]})"
+            label = f"({geom_names[g]}, {names[o]})"
             self.pair_names.append(label)
             witness_row.append(len(self.names))
             self.names.append(label)
@@ -124,12 +114,6 @@ class CollisionRows:
         self._witness_row = np.array(witness_row, dtype=np.intp)
         self._body = np.array([g.body_id for g in self.checker.geoms], dtype=np.intp)
         self._cache: tuple[bytes, bool, Distances] | None = None
-        self._active = np.zeros(0, dtype=np.intp)  # rows filled by the last call of rows()
-
-    @property
-    def active(self) -> NDArray[np.intp]:
-        """Row numbers filled by the last call of :meth:`rows` (every other row reads ``-inf``)."""
-        return self._active
 
     @property
     def n_rows(self) -> int:
@@ -147,20 +131,18 @@ class CollisionRows:
 
     def rows(
         self, q: Array, carrying: bool = False, out: tuple[Array, Array] | None = None
-    ) -> tuple[Array, Array]:
-        """(C, lo) at ``q``: ``C`` (n_rows, n), ``lo`` (n_rows,) with ``-inf`` on inactive rows.
+    ) -> tuple[Array, Array, NDArray[np.intp]]:
+        """(C, lo, active) at ``q``: ``C`` (n_rows, n), ``lo`` (n_rows,) with ``-inf`` on inactive
+        rows, and the active rows' numbers.
 
-        With ``out`` (buffers from the previous call, as the QP step passes them), only the rows
-        that were active last time are cleared: no pass over the far pairs.
+        With ``out`` (buffers whose inactive rows already read ``C = 0``, ``lo = -inf``), only the
+        active rows are written: no pass over the far pairs. The caller clears them afterwards.
         """
         s = self.settings
         if out is None:
             C, lo = np.zeros((self.n_rows, self.robot.n)), np.full(self.n_rows, -np.inf)
         else:
             C, lo = out
-            if self._active.size:
-                C[self._active] = 0.0
-                lo[self._active] = -np.inf
         active: list[int] = []
         dist = self.distances(q, carrying)
         near = (dist.exact & (dist.distance < s.d_influence)).nonzero()[0] if dist.exact.any() else ()
@@ -177,8 +159,110 @@ class CollisionRows:
                 C[k + e] = normal @ self.robot.point_jacobian(q, body, point)
                 lo[k + e] = -s.gain * (d_end - s.d_safe)
                 active.append(k + e)
-        self._active = np.array(active, dtype=np.intp)
-        return C, lo
+        return C, lo, np.array(active, dtype=np.intp)
+
+
+class JointPositionBlock(BoundBlock):
+    """Joint position limits with a margin as bounds on Δθ (:meth:`JointRows.position_bounds`)."""
+
+    def __init__(self, robot: Robot, margin: float = 0.0) -> None:
+        self.joints = JointRows(robot, margin)
+        self.names = [f"joint {name} position" for name in robot.joint_names]
+        self._lower, self._upper = np.zeros(robot.n), np.zeros(robot.n)
+
+    def bounds(self, request: StepRequest) -> tuple[Array, Array]:
+        """(lb, ub), views of buffers that the next call overwrites."""
+        j = self.joints
+        np.subtract(j.lower, request.q, out=self._lower)
+        np.minimum(self._lower, 0.0, out=self._lower)
+        np.subtract(j.upper, request.q, out=self._upper)
+        np.maximum(self._upper, 0.0, out=self._upper)
+        return self._lower, self._upper
+
+
+class JointVelocityBlock(BoundBlock):
+    """Joint velocity limits over one step as bounds on Δθ: ``|Δθ_i| <= v_max,i dt``."""
+
+    def __init__(self, robot: Robot) -> None:
+        self.joints = JointRows(robot)
+        self.names = [f"joint {name} velocity" for name in robot.joint_names]
+        self._dt = np.nan
+        self._bounds = (np.zeros(robot.n), np.zeros(robot.n))
+
+    def bounds(self, request: StepRequest) -> tuple[Array, Array]:
+        if request.dt != self._dt:
+            self._dt = request.dt
+            self._bounds = self.joints.velocity_bounds(request.dt)
+        return self._bounds
+
+
+class CollisionBlock(RowBlock):
+    """The FCL collision rows of :class:`CollisionRows` (the carried product's while it is carried),
+    with the guard of :meth:`accept`."""
+
+    def __init__(
+        self,
+        robot: Robot,
+        obstacles: Sequence[Box],
+        settings: CollisionSettings | None = None,
+        product: Product | None = None,
+    ) -> None:
+        self.collisions = CollisionRows(robot, obstacles, settings, product)
+        self.product = product
+        self.names = [f"pair {name}" for name in self.collisions.names]
+        self._filled = np.zeros(0, dtype=np.intp)  # rows written into the fill buffers last time
+
+    def carrying(self, request: StepRequest) -> bool:
+        """Whether the product is held on this step's segment."""
+        return bool(self.product is not None and self.product.carried(request.segment))
+
+    def rows(self, request: StepRequest) -> tuple[Array, Array, Array]:
+        C, lo, _ = self.collisions.rows(request.q, self.carrying(request))
+        return C, lo, np.full(len(lo), np.inf)
+
+    def fill(self, request: StepRequest, A: Array, lower: Array, upper: Array) -> NDArray[np.intp]:
+        """In place: clears the rows it wrote last time and writes the near pairs' (``upper`` stays
+        ``+inf``, as the stack initialised it)."""
+        if self._filled.size:
+            A[self._filled] = 0.0
+            lower[self._filled] = -np.inf
+        _, _, self._filled = self.collisions.rows(request.q, self.carrying(request), out=(A, lower))
+        return self._filled
+
+    def accept(self, request: StepRequest, dtheta: Array) -> Array:
+        """Halve the step while a pair would end below its floor.
+
+        The rows are first-order; on curved paths the true distance after a long step can fall a
+        little short of the linear prediction. Checking the next configuration with FCL (cached for
+        the next step's rows) and shortening the step keeps the safety distance to 0.1–0.2 mm.
+        A pair at d >= d_s - GUARD_TOL may not go below that; a pair in the band down to
+        d_s - 2 GUARD_TOL (sliding along an obstacle at the safety distance) may creep by 1 µm a
+        step but not leave the band; a pair below the band (a start closer than d_s) may not get
+        closer. Shortening keeps every joint row and every row of a pair at d >= d_s satisfied.
+        """
+        carrying = self.carrying(request)
+        rows = self.collisions
+        before = rows.distances(request.q, carrying).distance
+        top, bottom = rows.settings.d_safe - GUARD_TOL, rows.settings.d_safe - 2 * GUARD_TOL
+        floor: Array | float = top
+        if before.size and before.min() < top:  # only then does the floor differ between pairs
+            floor = np.where(
+                before >= top,
+                top,
+                np.where(before >= bottom, np.maximum(before - GUARD_CREEP, bottom), before - GUARD_CREEP),
+            )
+        x = dtheta
+        for _ in range(GUARD_HALVINGS):
+            after = rows.distances(request.q + x, carrying).distance
+            if not (after < floor).any():
+                return x
+            x = 0.5 * x
+        k = int(np.argmax(floor - after))
+        raise StepFailed(
+            Status.INFEASIBLE,
+            f"pair {rows.pair_names[k]} would close to {after[k]:.4f} m even after "
+            f"{GUARD_HALVINGS} halvings of the step",
+        )
 
 
 class JointPositionLimit(mink.Limit):
@@ -218,9 +302,8 @@ class FclCollisionLimit(mink.Limit):
         self.carrying = carrying
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> mink.Constraint:
-        C, lo = self.rows.rows(configuration.q, self.carrying)
-        active = np.isfinite(lo)
-        if not np.any(active):
+        C, lo, active = self.rows.rows(configuration.q, self.carrying)
+        if not active.size:
             return mink.Constraint()
         return mink.Constraint(G=-C[active], h=-lo[active])
 

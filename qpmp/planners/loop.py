@@ -28,10 +28,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qpmp import dualquat as dq
+from qpmp._options import option
+from qpmp._typing import Array
 from qpmp.errors import OptionError, QpmpError
 from qpmp.robot import Robot
-
-Array = NDArray[np.float64]
 
 
 class Status(enum.Enum):
@@ -53,18 +53,31 @@ class StepFailed(QpmpError):
 
 @dataclass(frozen=True)
 class StepRequest:
-    """What a step rule sees at one step of algorithm M."""
+    """What a step rule sees at one step of algorithm M (made by :meth:`toward`)."""
 
     q: Array  # current joints Θ
-    pose: Array  # fk(Θ), 4×4
     gamma: Array  # γ(A) = [p, Q] of the current pose
     delta_gamma: Array  # γ(C) − γ(A), C's quaternion in A's hemisphere
     target: Array  # C(τ) as a 4×4 pose
     tau: float
     beta: float
     segment: int  # index of the waypoint being approached
-    waypoint: Array  # that waypoint, 4×4
     dt: float = 0.01  # seconds per step (velocity limits: |Δθ| ≤ v_max dt)
+
+    @classmethod
+    def toward(
+        cls, q: Array, pose: Array, goal: Array, tau: float, beta: float, segment: int, dt: float = 0.01
+    ) -> StepRequest:
+        """The request at joints ``q`` with tool pose ``pose`` (4×4) towards ``goal`` (the waypoint's
+        DQ, or its 4×4 pose): :math:`C = A (A^* B)^\tau` and :math:`\Delta\gamma = \gamma(C) - \gamma(A)`
+        with C's quaternion in A's hemisphere."""
+        B = dq.dq_from_matrix(goal) if np.shape(goal) == (4, 4) else goal
+        A = dq.dq_from_matrix(pose)
+        C = dq.sclerp(A, B, tau)
+        gA, gC = dq.gamma(A), dq.gamma(C)
+        if gC[3:] @ gA[3:] < 0.0:
+            gC[3:] *= -1.0
+        return cls(q, gA, gC - gA, dq.dq_to_matrix(C), tau, beta, segment, dt)
 
 
 class StepRule(Protocol):
@@ -90,11 +103,11 @@ class Schedule:
     after three steps. ``Schedule.constant(tau, beta)`` disables the switch.
     """
 
-    tau: float = 0.01
-    beta: float = 1.0
-    near_distance: float = 0.1
-    near_tau: float = 0.05
-    near_beta: float = 0.9
+    tau: float = option(0.01, "τ: ScLERP fraction of each step far from the waypoint")
+    beta: float = option(1.0, "β: step scale far from the waypoint (report Eq. 3.6)")
+    near_distance: float = option(0.1, "m: the near-goal schedule applies below this distance")
+    near_tau: float = option(0.05, "τ near the waypoint (the report's 5 × tau)")
+    near_beta: float = option(0.9, "β near the waypoint")
 
     def __post_init__(self) -> None:
         for name in ("tau", "near_tau"):
@@ -125,13 +138,13 @@ class LoopOptions:
     """Options of algorithm M that do not depend on the step rule."""
 
     schedule: Schedule = field(default_factory=Schedule)
-    tol_d: float = 0.01  # Table 3.1, metres
-    tol_phi: float = 0.01  # Table 3.1, quaternion distance (Eq. 3.8)
-    max_steps: int = 3000  # step budget of each segment
-    stall_time: float = 1.0  # seconds (stall_time / dt steps) without progress before STALLED
-    stall_rtol: float = 1e-3  # progress = relative drop of d + φ below the best so far ...
-    stall_motion: float = 0.05  # ... or any joint moving this far (rad), e.g. reconfiguring
-    dt: float = 0.01  # seconds per step, for the time axis and the velocity limits
+    tol_d: float = option(0.01, "m: position tolerance at a waypoint (Table 3.1)")
+    tol_phi: float = option(0.01, "quaternion distance tolerance at a waypoint (Table 3.1, Eq. 3.8)")
+    max_steps: int = option(3000, "step budget of each segment")
+    stall_time: float = option(1.0, "s without progress before STALLED")
+    stall_rtol: float = option(1e-3, "progress: relative drop of d + φ below the best so far ...")
+    stall_motion: float = option(0.05, "rad: ... or any joint moving this far (reconfiguring)")
+    dt: float = option(0.01, "s per step: the time axis and the velocity limits")
 
     def __post_init__(self) -> None:
         for name in ("tol_d", "tol_phi", "dt", "stall_rtol", "stall_time", "stall_motion"):
@@ -183,7 +196,6 @@ class LoopResult:
     status: Status
     message: str
     compute_time: float  # seconds, planning only
-    segments_done: int
 
 
 def run(
@@ -198,7 +210,7 @@ def run(
     t0 = time.perf_counter()
     q = np.array(start, dtype=float)
     rows_q, rows_pose, rows_seg, rows_d, rows_phi, rows_tau, rows_beta = [], [], [], [], [], [], []
-    status, message, done = Status.SUCCESS, "every waypoint reached", 0
+    status, message = Status.SUCCESS, "every waypoint reached"
 
     def record(q: Array, pose: Array, seg: int, d: float, phi: float) -> None:
         rows_q.append(q.copy())
@@ -242,12 +254,7 @@ def run(
                     )
                     break
             tau, beta = options.schedule(d)
-            A = dq.dq_from_matrix(pose)
-            C = dq.sclerp(A, B, tau)
-            gA, gC = dq.gamma(A), dq.gamma(C)
-            if gC[3:] @ gA[3:] < 0.0:
-                gC[3:] *= -1.0
-            request = StepRequest(q, pose, gA, gC - gA, dq.dq_to_matrix(C), tau, beta, seg, W, options.dt)
+            request = StepRequest.toward(q, pose, B, tau, beta, seg, options.dt)
             try:
                 dtheta = rule.step(request)
             except StepFailed as exc:
@@ -264,7 +271,6 @@ def run(
                 on_step(len(rows_q) - 1)
         if status is not Status.SUCCESS:
             break
-        done += 1
     rows_tau.append(np.nan)
     rows_beta.append(np.nan)
     return LoopResult(
@@ -278,5 +284,4 @@ def run(
         status=status,
         message=message,
         compute_time=time.perf_counter() - t0,
-        segments_done=done,
     )

@@ -1,0 +1,154 @@
+"""The registry of planning methods: one entry (name, options class, builder) per step rule.
+
+``qpmp.plan``, the ``qpmp`` command (``plan --help``, ``compare``), ``qpmp bench`` and the figures
+read this registry and the options it names; none of them tests method names. A new method is one
+:func:`register` call::
+
+    register(Method("mine", "my step rule", MyOptions, build_mine))
+
+with ``build_mine(task, options) -> (rule, recorded)``: ``options`` an instance of ``MyOptions`` (a
+frozen dataclass whose fields are the method's options, with :func:`qpmp._options.option` help
+texts and a ``record()`` method), ``rule`` an object with ``step(request) -> dtheta`` and
+``recorded`` extra JSON-able values to keep with the trajectory.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+from qpmp._options import option_help
+from qpmp.collision import CollisionChecker
+from qpmp.errors import JointError, OptionError, PoseError
+from qpmp.planners.bmatrix import DAMPING_CONVENTION, BMatrixOptions, BMatrixStep
+from qpmp.planners.ik import posture_targets
+from qpmp.planners.loop import LoopOptions, StepRule
+from qpmp.planners.qp import QpOptions, QpStep, default_blocks
+from qpmp.task import Task
+
+Builder = Callable[[Task, Any], tuple[StepRule, dict[str, Any]]]
+
+
+@dataclass(frozen=True)
+class Method:
+    """A planning method: algorithm M with one step rule.
+
+    ``bench_variants``: label -> options of other configurations that ``qpmp bench`` times beside
+    the default (variants whose options are not available here are skipped).
+    """
+
+    name: str
+    summary: str
+    options: type
+    build: Builder
+    bench_variants: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+
+    def option_names(self) -> set[str]:
+        """Every option the method accepts: the loop's and its step rule's."""
+        return LoopOptions.names() | {f.name for f in fields(self.options)}
+
+    def parse(self, options: Mapping[str, Any]) -> tuple[LoopOptions, Any]:
+        """``options`` as (loop options, rule options); an unknown name is refused with the valid ones."""
+        unknown = sorted(set(options) - self.option_names())
+        if unknown:
+            raise OptionError(
+                unknown[0],
+                options[unknown[0]],
+                f"unknown option for method {self.name!r}; valid: {sorted(self.option_names())}",
+            )
+        remaining = dict(options)
+        loop = LoopOptions.from_options(remaining)
+        return loop, self.options(**remaining)
+
+    def help(self) -> list[tuple[str, Any, str]]:
+        """``(name, default, help)`` of the step rule's options."""
+        return option_help(self.options)
+
+
+METHODS: dict[str, Method] = {}
+
+
+def register(method: Method) -> Method:
+    """Add ``method`` to the registry (its name must be new)."""
+    if method.name in METHODS:
+        raise OptionError("method", method.name, "a method of that name is registered already")
+    METHODS[method.name] = method
+    return method
+
+
+def get(name: str) -> Method:
+    """The registered method ``name``, or an :class:`OptionError` listing the registered ones."""
+    if not isinstance(name, str) or name not in METHODS:
+        raise OptionError("method", name, f"unknown method; choose one of {sorted(METHODS)}")
+    return METHODS[name]
+
+
+def recorded_options(loop: LoopOptions, rule_options: Any, extra: Mapping[str, Any]) -> dict[str, Any]:
+    """What a trajectory keeps of its options (JSON-able)."""
+    out: dict[str, Any] = {f.name: getattr(loop, f.name) for f in fields(loop) if f.name != "schedule"}
+    out.update({f.name: getattr(loop.schedule, f.name) for f in fields(loop.schedule)})
+    return {**out, **rule_options.record(), **extra, "damping_convention": DAMPING_CONVENTION}
+
+
+def build_bmatrix(task: Task, options: BMatrixOptions) -> tuple[BMatrixStep, dict[str, Any]]:
+    """The B-matrix step rule for ``task``; a singular start raises."""
+    rule = BMatrixStep(task.robot, options)
+    rule.check(task.start)  # a singular start is bad input: raise, with the report's remedy
+    return rule, {}
+
+
+def build_qp(task: Task, options: QpOptions) -> tuple[QpStep, dict[str, Any]]:
+    """The QP step rule for ``task``: refuses a start in collision and waypoints inside obstacles,
+    and computes the IK posture targets when the options ask for them."""
+    robot, product = task.robot, task.product
+    checker = CollisionChecker(robot, task.obstacles, product)
+    start = checker.distances(task.start, carrying=bool(product and product.carried(0)))
+    worst = int(np.argmin(start.distance)) if start.distance.size else -1
+    if worst >= 0 and start.distance[worst] < 0.0:
+        geom = checker.geoms[start.geom[worst]].name
+        raise JointError(
+            "start",
+            task.start.tolist(),
+            f"in collision: {geom} penetrates {task.obstacle_names[start.obstacle[worst]]} "
+            f"by {-start.distance[worst]:.4f} m",
+        )
+    for k, W in enumerate(task.waypoints):
+        for b, box in enumerate(task.obstacles):
+            if box.contains(W[:3, 3]):
+                raise PoseError(
+                    f"waypoints[{k}]",
+                    W[:3, 3].tolist(),
+                    f"the tool point lies inside obstacle {task.obstacle_names[b]}",
+                )
+    targets = None
+    if options.wants_posture(robot):
+        near = [
+            bool(product and (product.carried(k) or product.carried(k + 1)))
+            for k in range(len(task.waypoints))
+        ]
+        targets = posture_targets(
+            robot, task.start, task.waypoints, checker, near, options.limit_margin, options.d_safe
+        )
+    rule = QpStep(robot, default_blocks(robot, task.obstacles, options, product), options, targets)
+    recorded = {"posture_targets": [None if t is None else t.tolist() for t in targets] if targets else None}
+    return rule, recorded
+
+
+register(Method("bmatrix", "the report's update Δθ = β B(Θ) Δγ (algorithm M)", BMatrixOptions, build_bmatrix))
+register(
+    Method(
+        "qp",
+        "a QP step: joint position and velocity limits, FCL collision rows, user constraint blocks",
+        QpOptions,
+        build_qp,
+        bench_variants={
+            "persistent OSQP every step": {"fast_path": False},
+            "qpsolvers osqp every step": {"fast_path": False, "solver": "qpsolvers:osqp"},
+            "qpsolvers daqp every step": {"fast_path": False, "solver": "daqp"},
+            "qpsolvers proxqp every step": {"fast_path": False, "solver": "proxqp"},
+        },
+    )
+)

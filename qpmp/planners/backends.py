@@ -1,0 +1,169 @@
+r"""QP solver back-ends: ``solve(H, c, A, lower, upper) -> x`` for
+
+.. math:: \min_x\; \tfrac12 x^\top H x + c^\top x \quad\text{s.t.}\quad l \le A x \le u
+
+with two-sided rows (``±inf`` where a side is open). Three implementations:
+
+* :class:`OsqpWorkspace`, one OSQP workspace per plan: set up on the first call, then updated in
+  place (fixed sparsity: every entry of ``A`` and the upper triangle of ``H``) and warm-started;
+* :class:`QpsolversBackend`, any solver of qpsolvers by name (rebuilt every call; for comparison);
+* :class:`Fallback`, a primary back-end with a second one tried once when the first fails.
+
+A back-end that finds no solution raises :class:`SolverError`; the QP step turns it into an
+INFEASIBLE ending that names the rows.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+import osqp
+import qpsolvers
+import scipy.sparse as sp
+
+from qpmp._typing import Array
+from qpmp.errors import QpmpError
+
+SPARSE_SOLVERS = ("clarabel", "osqp")  # qpsolvers back-ends that want sparse matrices
+
+
+class SolverError(QpmpError):
+    """A back-end found no solution."""
+
+
+class QpBackend(Protocol):
+    """Solves one QP; ``polish`` says that some row binds (an active-set refinement is worth it)."""
+
+    def solve(self, H: Array, c: Array, A: Array, lower: Array, upper: Array, polish: bool = True) -> Array:
+        """The minimiser ``x``, or a :class:`SolverError`."""
+        ...
+
+
+class OsqpWorkspace:
+    """One persistent OSQP workspace: ``setup`` on the first call, ``update`` + warm start after.
+
+    The sparsity of ``H`` (upper triangle) and ``A`` (every entry) is fixed by the first call's
+    shapes; later calls must keep them. Polishing is switched on only when a row binds: OSQP prints
+    a line when asked to polish a solution with no active row.
+    """
+
+    def __init__(self, eps: float = 1e-9, max_iter: int = 20000) -> None:
+        self.eps = eps
+        self.max_iter = max_iter
+        self.setups = 0
+        self._solver: osqp.OSQP | None = None
+        self._polishing = True
+        self._P_index: tuple[Array, Array] | None = None
+
+    def solve(self, H: Array, c: Array, A: Array, lower: Array, upper: Array, polish: bool = True) -> Array:
+        n = H.shape[0]
+        if self._P_index is None:
+            rows, cols = np.triu_indices(n)
+            order = np.lexsort((rows, cols))  # CSC: column by column
+            self._P_index = (rows[order], cols[order])
+        P_rows, P_cols = self._P_index
+        Px = H[P_rows, P_cols]
+        Ax = A.ravel(order="F")
+        if self._solver is None:
+            P_csc = sp.csc_matrix((Px, (P_rows, P_cols)), shape=(n, n))
+            A_csc = sp.csc_matrix(np.ones_like(A))
+            A_csc.data[:] = Ax
+            self._solver = osqp.OSQP()
+            self._solver.setup(
+                P=P_csc,
+                q=c,
+                A=A_csc,
+                l=lower,
+                u=upper,
+                verbose=False,
+                polishing=polish,
+                eps_abs=self.eps,
+                eps_rel=self.eps,
+                max_iter=self.max_iter,
+                warm_starting=True,
+            )
+            self._polishing = polish
+            self.setups += 1
+        else:
+            self._solver.update(q=c, l=lower, u=upper, Px=Px, Ax=Ax)
+            if polish != self._polishing:
+                self._solver.update_settings(polishing=polish)
+                self._polishing = polish
+        result = self._solver.solve(raise_error=False)
+        if result.info.status_val not in (
+            osqp.SolverStatus.OSQP_SOLVED,
+            osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
+        ):
+            raise SolverError(f"OSQP: {result.info.status}")
+        return np.asarray(result.x, dtype=float)
+
+
+class QpsolversBackend:
+    """A qpsolvers solver by name, asked for ``eps`` accuracy; unit rows become ``lb``/``ub``."""
+
+    def __init__(self, solver: str, eps: float = 1e-9) -> None:
+        if solver not in qpsolvers.available_solvers:
+            raise SolverError(f"qpsolvers has no solver {solver!r}; available: {qpsolvers.available_solvers}")
+        self.solver = solver
+        self.eps = eps
+
+    def solve(self, H: Array, c: Array, A: Array, lower: Array, upper: Array, polish: bool = True) -> Array:
+        n = H.shape[0]
+        nonzero = A != 0.0
+        column = np.argmax(nonzero, axis=1)
+        unit = (nonzero.sum(axis=1) == 1) & (A[np.arange(len(A)), column] == 1.0)
+        lb, ub = np.full(n, -np.inf), np.full(n, np.inf)
+        np.maximum.at(lb, column[unit], lower[unit])
+        np.minimum.at(ub, column[unit], upper[unit])
+        low, high = ~unit & np.isfinite(lower), ~unit & np.isfinite(upper)
+        G_rows = np.vstack([-A[low], A[high]])
+        h = np.concatenate([-lower[low], upper[high]])
+        G: Array | sp.csc_matrix | None = G_rows if len(h) else None
+        P: Array | sp.csc_matrix = H
+        if self.solver in SPARSE_SOLVERS:
+            P = sp.csc_matrix(H)
+            G = sp.csc_matrix(G) if G is not None else None
+        x = qpsolvers.solve_qp(
+            P,
+            c,
+            G=G,
+            h=h if len(h) else None,
+            lb=lb if unit.any() else None,
+            ub=ub if unit.any() else None,
+            solver=self.solver,
+            **_tolerances(self.solver, self.eps),
+        )
+        if x is None:
+            raise SolverError(f"{self.solver}: no solution")
+        return np.asarray(x, dtype=float)
+
+
+class Fallback:
+    """``primary``, and when it raises :class:`SolverError`, one try of ``secondary``."""
+
+    def __init__(self, primary: QpBackend, secondary: QpBackend) -> None:
+        self.primary = primary
+        self.secondary = secondary
+        self.fallbacks = 0  # how often the secondary was asked
+
+    def solve(self, H: Array, c: Array, A: Array, lower: Array, upper: Array, polish: bool = True) -> Array:
+        try:
+            return self.primary.solve(H, c, A, lower, upper, polish)
+        except SolverError as failure:
+            self.fallbacks += 1
+            try:
+                return self.secondary.solve(H, c, A, lower, upper, polish)
+            except SolverError as second:
+                raise SolverError(f"{failure}; then {second}") from failure
+
+
+def _tolerances(solver: str, eps: float) -> dict[str, Any]:
+    """Solver-specific keyword arguments for qpsolvers that ask for ``eps`` accuracy."""
+    if solver == "proxqp":
+        return {"eps_abs": eps, "eps_rel": 0.0}
+    if solver == "osqp":
+        return {"eps_abs": eps, "eps_rel": eps}  # no polishing: OSQP prints when nothing is active
+    if solver == "clarabel":
+        return {"tol_feas": eps, "tol_gap_abs": eps, "tol_gap_rel": eps}
+    return {}

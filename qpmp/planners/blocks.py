@@ -1,0 +1,202 @@
+r"""Constraint blocks: groups of linear rows on the joint step of the QP.
+
+A block contributes :math:`k` rows :math:`l \le A\,\Delta\theta \le u` (``A`` of shape (k, n);
+``±inf`` bounds on rows that are inactive this step) and may check the step afterwards. The QP
+step (:mod:`qpmp.planners.qp`) stacks every block's rows into one persistent solver workspace,
+whose size is fixed by the blocks' row counts, and names rows by the blocks' ``names``.
+
+Subclass :class:`RowBlock` for general rows, :class:`BoundBlock` for bounds on Δθ itself
+(identity rows: every bound block is intersected into the workspace's first n rows)::
+
+    class ToolAbovePlane(qpmp.RowBlock):
+        names = ["tool z >= h"]
+        def rows(self, request):
+            ...  # A (1, n), lower (1,), upper (1,)
+            return A, lower, upper
+
+    qpmp.plan(task, method="qp", constraints=[ToolAbovePlane(...)])
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from qpmp._typing import Array
+from qpmp.errors import ConstraintError
+from qpmp.planners.loop import StepRequest
+
+
+class RowBlock:
+    """A group of rows ``lower <= A Δθ <= upper`` of the QP step (subclass and fill in ``rows``).
+
+    ``names`` holds one name per row; it fixes the row count for the whole plan. ``accept`` is an
+    optional post-step check that may shorten the step or raise :class:`qpmp.StepFailed`.
+    """
+
+    names: list[str]
+
+    def rows(self, request: StepRequest) -> tuple[Array, Array, Array]:
+        """``(A, lower, upper)`` at ``request``: ``A`` (k, n); bounds (k,), ``±inf`` where inactive."""
+        raise NotImplementedError(f"{type(self).__name__}.rows")
+
+    def accept(self, request: StepRequest, dtheta: Array) -> Array:
+        """The step to take, given the QP's ``dtheta`` (default: unchanged)."""
+        return dtheta
+
+    @property
+    def label(self) -> str:
+        """How messages name the block."""
+        return type(self).__name__
+
+    def fill(self, request: StepRequest, A: Array, lower: Array, upper: Array) -> NDArray[np.intp]:
+        """Write this step's rows into the views ``A`` (k, n), ``lower``, ``upper`` (k,) and return the
+        rows that can bind (a finite bound). Built-in blocks override this with in-place code; the
+        default calls :meth:`rows` and checks what it returns."""
+        A_k, lo, up = checked_rows(self, request, A.shape)
+        A[:] = A_k
+        lower[:] = lo
+        upper[:] = up
+        return np.flatnonzero(np.isfinite(lo) | np.isfinite(up))
+
+
+class BoundBlock(RowBlock):
+    """Bounds ``lower <= Δθ <= upper`` on the joint step itself (rows of the identity).
+
+    The QP step intersects every bound block into one set of n identity rows; row ``i`` is named
+    ``names[i]`` and the message says which block's bound was the tighter.
+    """
+
+    def bounds(self, request: StepRequest) -> tuple[Array, Array]:
+        """``(lower, upper)`` on Δθ, each (n,)."""
+        raise NotImplementedError(f"{type(self).__name__}.bounds")
+
+    def rows(self, request: StepRequest) -> tuple[Array, Array, Array]:
+        lower, upper = self.bounds(request)
+        return np.eye(len(lower)), lower, upper
+
+
+def checked_rows(block: RowBlock, request: StepRequest, shape: tuple[int, ...]) -> tuple[Array, Array, Array]:
+    """``block.rows(request)`` as float arrays of the expected shapes, or a :class:`ConstraintError`."""
+    k, n = shape
+    try:
+        A, lo, up = block.rows(request)
+        A, lo, up = (np.asarray(v, dtype=float) for v in (A, lo, up))
+    except (TypeError, ValueError) as exc:
+        raise ConstraintError(
+            f"{block.label}.rows", repr(exc), "must return (A, lower, upper) arrays"
+        ) from exc
+    if A.shape != (k, n) or lo.shape != (k,) or up.shape != (k,):
+        raise ConstraintError(
+            f"{block.label}.rows",
+            f"A {A.shape}, lower {lo.shape}, upper {up.shape}",
+            f"expected A ({k}, {n}) and bounds ({k},) for its {k} names",
+        )
+    if not np.all(np.isfinite(A)) or np.isnan(lo).any() or np.isnan(up).any():
+        raise ConstraintError(f"{block.label}.rows", "NaN or inf", "A must be finite and the bounds not NaN")
+    if np.any(lo > up):
+        i = int(np.argmax(lo - up))
+        raise ConstraintError(
+            f"{block.label}.rows", (float(lo[i]), float(up[i])), f"row {block.names[i]!r} has lower > upper"
+        )
+    return A, lo, up
+
+
+def check_blocks(blocks: Sequence[object], field: str = "constraints") -> list[RowBlock]:
+    """``blocks`` as a list of :class:`RowBlock`, each with a non-empty list of row names."""
+    out = []
+    for k, block in enumerate(blocks):
+        if not isinstance(block, RowBlock):
+            raise ConstraintError(f"{field}[{k}]", repr(block), "expected a qpmp.RowBlock")
+        names = getattr(block, "names", None)
+        if not isinstance(names, (list, tuple)) or not names or not all(isinstance(s, str) for s in names):
+            raise ConstraintError(f"{block.label}.names", names, "must be a non-empty list of row names")
+        out.append(block)
+    return out
+
+
+class BlockStack:
+    """The blocks of one QP step, stacked: ``n`` intersected bound rows, then every other block's.
+
+    Owns the row buffers (``A``, ``lower``, ``upper``) that the solver workspace is sized from; the
+    layout is fixed at construction.
+    """
+
+    def __init__(self, blocks: Sequence[RowBlock], n: int) -> None:
+        self.bound_blocks = [b for b in blocks if isinstance(b, BoundBlock)]
+        self.row_blocks = [b for b in blocks if not isinstance(b, BoundBlock)]
+        for block in self.bound_blocks:
+            if len(block.names) != n:
+                raise ConstraintError(
+                    f"{block.label}.names", len(block.names), f"a bound block needs one name per joint ({n})"
+                )
+        self.n = n
+        sizes = [len(b.names) for b in self.row_blocks]
+        self.offsets = np.concatenate([[n], n + np.cumsum(sizes)]).astype(np.intp)
+        total = int(self.offsets[-1])
+        self.A = np.zeros((total, n))
+        self.A[:n] = np.eye(n)
+        self.lower = np.full(total, -np.inf)
+        self.upper = np.full(total, np.inf)
+        self._views = [
+            (self.A[a:b], self.lower[a:b], self.upper[a:b])
+            for a, b in zip(self.offsets[:-1], self.offsets[1:], strict=True)
+        ]
+        self._bounds = np.zeros((len(self.bound_blocks), 2, n))  # each bound block's last bounds
+        self._bound_rows = np.arange(n)
+        self.names = [""] * n + [name for b in self.row_blocks for name in b.names]
+
+    @property
+    def blocks(self) -> list[RowBlock]:
+        """Every block, bound blocks first."""
+        return [*self.bound_blocks, *self.row_blocks]
+
+    def fill(self, request: StepRequest) -> NDArray[np.intp]:
+        """Every block's rows at ``request`` into the buffers; returns the rows that can bind."""
+        n = self.n
+        lower, upper = self.lower[:n], self.upper[:n]
+        for i, block in enumerate(self.bound_blocks):
+            lo, up = block.bounds(request)
+            self._bounds[i, 0], self._bounds[i, 1] = lo, up
+            if i == 0:
+                lower[:], upper[:] = lo, up
+            else:
+                np.maximum(lower, lo, out=lower)
+                np.minimum(upper, up, out=upper)
+        if not self.bound_blocks:
+            lower[:], upper[:] = -np.inf, np.inf
+        active = [self._bound_rows]
+        for offset, block, (A, lo, up) in zip(self.offsets[:-1], self.row_blocks, self._views, strict=True):
+            rows = block.fill(request, A, lo, up)
+            if rows.size:
+                active.append(offset + rows)
+        return active[0] if len(active) == 1 else np.concatenate(active)
+
+    def accept(self, request: StepRequest, dtheta: Array) -> Array:
+        """Every block's post-step check, in order."""
+        for block in self.blocks:
+            dtheta = block.accept(request, dtheta)
+        return dtheta
+
+    def row_name(self, row: int, at_lower: bool) -> str:
+        """The name of row ``row`` at its lower (or upper) bound; for a bound row, the blocks whose
+        bound is the binding one."""
+        if row >= self.n:
+            return self.names[row]
+        side = 0 if at_lower else 1
+        value = self.lower[row] if at_lower else self.upper[row]
+        names = [
+            b.names[row] for i, b in enumerate(self.bound_blocks) if self._bounds[i, side, row] == value
+        ] or [f"joint {row}"]
+        return f"{' / '.join(names)} {'lower' if at_lower else 'upper'} bound"
+
+    def describe(self, Ax: Array, rows: NDArray[np.intp], tol: float = 1e-7) -> str:
+        """The rows (``rows``, with values ``Ax``) at their bounds, named."""
+        lower, upper = self.lower[rows], self.upper[rows]
+        at_lower = np.isfinite(lower) & (Ax - lower <= tol)
+        at_upper = np.isfinite(upper) & (upper - Ax <= tol)
+        return ", ".join(
+            self.row_name(int(rows[i]), bool(at_lower[i])) for i in np.flatnonzero(at_lower | at_upper)
+        )
