@@ -2,8 +2,9 @@
 
 Dual-quaternion ScLERP targets (``qpmp.dualquat``), robots as MuJoCo models (``Robot``), box
 obstacles and FCL distances (``Box``, ``CollisionChecker``), tasks read from TOML (``Task``),
-algorithm M with a choice of step rule (``plan`` -> ``Trajectory``) and an independent
-evaluation (``evaluate`` -> ``Report``).
+algorithm M with a registered step rule (``plan`` -> ``Trajectory``; ``METHODS``), the QP's
+constraint blocks (``RowBlock``, ``BoundBlock``) and an independent evaluation (``evaluate`` ->
+``Report``).
 """
 
 from qpmp._gl import choose_backend
@@ -13,6 +14,7 @@ choose_backend()  # before anything imports mujoco: offscreen rendering needs th
 from qpmp import dualquat
 from qpmp.collision import CollisionChecker, Distances
 from qpmp.errors import (
+    ConstraintError,
     InputError,
     JointError,
     ModelError,
@@ -24,7 +26,9 @@ from qpmp.errors import (
     TaskFileError,
 )
 from qpmp.evaluate import Report, evaluate
-from qpmp.planners import Schedule, SingularityError, Status, StepFailed
+from qpmp.methods import METHODS, Method, register
+from qpmp.planners import Schedule, SingularityError, Status, StepFailed, StepRequest
+from qpmp.planners.blocks import BoundBlock, RowBlock
 from qpmp.planning import plan
 from qpmp.robot import CollisionGeom, Robot
 from qpmp.scene import Box, Product, scene_model, workbench
@@ -34,12 +38,16 @@ from qpmp.trajectory import Trajectory
 __version__ = "0.1.0"
 
 __all__ = [
+    "METHODS",
+    "BoundBlock",
     "Box",
     "CollisionChecker",
     "CollisionGeom",
+    "ConstraintError",
     "Distances",
     "InputError",
     "JointError",
+    "Method",
     "ModelError",
     "ObstacleError",
     "OptionError",
@@ -49,10 +57,12 @@ __all__ = [
     "Report",
     "Robot",
     "RobotNotFoundError",
+    "RowBlock",
     "Schedule",
     "SingularityError",
     "Status",
     "StepFailed",
+    "StepRequest",
     "Task",
     "TaskFileError",
     "Trajectory",
@@ -60,6 +70,7 @@ __all__ = [
     "dualquat",
     "evaluate",
     "plan",
+    "register",
     "scene_model",
     "workbench",
 ]

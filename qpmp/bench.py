@@ -3,10 +3,10 @@
 Every rule is timed on the same states (configurations along the QP plan of report_baxter, with
 the ScLERP target algorithm M would give there), the same robot, scene and limits:
 
-* the report's B-matrix step;
-* the QP step: the default (unconstrained least squares when no row binds, else the persistent
-  OSQP workspace) and with the solver called every step (persistent OSQP; qpsolvers' osqp,
-  daqp, proxqp);
+* every registered method's default step rule (:data:`qpmp.methods.METHODS`: the report's
+  B-matrix step; the QP step, unconstrained least squares when no row binds, else the persistent
+  OSQP workspace), and each method's ``bench_variants`` (the QP with the solver called every
+  step: persistent OSQP; qpsolvers' osqp, daqp, proxqp);
 * ``mink.solve_ik`` with mink's own ``CollisionAvoidanceLimit``, ``ConfigurationLimit`` and
   ``VelocityLimit`` (daqp, osqp) and a ``FrameTask`` on the tool at the same target;
 
@@ -29,21 +29,21 @@ from pathlib import Path
 
 import mink
 import numpy as np
-import qpsolvers
 from qpsolvers.warnings import SparseConversionWarning
 
 import qpmp
-from qpmp import dualquat as dq
 from qpmp import summary
 from qpmp._typing import Array
-from qpmp.planners import BMatrixStep, StepRequest
-from qpmp.planners.qp import QpOptions, QpStep
-from qpmp.planning import qp_rule
+from qpmp.errors import OptionError
+from qpmp.methods import METHODS, Method
+from qpmp.planners import StepRequest
+from qpmp.planners.loop import StepRule
 
 # the rules the targets are measured against
-BMATRIX = "B-matrix (report)"
-QP_DEFAULT = "QP default (closed form / persistent OSQP)"
+BMATRIX = "bmatrix"
+QP_DEFAULT = "qp"
 MINK_DAQP = "mink.solve_ik + daqp"
+SCALING_METHOD = "qp"  # whose default step is timed against the number of boxes
 
 
 def requests(task: qpmp.Task, count: int) -> list[StepRequest]:
@@ -54,15 +54,19 @@ def requests(task: qpmp.Task, count: int) -> list[StepRequest]:
     rows = range(first, traj.steps if not count else min(traj.steps, first + count))
     out = []
     for i in rows:
-        q, seg = traj.q[i], int(traj.segment[i])
-        T, W = task.robot.fk(q), task.waypoints[seg]
-        tau, beta = (0.05, 0.9) if traj.d[i] < 0.1 else (0.01, 1.0)
-        A = dq.dq_from_matrix(T)
-        C = dq.sclerp(A, dq.dq_from_matrix(W), tau)
-        gA, gC = dq.gamma(A), dq.gamma(C)
-        gC[3:] *= np.sign(gC[3:] @ gA[3:]) or 1.0
-        out.append(StepRequest(q.copy(), T, gA, gC - gA, dq.dq_to_matrix(C), tau, beta, seg, W, traj.dt))
+        q, seg = traj.q[i].copy(), int(traj.segment[i])
+        tau, beta = float(traj.tau[i]), float(traj.beta[i])
+        if not np.isfinite(tau):  # the last row: no step left it
+            tau, beta = float(traj.tau[i - 1]), float(traj.beta[i - 1])
+        out.append(StepRequest.toward(q, task.robot.fk(q), task.waypoints[seg], tau, beta, seg, traj.dt))
     return out
+
+
+def rule_step(method: Method, task: qpmp.Task, **options: object) -> Callable[[StepRequest], Array]:
+    """The step of ``method``'s rule for ``task`` with ``options`` (the registry's builder)."""
+    _, rule_options = method.parse(options)
+    rule: StepRule = method.build(task, rule_options)[0]
+    return rule.step
 
 
 def mink_step(
@@ -147,35 +151,26 @@ def run(args: argparse.Namespace) -> int:
     task = qpmp.Task.load("report_baxter")
     task = qpmp.Task(task.robot, task.start, task.waypoints, task.obstacles, task.name, task.waypoint_names)
     states = requests(task, args.states)
-    opts = QpOptions()
-    default, _ = qp_rule(task, {})
-    posture = default.posture
-
-    def qp(**kw: object) -> Callable[[StepRequest], Array]:
-        return QpStep(task.robot, task.obstacles, QpOptions(**kw), None, posture).step  # type: ignore[arg-type]
-
-    available = set(qpsolvers.available_solvers)
-    rules = {
-        BMATRIX: BMatrixStep(task.robot).step,
-        QP_DEFAULT: default.step,
-        "QP, persistent OSQP every step": qp(fast_path=False),
-        "QP, qpsolvers osqp every step": qp(fast_path=False, solver="qpsolvers:osqp"),
-    }
-    for solver in ("daqp", "proxqp"):
-        if solver in available:
-            rules[f"QP, qpsolvers {solver} every step"] = qp(fast_path=False, solver=solver)
-        else:
-            print(f"({solver} is not installed: pip install 'qpmp[solvers]')")
-    rules[MINK_DAQP] = mink_step(task, "daqp", opts.d_safe, opts.d_influence)
-    rules["mink.solve_ik + osqp"] = mink_step(task, "osqp", opts.d_safe, opts.d_influence)
+    rules: dict[str, Callable[[StepRequest], Array]] = {}
+    for method in METHODS.values():
+        rules[method.name] = rule_step(method, task)
+        for label, options in method.bench_variants.items():
+            try:
+                rules[f"{method.name}, {label}"] = rule_step(method, task, **options)
+            except OptionError as exc:
+                print(f"({method.name}, {label}: left out, {exc}; pip install 'qpmp[solvers]')")
+    collision = METHODS[SCALING_METHOD].options()
+    rules[MINK_DAQP] = mink_step(task, "daqp", collision.d_safe, collision.d_influence)
+    rules["mink.solve_ik + osqp"] = mink_step(task, "osqp", collision.d_safe, collision.d_influence)
     # the obstacle-count runs share the interleaved rounds, so the same noise hits them all
     extra = scattered_boxes(97, np.random.default_rng(0), task.robot, states)
     counts = (3, 10, 30, 100)
     for count in counts:
         boxes = [*task.obstacles, *extra[: count - 3]]
-        rules[f"QP default, {count} boxes"] = QpStep(task.robot, boxes, QpOptions(), None, posture).step
+        scene = qpmp.Task(task.robot, task.start, task.waypoints, boxes, task.name, task.waypoint_names)
+        rules[f"{SCALING_METHOD}, {count} boxes"] = rule_step(METHODS[SCALING_METHOD], scene)
     times = measure(rules, states, args.rounds)
-    scaling = {count: float(np.median(times.pop(f"QP default, {count} boxes"))) for count in counts}
+    scaling = {count: float(np.median(times.pop(f"{SCALING_METHOD}, {count} boxes"))) for count in counts}
     reference = float(np.median(times[MINK_DAQP]))
     header = ["step rule", "median (µs)", "p95 (µs)", "ratio to mink+daqp"]
     rows = [
@@ -187,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
 
     scale_header = ["boxes", "median (µs)", "ratio to 3 boxes"]
     scale_rows = [[str(k), f"{v:.0f}", f"{v / scaling[3]:.2f}"] for k, v in scaling.items()]
-    print("\nQP default step against the number of boxes (median µs):")
+    print(f"\n{SCALING_METHOD} default step against the number of boxes (median µs):")
     print(summary.table(scale_header, scale_rows))
     qp_med = float(np.median(times[QP_DEFAULT]))
     bm_med = float(np.median(times[BMATRIX]))
@@ -201,7 +196,8 @@ def run(args: argparse.Namespace) -> int:
         intro = (
             f"`qpmp bench --rounds {args.rounds} --states {args.states}` on {machine} "
             f"({len(states)} consecutive states of the Baxter report task's QP plan, {args.rounds} "
-            "interleaved rounds; medians and 95th percentiles in µs). The default QP step takes the "
+            "interleaved rounds; medians and 95th percentiles in µs). Rows are the registered methods' "
+            "default step rules and their variants. The default QP step (`qp`) takes the "
             "closed-form minimiser when it satisfies every row and calls the persistent OSQP "
             "workspace otherwise (near the workbench): its p95 is those OSQP steps."
         )

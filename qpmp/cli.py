@@ -8,11 +8,8 @@ from __future__ import annotations
 
 import argparse
 import ast
-import datetime
 import json
 import os
-import platform
-import statistics
 import sys
 import textwrap
 from collections.abc import Sequence
@@ -22,22 +19,21 @@ from typing import Any
 from tqdm import tqdm
 
 import qpmp
-from qpmp import bench, stress, summary, viz
-from qpmp._gl import can_render
+from qpmp import bench, results, summary
+from qpmp._options import option_help
 from qpmp.errors import OptionError, QpmpError
-from qpmp.evaluate import Report, evaluate
-from qpmp.planners.qp import QpOptions
-from qpmp.planning import METHODS, plan
+from qpmp.evaluate import evaluate
+from qpmp.methods import METHODS
+from qpmp.planners.loop import LoopOptions, Schedule
+from qpmp.planning import plan
 from qpmp.task import Task
 from qpmp.trajectory import Trajectory
-
-COMPARE_TASKS = ("report_elbow", "report_baxter", "report_elbow_direct", "report_baxter_direct")
 
 EPILOG = {
     "compare": """
 examples:
   qpmp compare                          # both report tasks and their via-free variants, both methods
-  qpmp compare --out docs               # regenerate docs/results.md, results.json and docs/figures/
+  qpmp compare --out docs --readme README.md   # regenerate docs/ and the README's headline table
   qpmp compare --tasks report_elbow --methods qp --no-render
 """,
     "plan": """
@@ -108,15 +104,17 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--out", type=Path, default=Path("qpmp-results"), help="output folder (default: qpmp-results)"
     )
-    p.add_argument("--tasks", nargs="+", default=list(COMPARE_TASKS), help="task names or TOML files")
+    p.add_argument("--tasks", nargs="+", default=list(results.COMPARE_TASKS), help="task names or TOML files")
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     p.add_argument("--frames", type=int, default=40, help="frames per animation (default 40)")
     p.add_argument("--size", default="320x240", help="render size WIDTHxHEIGHT (default 320x240)")
     p.add_argument("--no-render", action="store_true", help="skip MuJoCo renders (key moments, GIFs)")
     p.add_argument("--repeat", type=int, default=1, help="plans per run; median planning time reported")
+    p.add_argument("--readme", type=Path, default=None, help="also rewrite this file's headline table")
     p.set_defaults(run=_compare)
 
     p = command("plan", "Plan one task, evaluate it, save the trajectory (npz, CSV, JSON).")
+    p.epilog = (p.epilog or "") + options_help()
     p.add_argument("task", help="a task file (TOML) or a shipped task name")
     p.add_argument("--method", default="qp", choices=list(METHODS))
     p.add_argument("--out", type=Path, default=Path("."), help="output folder (default: .)")
@@ -149,35 +147,18 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    width, height = _size(args.size)
-    out: Path = args.out
-    figures = out / "figures"
+    if args.repeat < 1:
+        raise OptionError("--repeat", args.repeat, "must be at least 1")
     tasks = [Task.load(name) for name in args.tasks]
-    results: list[tuple[Task, Trajectory, Report]] = []
-    times: dict[tuple[str, str], float] = {}
-    runs = [(task, method) for task in tasks for method in args.methods]
-    for task, method in tqdm(runs, desc="planning", unit="plan", disable=None):
-        repeats = [plan(task, method=method) for _ in range(max(1, args.repeat))]
-        times[(task.name, method)] = statistics.median(t.compute_time for t in repeats)
-        results.append((task, repeats[-1], evaluate(repeats[-1], task)))
-    for task in tqdm(tasks, desc="figures", unit="task", disable=None):
-        trajs = {traj.method: traj for t, traj, _ in results if t is task}
-        for method, traj in trajs.items():
-            _figures(
-                traj, task, figures, f"{task.name}_{method}", not args.no_render, args.frames, width, height
-            )
-        if len(trajs) > 1:
-            viz.plot_switch_steps(trajs, figures / f"{task.name}_switch_steps.png")
-    rows = [summary.row(report) for _, _, report in results]
-    print(summary.table(summary.COLUMNS, rows))
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps(_results_json(results), indent=1))
-    (out / "results.md").write_text(
-        _results_markdown(
-            results, rows, figures.relative_to(out), not args.no_render, times, args.repeat, out
-        )
+    out: Path = args.out
+    runs = results.compare(
+        tasks, args.methods, out, not args.no_render, args.frames, _size(args.size), args.repeat
     )
-    print(f"\nwrote {out / 'results.md'}, {out / 'results.json'} and {figures}/")
+    print(summary.table(summary.COLUMNS, [summary.row(r.report) for r in runs]))
+    if args.readme is not None:
+        results.update_readme(args.readme, json.loads((out / "results.json").read_text()))
+        print(f"updated the headline table in {args.readme}")
+    print(f"\nwrote {out / 'results.md'}, {out / 'results.json'} and {out / 'figures'}/")
     return 0
 
 
@@ -198,7 +179,7 @@ def _plan(args: argparse.Namespace) -> int:
     print(f"\n{traj.status.name}: {traj.message}")
     print(f"wrote {stem}.npz, .csv, .json and _report.json")
     if args.render:
-        _figures(traj, task, out / "figures", stem.name, True, 40, 320, 240)
+        results.trajectory_figures(traj, task, out / "figures", stem.name, True, 40, 320, 240)
         print(f"wrote figures to {out / 'figures'}/")
     return 0 if traj.status is qpmp.Status.SUCCESS else 1
 
@@ -208,7 +189,9 @@ def _render(args: argparse.Namespace) -> int:
     task = _trajectory_task(traj)
     width, height = _size(args.size)
     out = args.out or args.trajectory.parent / "figures"
-    paths = _figures(traj, task, out, args.trajectory.stem, True, args.frames, width, height)
+    paths = results.trajectory_figures(
+        traj, task, out, args.trajectory.stem, True, args.frames, width, height
+    )
     print("\n".join(f"wrote {p}" for p in paths))
     return 0
 
@@ -275,167 +258,17 @@ def _options(pairs: Sequence[str]) -> dict[str, Any]:
     return options
 
 
-def _figures(
-    traj: Trajectory, task: Task, out: Path, stem: str, render: bool, frames: int, width: int, height: int
-) -> list[Path]:
-    d_safe = traj.options.get("d_safe", QpOptions().d_safe if traj.method == "qp" else None)
-    paths = [
-        viz.plot_tool_path(traj, task, out / f"{stem}_path.png"),
-        viz.plot_joints(traj, task, out / f"{stem}_joints.png"),
-        viz.plot_clearance(traj, task, out / f"{stem}_clearance.png", d_safe=d_safe),
-    ]
-    if render and not can_render():
-        print(
-            "qpmp: no OpenGL for MuJoCo here (no display, no EGL or OSMesa library): skipping the "
-            "renders. Install libegl1 and libgl1-mesa-dri (or libosmesa6) to get them.",
-            file=sys.stderr,
-        )
-    elif render:
-        paths.append(viz.key_moments(traj, task, out / f"{stem}_key_moments.png", width, height))
-        paths.append(viz.animation(traj, task, out / f"{stem}.gif", frames, width, height))
-    return paths
+def options_help() -> str:
+    """Every option of ``qpmp plan``: the loop's, then each registered method's, with defaults."""
 
+    def lines(entries: list[tuple[str, Any, str]]) -> list[str]:
+        return [f"  {name}={default!r}".ljust(30) + f" {text}" for name, default, text in entries]
 
-def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import fcl
-    import mujoco
-    import numpy
-    import osqp
-
-    return (
-        f"{cpu}, {os.cpu_count()} cores; {platform.system()} {platform.release()}; Python "
-        f"{platform.python_version()}, numpy {numpy.__version__}, mujoco {mujoco.__version__}, "
-        f"python-fcl {getattr(fcl, '__version__', '?')}, osqp {osqp.__version__}, qpmp {qpmp.__version__}"
-    )
-
-
-def _extra_sections(out: Path) -> list[str]:
-    """The stress run (``stress.json``) and the step benchmark (``bench.md``) found in ``out``."""
-    parts = []
-    stress_file = out / "stress.json"
-    if stress_file.is_file():
-        data = json.loads(stress_file.read_text())
-        parts += [
-            "## Stress run",
-            "",
-            f"`python experiments/stress.py --n {data['n']} --seed {data['seed']} --out {stress_file}`: "
-            f"{data['n']} random tasks (1–3 reachable waypoints, 1–5 boxes near the path), options "
-            f"`{data['options']}`. Penetration and clearance are MuJoCo's whole-arm measurements.",
-            "",
-            summary.markdown(stress.HEADER, stress.rows(data["results"])),
-            "",
-        ]
-    bench_file = out / "bench.md"
-    if bench_file.is_file():
-        parts += ["## Per-step cost", "", bench_file.read_text().strip(), ""]
-    return parts
-
-
-def _results_json(results: list[tuple[Task, Trajectory, Report]]) -> dict[str, Any]:
-    return {
-        "generated": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "machine": _machine(),
-        "runs": [
-            {"task": task.name, "method": traj.method, "message": traj.message, "report": report.as_dict()}
-            for task, traj, report in results
-        ],
-    }
-
-
-def _headline(results: list[tuple[Task, Trajectory, Report]]) -> str:
-    lines = []
-    for task, _, report in results:
-        if task.name != "report_baxter":
-            continue
-        if report.method == "bmatrix":
-            lines.append(
-                f"- Report method on Baxter: {report.status}, but {report.joint_limit_violations} "
-                f"joint-limit violations (worst {report.joint_limit_worst:.2f} rad on "
-                f"{report.joint_limit_worst_joint}) and whole-arm clearance "
-                f"{report.clearance * 1000:+.0f} mm."
-            )
-        else:
-            lines.append(
-                f"- QP method on Baxter: {report.status} in {report.steps} steps, no limit violation, "
-                f"clearance {report.clearance * 1000:+.0f} mm (safety distance 20 mm), peak speed "
-                f"{report.speed_ratio:.2f}× the limits."
-            )
-    return "\n".join(lines)
-
-
-REPORTED = {"report_elbow": (0.54346, 920), "report_baxter": (0.63648, 865)}  # Tables 4.1, 4.2
-
-
-def _timing_markdown(
-    times: dict[tuple[str, str], float], steps: dict[tuple[str, str], int], repeat: int
-) -> str:
-    header = ["task", "method", f"median planning time (s, {repeat} runs)", "steps", "report (MATLAB)"]
-    rows = []
-    for (task, method), t in times.items():
-        reported = REPORTED.get(task)
-        ref = f"{reported[0]:.3f} s, {reported[1]} steps" if reported else "—"
-        rows.append([task, method, f"{t:.3f}", str(steps[(task, method)]), ref])
-    return summary.markdown(header, rows)
-
-
-def _results_markdown(
-    results: list[tuple[Task, Trajectory, Report]],
-    rows: list[list[str]],
-    figures: Path,
-    rendered: bool,
-    times: dict[tuple[str, str], float],
-    repeat: int,
-    out: Path,
-) -> str:
-    now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    parts = [
-        "# Results",
-        "",
-        f"Generated by `qpmp compare` on {now}. Machine: {_machine()}.",
-        "",
-        "Both methods run algorithm M with the same ScLERP targets and schedule (τ = 0.01, β = 1; "
-        "τ = 0.05, β = 0.9 within 0.1 m); they differ only in the step rule. Clearance is MuJoCo's "
-        "own signed distance (whole arm and carried product, every row); limits and speeds are "
-        "checked against the models' ranges and velocity limits at dt = 0.01 s. Compute time is "
-        "one plan on this machine; docs/reproduction.md has the medians beside the report's.",
-        "",
-        _headline(results),
-        "",
-        summary.markdown(summary.COLUMNS, rows),
-        "",
-        "## Whole-task planning time",
-        "",
-        "Planning only (the QP's includes its IK posture targets), not model loading; the report's "
-        "Tables 4.1 / 4.2 were measured in MATLAB on another machine.",
-        "",
-        _timing_markdown(times, {(t.name, traj.method): traj.steps for t, traj, _ in results}, repeat),
-        "",
-        *_extra_sections(out),
-    ]
-    tasks: list[Task] = []
-    for task, _, _ in results:
-        if not any(task is t for t in tasks):
-            tasks.append(task)
-    for task in tasks:
-        parts += [f"## {task.name}", ""]
-        for _, traj, _ in (r for r in results if r[0] is task):
-            stem = f"{figures}/{task.name}_{traj.method}"
-            parts += [f"### {traj.method}: {traj.status.name} — {traj.message}", ""]
-            parts += [f"![path]({stem}_path.png)"]
-            if rendered:
-                parts += [f"![key moments]({stem}_key_moments.png)", f"![animation]({stem}.gif)"]
-            parts += [f"![joints]({stem}_joints.png)", f"![clearance]({stem}_clearance.png)", ""]
-        switch = figures / f"{task.name}_switch_steps.png"
-        parts += [f"![switch steps]({switch})", ""]
-    return "\n".join(parts)
+    loop = [e for e in option_help(LoopOptions) if e[0] != "schedule"] + option_help(Schedule)
+    out = ["", "loop options (every method):", *lines(loop)]
+    for method in METHODS.values():
+        out += ["", f"{method.name} options ({method.summary}):", *lines(method.help())]
+    return "\n".join(out) + "\n"
 
 
 if __name__ == "__main__":

@@ -185,7 +185,7 @@ class Trajectory:
             method=meta["method"],
             robot=meta["robot"],
             task=meta["task"],
-            options=meta["options"],
+            options=_current_damping(meta["method"], meta["options"]),
             task_data=meta.get("task_data"),
             **arrays,
         )
@@ -237,6 +237,14 @@ class Trajectory:
             f"Trajectory({self.task!r}, method={self.method!r}, status={self.status.name}, "
             f"steps={self.steps}, compute_time={self.compute_time:.3f}s)"
         )
+
+
+def _current_damping(method: str, options: dict[str, Any]) -> dict[str, Any]:
+    """Options of a file written before ``damping`` had one meaning: the B-matrix rule's λ was
+    squared there, so the value the rule used, λ², is what ``damping`` means now."""
+    if "damping_convention" in options or method != "bmatrix" or not options.get("damping"):
+        return options
+    return {**options, "damping": float(options["damping"]) ** 2, "damping_convention": 2}
 
 
 def _jsonable(value: Any) -> Any:

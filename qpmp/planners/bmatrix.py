@@ -25,7 +25,6 @@ from qpmp.errors import OptionError
 from qpmp.planners.loop import Status, StepFailed, StepRequest
 from qpmp.robot import Robot
 
-
 DAMPING_CONVENTION = 2
 """How ``damping`` is recorded: 2 = λ added to the normal equations (both rules). Trajectories of
 convention 1 (no ``damping_convention`` in their options) squared the B-matrix rule's λ; loading

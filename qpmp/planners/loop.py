@@ -69,7 +69,7 @@ class StepRequest:
         cls, q: Array, pose: Array, goal: Array, tau: float, beta: float, segment: int, dt: float = 0.01
     ) -> StepRequest:
         """The request at joints ``q`` with tool pose ``pose`` (4×4) towards ``goal`` (the waypoint's
-        DQ, or its 4×4 pose): :math:`C = A (A^* B)^\tau` and :math:`\Delta\gamma = \gamma(C) - \gamma(A)`
+        DQ, or its 4×4 pose): :math:`C = A (A^* B)^\tau` and :math:`\\Delta\\gamma = \\gamma(C) - \\gamma(A)`
         with C's quaternion in A's hemisphere."""
         B = dq.dq_from_matrix(goal) if np.shape(goal) == (4, 4) else goal
         A = dq.dq_from_matrix(pose)
