@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import settings
+from scipy.spatial.transform import Rotation
 
 import qpmp
 
@@ -28,3 +30,17 @@ def baxter() -> qpmp.Robot:
 @pytest.fixture(scope="session", params=["elbow6", "baxter_left"])
 def robot(request: pytest.FixtureRequest) -> qpmp.Robot:
     return qpmp.Robot.load(request.param)
+
+
+def fd_spatial_jacobian(robot: qpmp.Robot, q: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    """Central differences of fk: columns [p_dot + p x omega; omega] with omega spatial."""
+    J = np.zeros((6, robot.n))
+    p = robot.fk(q)[:3, 3]
+    for i in range(robot.n):
+        e = np.zeros(robot.n)
+        e[i] = h
+        Tp, Tm = robot.fk(q + e), robot.fk(q - e)
+        pdot = (Tp[:3, 3] - Tm[:3, 3]) / (2 * h)
+        omega = Rotation.from_matrix(Tp[:3, :3] @ Tm[:3, :3].T).as_rotvec() / (2 * h)
+        J[:, i] = np.concatenate([pdot + np.cross(p, omega), omega])
+    return J

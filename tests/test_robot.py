@@ -13,6 +13,7 @@ import scipy.linalg
 from scipy.spatial.transform import Rotation
 
 import qpmp
+from tests.conftest import fd_spatial_jacobian
 from qpmp import dualquat as dq
 from tests.conftest import DATA
 
@@ -133,20 +134,6 @@ def test_elbow_has_capsules_on_every_moving_link_and_the_column(elbow: qpmp.Robo
 
 
 # ----------------------------------------------------------------------- Jacobians
-
-
-def fd_spatial_jacobian(robot: qpmp.Robot, q: np.ndarray, h: float = 1e-6) -> np.ndarray:
-    """Central differences of fk: columns [p_dot + p x omega; omega] with omega spatial."""
-    J = np.zeros((6, robot.n))
-    p = robot.fk(q)[:3, 3]
-    for i in range(robot.n):
-        e = np.zeros(robot.n)
-        e[i] = h
-        Tp, Tm = robot.fk(q + e), robot.fk(q - e)
-        pdot = (Tp[:3, 3] - Tm[:3, 3]) / (2 * h)
-        omega = Rotation.from_matrix(Tp[:3, :3] @ Tm[:3, :3].T).as_rotvec() / (2 * h)
-        J[:, i] = np.concatenate([pdot + np.cross(p, omega), omega])
-    return J
 
 
 def test_spatial_jacobian_matches_finite_differences(robot: qpmp.Robot) -> None:

@@ -21,6 +21,7 @@ import numpy as np
 import osqp
 import qpsolvers
 import scipy.sparse as sp
+from numpy.typing import NDArray
 
 from qpmp._typing import Array
 from qpmp.errors import QpmpError
@@ -54,7 +55,7 @@ class OsqpWorkspace:
         self.setups = 0
         self._solver: osqp.OSQP | None = None
         self._polishing = True
-        self._P_index: tuple[Array, Array] | None = None
+        self._P_index: tuple[NDArray[np.intp], NDArray[np.intp]] | None = None
 
     def solve(self, H: Array, c: Array, A: Array, lower: Array, upper: Array, polish: bool = True) -> Array:
         n = H.shape[0]

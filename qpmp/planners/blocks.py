@@ -105,14 +105,14 @@ def checked_rows(block: RowBlock, request: StepRequest, shape: tuple[int, ...]) 
 
 
 def check_blocks(blocks: Sequence[object], field: str = "constraints") -> list[RowBlock]:
-    """``blocks`` as a list of :class:`RowBlock`, each with a non-empty list of row names."""
+    """``blocks`` as a list of :class:`RowBlock`, each with a list of row names."""
     out = []
     for k, block in enumerate(blocks):
         if not isinstance(block, RowBlock):
             raise ConstraintError(f"{field}[{k}]", repr(block), "expected a qpmp.RowBlock")
         names = getattr(block, "names", None)
-        if not isinstance(names, (list, tuple)) or not names or not all(isinstance(s, str) for s in names):
-            raise ConstraintError(f"{block.label}.names", names, "must be a non-empty list of row names")
+        if not isinstance(names, (list, tuple)) or not all(isinstance(s, str) for s in names):
+            raise ConstraintError(f"{block.label}.names", names, "must be a list of row names")
         out.append(block)
     return out
 
@@ -176,6 +176,7 @@ class BlockStack:
 
     def accept(self, request: StepRequest, dtheta: Array) -> Array:
         """Every block's post-step check, in order."""
+        block: RowBlock
         for block in self.blocks:
             dtheta = block.accept(request, dtheta)
         return dtheta

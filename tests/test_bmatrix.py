@@ -8,10 +8,11 @@ from scipy.spatial.transform import Rotation
 
 import qpmp
 from qpmp import dualquat as dq
-from qpmp.planners import BMatrixStep, StepRequest
-from tests.test_robot import fd_spatial_jacobian
+from qpmp.planners import BMatrixOptions, BMatrixStep, StepRequest
+from qpmp.reference import REPORTED
+from tests.conftest import fd_spatial_jacobian
 
-REPORTED_STEPS = {"report_elbow": 920, "report_baxter": 865}  # Tables 4.1, 4.2
+REPORTED_STEPS = {task: steps for task, (_, steps) in REPORTED.items()}  # Tables 4.1, 4.2
 
 
 @pytest.fixture(scope="module")
@@ -105,7 +106,7 @@ def test_one_step_is_the_pseudo_inverse_of_j_s_times_j_2(robot: qpmp.Robot) -> N
         dgamma = rng.normal(size=7) * 1e-3
         beta = 0.9
         expected = beta * np.linalg.pinv(fd_spatial_jacobian(robot, q)) @ J2 @ dgamma
-        request = StepRequest(q, T, g, dgamma, T, 0.01, beta, 0, T)
+        request = StepRequest(q, g, dgamma, T, 0.01, beta, 0)
         np.testing.assert_allclose(rule.step(request), expected, atol=1e-8)
 
 
@@ -113,7 +114,7 @@ def test_a_step_from_zero_on_the_elbow_is_singular(elbow: qpmp.Robot) -> None:
     q = np.zeros(6)
     T = elbow.fk(q)
     g = dq.gamma(dq.dq_from_matrix(T))
-    request = StepRequest(q, T, g, np.full(7, 1e-3), T, 0.01, 1.0, 0, T)
+    request = StepRequest(q, g, np.full(7, 1e-3), T, 0.01, 1.0, 0)
     with pytest.raises(qpmp.SingularityError, match="3 degrees"):
         BMatrixStep(elbow).step(request)
     task = qpmp.Task("elbow6", q, [qpmp.Task.load("report_elbow").waypoints[0]])
@@ -123,65 +124,21 @@ def test_a_step_from_zero_on_the_elbow_is_singular(elbow: qpmp.Robot) -> None:
 
 def test_damped_variant_steps_through_the_singular_start() -> None:
     task = qpmp.Task("elbow6", np.zeros(6), [qpmp.Task.load("report_elbow").waypoints[1]])
-    traj = qpmp.plan(task, damping=0.05)
+    traj = qpmp.plan(task, damping=0.0025)
     assert traj.status is qpmp.Status.SUCCESS
 
 
-@pytest.mark.parametrize("robot_name", ["elbow6", "baxter_left"])
-def test_unreachable_waypoint_ends_without_success_inside_the_budget(robot_name: str) -> None:
-    start = np.radians([3.0] * 6) if robot_name == "elbow6" else np.radians([5.0] * 7)
-    far = dq.pose(np.eye(3), [3.0, 0.0, 0.8])
-    traj = qpmp.plan(qpmp.Task(robot_name, start, [far]), max_steps=400)
-    assert traj.status is not qpmp.Status.SUCCESS
-    assert traj.steps <= 400
-    assert "segment 0" in traj.message
-
-
-def test_budget_exhaustion_is_reported() -> None:
-    task = qpmp.Task.load("report_elbow")
-    traj = qpmp.plan(task, max_steps=50)
-    assert traj.status is qpmp.Status.STEP_BUDGET
-    assert traj.steps == 50
-
-
-def test_every_step_is_recorded(runs: dict) -> None:
-    task, traj, _ = runs["report_baxter"]
-    m = traj.steps
-    assert traj.q.shape == (m + 1, 7) and traj.poses.shape == (m + 1, 4, 4)
-    assert traj.theta.shape == (7, m + 1)
-    np.testing.assert_allclose(traj.t, 0.01 * np.arange(m + 1))
-    assert np.all(np.diff(traj.segment) >= 0) and traj.segment[-1] == 3
-    assert np.all(np.isfinite(traj.tau[:-1])) and np.isnan(traj.tau[-1])
-    near = traj.d[:-1] < 0.1
-    np.testing.assert_array_equal(traj.tau[:-1][near], 0.05)
-    np.testing.assert_array_equal(traj.beta[:-1][~near], 1.0)
-    for i in (0, m // 2, m):
-        np.testing.assert_allclose(traj.poses[i], task.robot.fk(traj.q[i]), atol=1e-15)
-
-
-def test_constant_schedule_option() -> None:
-    task = qpmp.Task.load("report_elbow")
-    traj = qpmp.plan(task, schedule=qpmp.Schedule.constant(0.02, 1.0))
-    assert traj.status is qpmp.Status.SUCCESS
-    np.testing.assert_array_equal(traj.tau[:-1], 0.02)
-
-
-@pytest.mark.parametrize(
-    ("options", "field"),
-    [
-        ({"tau": 0.0}, "tau"),
-        ({"tau": 1.5}, "tau"),
-        ({"beta": -0.1}, "beta"),
-        ({"max_steps": 0}, "max_steps"),
-        ({"dt": -0.01}, "dt"),
-        ({"colour": "red"}, "colour"),
-    ],
-)
-def test_bad_options_are_option_errors(options: dict, field: str) -> None:
-    with pytest.raises(qpmp.OptionError, match=field):
-        qpmp.plan(qpmp.Task.load("report_elbow"), **options)
-
-
-def test_unknown_method() -> None:
-    with pytest.raises(qpmp.OptionError, match="method"):
-        qpmp.plan(qpmp.Task.load("report_elbow"), method="rrt")
+@pytest.mark.parametrize("damping", [1e-4, 1e-2, 0.3])
+def test_damping_is_the_weight_of_the_step_norm(robot: qpmp.Robot, damping: float) -> None:
+    """Δθ = argmin |J_s Δθ - β J_2 Δγ|² + λ |Δθ|², solved by lstsq on the stacked residual
+    [J_s; √λ I] with J_s from finite differences: λ = damping, not its square."""
+    rng = np.random.default_rng(5)
+    rule = BMatrixStep(robot, BMatrixOptions(damping=damping))
+    for _ in range(5):
+        q = rng.uniform(robot.lower, robot.upper) * 0.5
+        T = robot.fk(q)
+        request = StepRequest.toward(q, T, robot.fk(q + rng.normal(size=robot.n) * 0.2), 0.05, 0.9, 0)
+        xi = 0.9 * dq.jacobian_j2(request.gamma) @ request.delta_gamma
+        M = np.vstack([fd_spatial_jacobian(robot, q), np.sqrt(damping) * np.eye(robot.n)])
+        expected = np.linalg.lstsq(M, np.concatenate([xi, np.zeros(robot.n)]), rcond=None)[0]
+        np.testing.assert_allclose(rule.step(request), expected, atol=1e-7)

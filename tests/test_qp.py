@@ -12,7 +12,7 @@ import qpmp
 from qpmp import dualquat as dq
 from qpmp.collision import CollisionChecker
 from qpmp.planners import BMatrixStep, StepRequest
-from qpmp.planners.qp import QpOptions, QpStep
+from qpmp.planners.qp import QpOptions, QpStep, default_blocks
 
 D_SAFE = QpOptions().d_safe
 REPORT = ["report_elbow", "report_baxter"]
@@ -92,7 +92,7 @@ def test_clearance_is_held_at_every_dt(dt: float) -> None:
 
 
 class RecordingQpStep(QpStep):
-    """Keeps every step's rows and solution, to check them after the plan."""
+    """Keeps every step's rows (rebuilt through each block's public ``rows``) and solution."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -100,8 +100,9 @@ class RecordingQpStep(QpStep):
 
     def step(self, request: StepRequest) -> np.ndarray:
         x = super().step(request)
-        lower, upper = self._constraints(request)
-        self.records.append((self._A.copy(), lower.copy(), upper.copy(), x))
+        rows = [block.rows(request) for block in self.stack.blocks]
+        A, lower, upper = (np.concatenate([r[i] for r in rows]) for i in range(3))
+        self.records.append((A, lower, upper, x))
         return x
 
 
@@ -109,14 +110,15 @@ def test_every_step_satisfies_every_row_to_1e_6() -> None:
     task = qpmp.Task.load("report_baxter_direct")
     from qpmp.planners import LoopOptions, run
 
-    rule = RecordingQpStep(task.robot, task.obstacles, QpOptions(posture="none"), task.product)
+    opts = QpOptions(posture="none")
+    rule = RecordingQpStep(task.robot, default_blocks(task.robot, task.obstacles, opts, task.product), opts)
     result = run(task.robot, task.start, task.waypoints, rule, LoopOptions(max_steps=400))
     assert len(rule.records) == len(result.q) - 1 > 50
     active = 0
     for A, lower, upper, x in rule.records:
         Ax = A @ x
         assert np.all(Ax >= lower - 1e-6) and np.all(Ax <= upper + 1e-6)
-        active += int(np.any(np.isfinite(lower[task.robot.n :])))
+        active += int(np.any(np.isfinite(lower[2 * task.robot.n :])))  # after the two joint blocks
     assert active > 10  # collision rows were in play
 
 
@@ -144,7 +146,7 @@ def test_one_osqp_workspace_per_plan(monkeypatch: pytest.MonkeyPatch) -> None:
 def test_qp_step_is_the_bmatrix_step_when_no_row_binds(robot_name: str) -> None:
     robot = qpmp.Robot.load(robot_name)
     rng = np.random.default_rng(0)
-    rule = QpStep(robot, [], QpOptions(damping=1e-12, posture="none", limit_margin=0.0))
+    rule = QpStep.for_scene(robot, [], QpOptions(damping=1e-12, posture="none", limit_margin=0.0))
     bmatrix = BMatrixStep(robot)
     for _ in range(20):
         q = rng.uniform(robot.lower + 0.3, robot.upper - 0.3)
@@ -152,11 +154,7 @@ def test_qp_step_is_the_bmatrix_step_when_no_row_binds(robot_name: str) -> None:
         W = T.copy()
         W[:3, 3] += rng.normal(size=3) * 0.3
         W[:3, :3] = W[:3, :3] @ dq.rotation("z", rng.normal())
-        A = dq.dq_from_matrix(T)
-        C = dq.sclerp(A, dq.dq_from_matrix(W), 0.01)
-        gA, gC = dq.gamma(A), dq.gamma(C)
-        gC[3:] *= np.sign(gC[3:] @ gA[3:])
-        request = StepRequest(q, T, gA, gC - gA, dq.dq_to_matrix(C), 0.01, 0.9, 0, W, dt=10.0)
+        request = StepRequest.toward(q, T, W, 0.01, 0.9, 0, dt=10.0)
         np.testing.assert_allclose(rule.step(request), bmatrix.step(request), atol=1e-6)
 
 
@@ -168,18 +166,14 @@ def test_unconstrained_step_is_the_stacked_least_squares_solution() -> None:
     opts = QpOptions(posture="ik")
     rng = np.random.default_rng(1)
     target = task.start + 0.1
-    rule = QpStep(robot, [], opts, None, [target])
+    rule = QpStep.for_scene(robot, [], opts, None, [target])
     for _ in range(10):
         q = rng.uniform(robot.lower + 0.3, robot.upper - 0.3)
         T = robot.fk(q)
         W = T.copy()
         W[:3, 3] += rng.normal(size=3) * 0.2
-        A = dq.dq_from_matrix(T)
-        C = dq.sclerp(A, dq.dq_from_matrix(W), 0.01)
-        gA, gC = dq.gamma(A), dq.gamma(C)
-        gC[3:] *= np.sign(gC[3:] @ gA[3:])
-        request = StepRequest(q, T, gA, gC - gA, dq.dq_to_matrix(C), 0.01, 0.9, 0, W, dt=10.0)
-        xi = 0.9 * dq.jacobian_j2(gA) @ (gC - gA)
+        request = StepRequest.toward(q, T, W, 0.01, 0.9, 0, dt=10.0)
+        xi = 0.9 * dq.jacobian_j2(request.gamma) @ request.delta_gamma
         E = np.block([[np.eye(3), -dq.skew(T[:3, 3])], [np.zeros((3, 3)), np.eye(3)]])
         w = np.diag([opts.w_pos] * 3 + [opts.w_rot] * 3)
         M = np.vstack(

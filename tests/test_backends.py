@@ -1,0 +1,149 @@
+"""QP back-ends (qpmp.planners.backends) against an independent reference, the fallback, the guard."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import qpsolvers
+from scipy.optimize import minimize
+
+import qpmp
+from qpmp.planners.backends import Fallback, OsqpWorkspace, QpsolversBackend, SolverError
+from qpmp.planners.limits import CollisionBlock
+from qpmp.planners.qp import QpOptions, QpStep, default_blocks
+
+
+def random_qp(rng: np.random.Generator, n: int = 6, k: int = 8) -> tuple[np.ndarray, ...]:
+    """A strictly convex QP with n bound rows (identity) and k two-sided general rows, some open."""
+    M = rng.normal(size=(n, n))
+    H = M.T @ M + 0.1 * np.eye(n)
+    c = rng.normal(size=n) * 3.0
+    G = rng.normal(size=(k, n))
+    lower = np.concatenate([-np.full(n, 0.5), -rng.uniform(0.1, 1.0, k)])
+    upper = np.concatenate([np.full(n, 0.5), rng.uniform(0.1, 1.0, k)])
+    lower[n + 1], upper[n + 2] = -np.inf, np.inf
+    return H, c, np.vstack([np.eye(n), G]), lower, upper
+
+
+def reference(H: np.ndarray, c: np.ndarray, A: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """scipy's SLSQP on the same problem."""
+    cons = []
+    for i in range(len(A)):
+        if np.isfinite(lower[i]):
+            cons.append({"type": "ineq", "fun": lambda x, i=i: A[i] @ x - lower[i], "jac": lambda x, i=i: A[i]})
+        if np.isfinite(upper[i]):
+            cons.append({"type": "ineq", "fun": lambda x, i=i: upper[i] - A[i] @ x, "jac": lambda x, i=i: -A[i]})
+    result = minimize(
+        lambda x: 0.5 * x @ H @ x + c @ x,
+        np.zeros(len(c)),
+        jac=lambda x: H @ x + c,
+        constraints=cons,
+        method="SLSQP",
+        options={"ftol": 1e-14, "maxiter": 500},
+    )
+    return np.asarray(result.x)
+
+
+@pytest.mark.parametrize("solver", ["osqp-workspace", "daqp", "proxqp", "clarabel", "osqp"])
+def test_backends_solve_two_sided_rows_like_scipy(solver: str) -> None:
+    rng = np.random.default_rng(11)
+    backend = OsqpWorkspace() if solver == "osqp-workspace" else QpsolversBackend(solver)
+    binding = 0
+    for _ in range(8):
+        H, c, A, lower, upper = random_qp(rng)
+        x = backend.solve(H, c, A, lower, upper)
+        np.testing.assert_allclose(x, reference(H, c, A, lower, upper), atol=1e-5)
+        assert np.all(A @ x >= lower - 1e-6) and np.all(A @ x <= upper + 1e-6)
+        binding += int(np.any(np.isclose(A @ x, upper, atol=1e-6) & (A[:, 0] != 0) & np.isfinite(upper)))
+    assert binding > 0  # upper sides of general rows bound somewhere
+
+
+def test_the_workspace_is_set_up_once() -> None:
+    rng = np.random.default_rng(2)
+    workspace = OsqpWorkspace()
+    H, c, A, lower, upper = random_qp(rng)
+    for _ in range(5):
+        workspace.solve(H, c + rng.normal(size=len(c)), A, lower, upper)
+    assert workspace.setups == 1
+
+
+class Failing:
+    """A back-end that always fails."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def solve(self, H, c, A, lower, upper, polish=True):  # type: ignore[no-untyped-def]
+        self.calls += 1
+        raise SolverError("forced failure")
+
+
+def test_fallback_takes_over_when_the_primary_fails() -> None:
+    rng = np.random.default_rng(4)
+    H, c, A, lower, upper = random_qp(rng)
+    primary = Failing()
+    fallback = Fallback(primary, QpsolversBackend("daqp"))
+    x = fallback.solve(H, c, A, lower, upper)
+    np.testing.assert_allclose(x, reference(H, c, A, lower, upper), atol=1e-5)
+    assert primary.calls == 1 and fallback.fallbacks == 1
+    with pytest.raises(SolverError, match="forced failure; then forced failure"):
+        Fallback(Failing(), Failing()).solve(H, c, A, lower, upper)
+
+
+def test_a_plan_whose_primary_solver_fails_finishes_on_the_fallback() -> None:
+    """report_baxter with OSQP failing on every binding step: daqp solves them, the plan succeeds."""
+    task = qpmp.Task.load("report_baxter")
+    reference_plan = qpmp.plan(task, method="qp", solver="daqp")
+    opts = QpOptions()
+    primary = Failing()
+    rule = QpStep(
+        task.robot,
+        default_blocks(task.robot, task.obstacles, opts, task.product),
+        opts,
+        qpmp.methods.build_qp(task, opts)[0].posture,
+        Fallback(primary, QpsolversBackend("daqp")),
+    )
+    from qpmp.planners import LoopOptions, run
+
+    result = run(task.robot, task.start, task.waypoints, rule, LoopOptions())
+    assert result.status is qpmp.Status.SUCCESS, result.message
+    assert primary.calls > 10  # rows bound, OSQP was asked and failed each time
+    assert len(result.q) == reference_plan.steps + 1
+
+
+def test_without_a_fallback_a_failed_solve_ends_infeasible_naming_rows() -> None:
+    task = qpmp.Task.load("report_baxter")
+    opts = QpOptions()
+    rule = QpStep(task.robot, default_blocks(task.robot, task.obstacles, opts, task.product), opts, None, Failing())
+    from qpmp.planners import LoopOptions, run
+
+    result = run(task.robot, task.start, task.waypoints, rule, LoopOptions())
+    assert result.status is qpmp.Status.INFEASIBLE
+    assert "forced failure" in result.message and "rows that forbid standing still" in result.message
+
+
+def test_the_guard_gives_up_naming_the_pair(elbow: qpmp.Robot) -> None:
+    """A 0.1 rad step straight into a box from the safety distance: six halvings cannot save it."""
+    q = np.radians([3.0] * 6)
+    k = [g.name for g in elbow.collision_geoms].index("forearm")
+    pos = elbow.geom_poses(q)[0][k]
+    box = qpmp.Box(pos - [0.0, 0.0, 0.2], (0.1, 0.1, 0.1), name="post")
+    gap = qpmp.CollisionChecker(elbow, [box]).distances(q).distance[k]
+    box = qpmp.Box(box.center + [0.0, 0.0, gap - 0.02], box.size, name="post")  # forearm at d_s
+    block = CollisionBlock(elbow, [box])
+    request = qpmp.StepRequest(q, np.zeros(7), np.zeros(7), np.eye(4), 0.01, 1.0, 0, 0.01)
+    down = np.zeros(6)
+    down[1] = -0.1  # the shoulder swings the forearm down into the box
+    pair = block.collisions.pair_names.index("(forearm, post)")
+    if block.collisions.distances(q + down / 64).distance[pair] > block.collisions.distances(q).distance[pair]:
+        down = -down
+    with pytest.raises(qpmp.StepFailed, match=r"pair \(forearm, post\) would close to .* 6 halvings"):
+        block.accept(request, down)
+    small = block.accept(request, -down * 1e-3)  # moving away is accepted as it is
+    np.testing.assert_array_equal(small, -down * 1e-3)
+
+
+def test_qpsolvers_names_are_checked() -> None:
+    with pytest.raises(SolverError, match="no solver"):
+        QpsolversBackend("cplex-not-here")
+    assert "daqp" in qpsolvers.available_solvers

@@ -1,0 +1,115 @@
+"""The method registry (qpmp.methods): one entry per method, options parsed once, one damping."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import qpmp
+from qpmp import dualquat as dq
+from qpmp._options import option
+from qpmp.methods import METHODS, Method, get, register
+from qpmp.planners import BMatrixStep, StepRequest
+from qpmp.planners.bmatrix import BMatrixOptions
+from qpmp.planners.qp import QpOptions, QpStep
+
+
+def test_unknown_method() -> None:
+    with pytest.raises(qpmp.OptionError, match="method"):
+        qpmp.plan(qpmp.Task.load("report_elbow"), method="rrt")
+
+
+def test_unknown_option_is_refused_with_the_valid_names() -> None:
+    with pytest.raises(qpmp.OptionError, match=r"d_saf.*unknown option for method 'qp'; valid: .*'d_safe'"):
+        qpmp.plan(qpmp.Task.load("report_elbow"), method="qp", d_saf=0.02)
+    with pytest.raises(qpmp.OptionError, match="unknown option for method 'bmatrix'"):
+        qpmp.plan(qpmp.Task.load("report_elbow"), method="bmatrix", d_safe=0.02)  # a QP option
+
+
+@dataclass(frozen=True)
+class HalfOptions:
+    scale: float = option(0.5, "fraction of the B-matrix step")
+
+    def record(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class HalfStep:
+    def __init__(self, robot: qpmp.Robot, scale: float) -> None:
+        self.inner, self.scale = BMatrixStep(robot), scale
+
+    def step(self, request: StepRequest) -> np.ndarray:
+        return self.scale * self.inner.step(request)
+
+
+def test_a_new_method_is_one_registry_entry(tmp_path: Path) -> None:
+    method = Method("half", "half the B-matrix step", HalfOptions, lambda t, o: (HalfStep(t.robot, o.scale), {}))
+    register(method)
+    try:
+        task = qpmp.Task.load("report_elbow")
+        traj = qpmp.plan(task, method="half", scale=0.8)
+        assert traj.status is qpmp.Status.SUCCESS and traj.options["scale"] == 0.8
+        assert traj.steps > qpmp.plan(task, method="bmatrix").steps
+        with pytest.raises(qpmp.OptionError, match="already"):
+            register(method)
+    finally:
+        del METHODS["half"]
+    assert get("qp").options is QpOptions
+
+
+def test_plan_help_lists_every_option_of_every_method() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "qpmp", "plan", "--help"], capture_output=True, text=True, check=True
+    ).stdout
+    for method in METHODS.values():
+        assert f"{method.name} options" in out
+        for name, _, text in method.help():
+            assert f"{name}=" in out and text[:20] in out
+    for name in ("tau", "near_tau", "max_steps", "dt"):
+        assert f"  {name}=" in out
+
+
+def normal_equation_residual(M: np.ndarray, b: np.ndarray, x: np.ndarray, damping: float) -> float:
+    """|Mᵀ(M x - b) + λ x|: zero at the minimiser of |M x - b|² + λ|x|²."""
+    return float(np.abs(M.T @ (M @ x - b) + damping * x).max())
+
+
+@pytest.mark.parametrize("damping", [1e-3, 0.05])
+def test_equal_damping_is_equal_regularisation(robot: qpmp.Robot, damping: float) -> None:
+    """Both rules minimise their task residual plus damping·|Δθ|², with λ = damping in each: the
+    B-matrix rule's residual J_s Δθ - β J_2 Δγ, the QP's (w = 1, no posture, no binding row)
+    E (J_s Δθ - β J_2 Δγ)."""
+    rng = np.random.default_rng(8)
+    bmatrix = BMatrixStep(robot, BMatrixOptions(damping=damping))
+    qp = QpStep.for_scene(robot, [], QpOptions(damping=damping, w_rot=1.0, posture="none", limit_margin=0.0))
+    for _ in range(5):
+        q = rng.uniform(robot.lower, robot.upper) * 0.5
+        T = robot.fk(q)
+        request = StepRequest.toward(q, T, robot.fk(q + rng.normal(size=robot.n) * 0.1), 0.02, 0.9, 0, dt=100.0)
+        xi = 0.9 * dq.jacobian_j2(request.gamma) @ request.delta_gamma
+        J = robot.spatial_jacobian(q)
+        E = np.block([[np.eye(3), -dq.skew(T[:3, 3])], [np.zeros((3, 3)), np.eye(3)]])
+        assert normal_equation_residual(J, xi, bmatrix.step(request), damping) < 1e-9
+        assert normal_equation_residual(E @ J, E @ xi, qp.step(request), damping) < 1e-9
+        # and not the square: λ² would leave a residual of order λ |Δθ|
+        assert normal_equation_residual(J, xi, bmatrix.step(request), damping**2) > 1e-6
+
+
+def test_old_bmatrix_files_keep_the_damping_they_ran_with(tmp_path: Path) -> None:
+    """A trajectory saved when the B-matrix rule squared its λ loads with the value it used."""
+    task = qpmp.Task("elbow6", np.zeros(6), [qpmp.Task.load("report_elbow").waypoints[1]])
+    traj = qpmp.plan(task, damping=0.0025)
+    assert traj.options["damping_convention"] == 2
+    new = traj.save(tmp_path / "new.npz")
+    assert qpmp.Trajectory.load(new).options["damping"] == 0.0025
+    old_options = {k: v for k, v in traj.options.items() if k != "damping_convention"}
+    traj.options = {**old_options, "damping": 0.05}  # as the old code recorded λ = 0.05
+    old = qpmp.Trajectory.load(traj.save(tmp_path / "old.npz"))
+    assert old.options["damping"] == pytest.approx(0.0025)
+    assert old.options["damping_convention"] == 2

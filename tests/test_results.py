@@ -1,0 +1,62 @@
+"""Results generation (qpmp.results): the README's headline table is the one docs/results.json gives."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from qpmp import results
+from qpmp.errors import TaskFileError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_readme_headline_is_the_table_regenerated_from_results_json() -> None:
+    data = json.loads((ROOT / "docs" / "results.json").read_text())
+    table = results.headline_table(data)
+    readme = (ROOT / "README.md").read_text()
+    block = readme.split(results.HEADLINE_START, 1)[1].split(results.HEADLINE_END, 1)[0]
+    assert block.strip() == table
+    assert table in (ROOT / "docs" / "results.md").read_text()
+    header = table.splitlines()[0]
+    assert all(len(row.split(" | ")) == len(header.split(" | ")) for row in table.splitlines())
+    assert len(table.splitlines()) == 2 + len(data["runs"])
+
+
+def test_update_readme_replaces_only_the_block(tmp_path: Path) -> None:
+    data = json.loads((ROOT / "docs" / "results.json").read_text())
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# title\n\n{results.HEADLINE_START}\nold\n{results.HEADLINE_END}\n\nafter\n")
+    results.update_readme(readme, data)
+    text = readme.read_text()
+    assert "old" not in text and text.startswith("# title") and text.endswith("after\n")
+    assert results.headline_table(data) in text
+    plain = tmp_path / "plain.md"
+    plain.write_text("no markers\n")
+    with pytest.raises(TaskFileError, match="readme"):
+        results.update_readme(plain, data)
+
+
+def test_headline_rows_carry_the_reports_figures() -> None:
+    data = {
+        "runs": [
+            {
+                "task": "report_elbow",
+                "method": "bmatrix",
+                "median_time": 0.2,
+                "d_safe": None,
+                "report": {
+                    "status": "SUCCESS",
+                    "steps": 920,
+                    "clearance": 0.2,
+                    "joint_limit_violations": 0,
+                    "joint_limit_worst": 0.0,
+                    "speed_ratio": 30.8,
+                },
+            }
+        ]
+    }
+    (row,) = results.headline_rows(data)
+    assert row[3] == "920 (920)" and row[4] == "0.200 (0.543)" and row[5] == "+200 mm"
