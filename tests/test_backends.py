@@ -25,14 +25,20 @@ def random_qp(rng: np.random.Generator, n: int = 6, k: int = 8) -> tuple[np.ndar
     return H, c, np.vstack([np.eye(n), G]), lower, upper
 
 
-def reference(H: np.ndarray, c: np.ndarray, A: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+def reference(
+    H: np.ndarray, c: np.ndarray, A: np.ndarray, lower: np.ndarray, upper: np.ndarray
+) -> np.ndarray:
     """scipy's SLSQP on the same problem."""
     cons = []
     for i in range(len(A)):
         if np.isfinite(lower[i]):
-            cons.append({"type": "ineq", "fun": lambda x, i=i: A[i] @ x - lower[i], "jac": lambda x, i=i: A[i]})
+            cons.append(
+                {"type": "ineq", "fun": lambda x, i=i: A[i] @ x - lower[i], "jac": lambda x, i=i: A[i]}
+            )
         if np.isfinite(upper[i]):
-            cons.append({"type": "ineq", "fun": lambda x, i=i: upper[i] - A[i] @ x, "jac": lambda x, i=i: -A[i]})
+            cons.append(
+                {"type": "ineq", "fun": lambda x, i=i: upper[i] - A[i] @ x, "jac": lambda x, i=i: -A[i]}
+            )
     result = minimize(
         lambda x: 0.5 * x @ H @ x + c @ x,
         np.zeros(len(c)),
@@ -114,7 +120,9 @@ def test_a_plan_whose_primary_solver_fails_finishes_on_the_fallback() -> None:
 def test_without_a_fallback_a_failed_solve_ends_infeasible_naming_rows() -> None:
     task = qpmp.Task.load("report_baxter")
     opts = QpOptions()
-    rule = QpStep(task.robot, default_blocks(task.robot, task.obstacles, opts, task.product), opts, None, Failing())
+    rule = QpStep(
+        task.robot, default_blocks(task.robot, task.obstacles, opts, task.product), opts, None, Failing()
+    )
     from qpmp.planners import LoopOptions, run
 
     result = run(task.robot, task.start, task.waypoints, rule, LoopOptions())
@@ -135,7 +143,10 @@ def test_the_guard_gives_up_naming_the_pair(elbow: qpmp.Robot) -> None:
     down = np.zeros(6)
     down[1] = -0.1  # the shoulder swings the forearm down into the box
     pair = block.collisions.pair_names.index("(forearm, post)")
-    if block.collisions.distances(q + down / 64).distance[pair] > block.collisions.distances(q).distance[pair]:
+    if (
+        block.collisions.distances(q + down / 64).distance[pair]
+        > block.collisions.distances(q).distance[pair]
+    ):
         down = -down
     with pytest.raises(qpmp.StepFailed, match=r"pair \(forearm, post\) would close to .* 6 halvings"):
         block.accept(request, down)

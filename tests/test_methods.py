@@ -49,7 +49,9 @@ class HalfStep:
 
 
 def test_a_new_method_is_one_registry_entry(tmp_path: Path) -> None:
-    method = Method("half", "half the B-matrix step", HalfOptions, lambda t, o: (HalfStep(t.robot, o.scale), {}))
+    method = Method(
+        "half", "half the B-matrix step", HalfOptions, lambda t, o: (HalfStep(t.robot, o.scale), {})
+    )
     register(method)
     try:
         task = qpmp.Task.load("report_elbow")
@@ -91,7 +93,9 @@ def test_equal_damping_is_equal_regularisation(robot: qpmp.Robot, damping: float
     for _ in range(5):
         q = rng.uniform(robot.lower, robot.upper) * 0.5
         T = robot.fk(q)
-        request = StepRequest.toward(q, T, robot.fk(q + rng.normal(size=robot.n) * 0.1), 0.02, 0.9, 0, dt=100.0)
+        request = StepRequest.toward(
+            q, T, robot.fk(q + rng.normal(size=robot.n) * 0.1), 0.02, 0.9, 0, dt=100.0
+        )
         xi = 0.9 * dq.jacobian_j2(request.gamma) @ request.delta_gamma
         J = robot.spatial_jacobian(q)
         E = np.block([[np.eye(3), -dq.skew(T[:3, 3])], [np.zeros((3, 3)), np.eye(3)]])

@@ -13,9 +13,8 @@ import scipy.linalg
 from scipy.spatial.transform import Rotation
 
 import qpmp
-from tests.conftest import fd_spatial_jacobian
 from qpmp import dualquat as dq
-from tests.conftest import DATA
+from tests.conftest import DATA, fd_spatial_jacobian
 
 ROOT = Path(__file__).resolve().parents[1]
 L0, L1, L2, TOOL = 0.8, 0.8, 0.5, 0.2

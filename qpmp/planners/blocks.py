@@ -140,11 +140,14 @@ class BlockStack:
         self.A[:n] = np.eye(n)
         self.lower = np.full(total, -np.inf)
         self.upper = np.full(total, np.inf)
-        self._views = [
-            (self.A[a:b], self.lower[a:b], self.upper[a:b])
-            for a, b in zip(self.offsets[:-1], self.offsets[1:], strict=True)
+        self._row_views = [
+            (int(a), block, (self.A[a:b], self.lower[a:b], self.upper[a:b]))
+            for a, b, block in zip(self.offsets[:-1], self.offsets[1:], self.row_blocks, strict=True)
         ]
-        self._bounds = np.zeros((len(self.bound_blocks), 2, n))  # each bound block's last bounds
+        self._bound_views = (self.lower[:n], self.upper[:n])
+        # the blocks with their own post-step check, in order (the others return the step as it is)
+        self._checks = [b for b in self.blocks if type(b).accept is not RowBlock.accept]
+        self._last_bounds: list[tuple[Array, Array]] = []  # each bound block's last (lower, upper)
         self._bound_rows = np.arange(n)
         self.names = [""] * n + [name for b in self.row_blocks for name in b.names]
 
@@ -155,29 +158,25 @@ class BlockStack:
 
     def fill(self, request: StepRequest) -> NDArray[np.intp]:
         """Every block's rows at ``request`` into the buffers; returns the rows that can bind."""
-        n = self.n
-        lower, upper = self.lower[:n], self.upper[:n]
-        for i, block in enumerate(self.bound_blocks):
-            lo, up = block.bounds(request)
-            self._bounds[i, 0], self._bounds[i, 1] = lo, up
-            if i == 0:
-                lower[:], upper[:] = lo, up
-            else:
+        lower, upper = self._bound_views
+        last = self._last_bounds = [block.bounds(request) for block in self.bound_blocks]
+        if last:
+            np.copyto(lower, last[0][0])
+            np.copyto(upper, last[0][1])
+            for lo, up in last[1:]:
                 np.maximum(lower, lo, out=lower)
                 np.minimum(upper, up, out=upper)
-        if not self.bound_blocks:
-            lower[:], upper[:] = -np.inf, np.inf
-        active = [self._bound_rows]
-        for offset, block, (A, lo, up) in zip(self.offsets[:-1], self.row_blocks, self._views, strict=True):
+        active = None
+        for offset, block, (A, lo, up) in self._row_views:
             rows = block.fill(request, A, lo, up)
             if rows.size:
-                active.append(offset + rows)
-        return active[0] if len(active) == 1 else np.concatenate(active)
+                rows = rows + offset
+                active = rows if active is None else np.concatenate([active, rows])
+        return self._bound_rows if active is None else np.concatenate([self._bound_rows, active])
 
     def accept(self, request: StepRequest, dtheta: Array) -> Array:
         """Every block's post-step check, in order."""
-        block: RowBlock
-        for block in self.blocks:
+        for block in self._checks:
             dtheta = block.accept(request, dtheta)
         return dtheta
 
@@ -189,7 +188,9 @@ class BlockStack:
         side = 0 if at_lower else 1
         value = self.lower[row] if at_lower else self.upper[row]
         names = [
-            b.names[row] for i, b in enumerate(self.bound_blocks) if self._bounds[i, side, row] == value
+            b.names[row]
+            for b, bounds in zip(self.bound_blocks, self._last_bounds, strict=False)
+            if bounds[side][row] == value
         ] or [f"joint {row}"]
         return f"{' / '.join(names)} {'lower' if at_lower else 'upper'} bound"
 

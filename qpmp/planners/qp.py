@@ -309,5 +309,8 @@ class QpStep:
     def _residual(self, x: Array, rows: NDArray[np.intp]) -> tuple[Array, Array]:
         """``A x`` on ``rows`` and each row's violation (positive where a bound is broken)."""
         stack = self.stack
-        Ax = x if len(rows) == stack.n else stack.A[rows] @ x  # the first n rows are the identity
+        n = stack.n
+        if len(rows) == n:  # the bound rows only: the identity
+            return x, np.maximum(stack.lower[:n] - x, x - stack.upper[:n])
+        Ax = stack.A[rows] @ x
         return Ax, np.maximum(stack.lower[rows] - Ax, Ax - stack.upper[rows])
