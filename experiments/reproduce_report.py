@@ -15,12 +15,8 @@ from pathlib import Path
 import qpmp
 from qpmp import summary
 from qpmp.evaluate import Report, evaluate
+from qpmp.reference import REPORTED
 from qpmp.viz import plot_tool_path
-
-REPORTED = {  # Tables 4.1 and 4.2: computational time (s), number of steps
-    "report_elbow": (0.54346, 920),
-    "report_baxter": (0.63648, 865),
-}
 
 
 HEADER = ["task", "status", "steps (report)", "plan time s (report)", *summary.COLUMNS[5:]]

@@ -15,7 +15,7 @@ texts and a ``record()`` method), ``rule`` an object with ``step(request) -> dth
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -88,9 +88,7 @@ def get(name: str) -> Method:
 
 def recorded_options(loop: LoopOptions, rule_options: Any, extra: Mapping[str, Any]) -> dict[str, Any]:
     """What a trajectory keeps of its options (JSON-able)."""
-    out: dict[str, Any] = {f.name: getattr(loop, f.name) for f in fields(loop) if f.name != "schedule"}
-    out.update({f.name: getattr(loop.schedule, f.name) for f in fields(loop.schedule)})
-    return {**out, **rule_options.record(), **extra, "damping_convention": DAMPING_CONVENTION}
+    return {**asdict(loop), **rule_options.record(), **extra, "damping_convention": DAMPING_CONVENTION}
 
 
 def build_bmatrix(task: Task, options: BMatrixOptions) -> tuple[BMatrixStep, dict[str, Any]]:

@@ -79,7 +79,7 @@ class Failing:
     def __init__(self) -> None:
         self.calls = 0
 
-    def solve(self, H, c, A, lower, upper, polish=True):  # type: ignore[no-untyped-def]
+    def solve(self, H, c, A, lower, upper, polish=True):
         self.calls += 1
         raise SolverError("forced failure")
 
@@ -137,7 +137,7 @@ def test_the_guard_gives_up_naming_the_pair(elbow: qpmp.Robot) -> None:
     pos = elbow.geom_poses(q)[0][k]
     box = qpmp.Box(pos - [0.0, 0.0, 0.2], (0.1, 0.1, 0.1), name="post")
     gap = qpmp.CollisionChecker(elbow, [box]).distances(q).distance[k]
-    box = qpmp.Box(box.center + [0.0, 0.0, gap - 0.02], box.size, name="post")  # forearm at d_s
+    box = qpmp.Box(box.center + np.array([0.0, 0.0, gap - 0.02]), box.size, name="post")  # forearm at d_s
     block = CollisionBlock(elbow, [box])
     request = qpmp.StepRequest(q, np.zeros(7), np.zeros(7), np.eye(4), 0.01, 1.0, 0, 0.01)
     down = np.zeros(6)

@@ -126,7 +126,7 @@ class Broken(qpmp.RowBlock):
         self.result = result
         self.names = list(names)  # type: ignore[call-overload]
 
-    def rows(self, request: qpmp.StepRequest):  # type: ignore[no-untyped-def]
+    def rows(self, request: qpmp.StepRequest):
         return self.result
 
 
@@ -146,5 +146,5 @@ def test_malformed_rows_are_typed_errors_naming_the_block(block: qpmp.RowBlock, 
 
 @pytest.mark.parametrize("constraints", [["not a block"], qpmp.RowBlock(), [Broken(None, names=[3])]])
 def test_malformed_blocks_are_refused_before_planning(constraints: object) -> None:
-    with pytest.raises(qpmp.InputError, match="constraints|names"):
+    with pytest.raises(qpmp.InputError, match=r"constraints|names"):
         qpmp.plan(qpmp.Task.load("report_elbow"), method="qp", constraints=constraints)

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import qpmp
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -29,8 +31,9 @@ def test_stress_small_n(tmp_path: Path) -> None:
 def test_bench_prints_ratios() -> None:
     result = run("-m", "qpmp", "bench", "--rounds", "1", "--states", "8")
     assert result.returncode == 0, result.stderr
-    for text in ("B-matrix (report)", "mink.solve_ik + daqp", "ratio to mink+daqp", "100", "Targets:"):
+    for text in (*qpmp.METHODS, "mink.solve_ik + daqp", "ratio to mink+daqp", "100", "Targets:"):
         assert text in result.stdout
+    assert "qp, persistent OSQP every step" in result.stdout  # the registry's bench variants
 
 
 def test_step_size_study_small_grid(tmp_path: Path) -> None:
