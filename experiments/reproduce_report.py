@@ -18,7 +18,6 @@ from qpmp.evaluate import Report, evaluate
 from qpmp.reference import REPORTED
 from qpmp.viz import plot_tool_path
 
-
 HEADER = ["task", "status", "steps (report)", "plan time s (report)", *summary.COLUMNS[5:]]
 
 
