@@ -20,8 +20,8 @@ def test_readme_headline_is_the_table_regenerated_from_results_json() -> None:
     block = readme.split(results.HEADLINE_START, 1)[1].split(results.HEADLINE_END, 1)[0]
     assert block.strip() == table
     assert table in (ROOT / "docs" / "results.md").read_text()
-    header = table.splitlines()[0]
-    assert all(len(row.split(" | ")) == len(header.split(" | ")) for row in table.splitlines())
+    columns = len(results.HEADLINE_COLUMNS)
+    assert all(line.count("|") == columns + 1 for line in table.splitlines())  # one header for all rows
     assert len(table.splitlines()) == 2 + len(data["runs"])
 
 

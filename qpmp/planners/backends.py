@@ -111,6 +111,8 @@ class QpsolversBackend:
 
     def solve(self, H: Array, c: Array, A: Array, lower: Array, upper: Array, polish: bool = True) -> Array:
         n = H.shape[0]
+        rows = np.flatnonzero(np.isfinite(lower) | np.isfinite(upper))  # open rows say nothing
+        A, lower, upper = A[rows], lower[rows], upper[rows]
         nonzero = A != 0.0
         column = np.argmax(nonzero, axis=1)
         unit = (nonzero.sum(axis=1) == 1) & (A[np.arange(len(A)), column] == 1.0)

@@ -1,0 +1,51 @@
+"""IK posture targets (qpmp.planners.ik): poses reached by FK, limits and clearance kept, least-time chain."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import qpmp
+from qpmp import dualquat as dq
+from qpmp.planners.ik import IkSolver, _cheapest_chain, posture_targets
+
+
+def test_ik_reaches_poses_of_random_configurations(robot: qpmp.Robot) -> None:
+    rng = np.random.default_rng(6)
+    ik = IkSolver(robot, margin=0.02)
+    solved = 0
+    for _ in range(10):
+        goal = robot.fk(rng.uniform(robot.lower + 0.1, robot.upper - 0.1))
+        for _ in range(10):  # several seeds, as posture_targets does
+            q = ik.solve(goal, rng.uniform(robot.lower + 0.02, robot.upper - 0.02))
+            if q is not None:
+                break
+        if q is None:
+            continue
+        solved += 1
+        d, phi = dq.pose_distance(robot.fk(q), goal)
+        assert d < 1e-6 and phi < 1e-6
+        assert robot.within_limits(q, tol=-0.02 + 1e-9)
+    assert solved >= 8
+
+
+def test_posture_targets_are_valid_solutions_of_the_report_task() -> None:
+    task = qpmp.Task.load("report_baxter")
+    checker = qpmp.CollisionChecker(task.robot, task.obstacles)
+    carrying = [False] * len(task.waypoints)
+    targets = posture_targets(task.robot, task.start, task.waypoints, checker, carrying, 0.02, 0.02)
+    assert len(targets) == len(task.waypoints) and all(t is not None for t in targets)
+    for target, W in zip(targets, task.waypoints, strict=True):
+        assert target is not None
+        d, phi = dq.pose_distance(task.robot.fk(target), W)
+        assert d < 1e-6 and phi < 1e-6
+        assert checker.distances(target).min_distance() >= 0.02
+
+
+def test_cheapest_chain_is_the_least_time_path() -> None:
+    """Two layers of two candidates: the chain 0 -> b1 -> c0 costs 1 + 1, every other more."""
+    vmax = np.ones(1)
+    start = np.zeros(1)
+    layers = [[np.array([3.0]), np.array([1.0])], [np.array([2.0]), np.array([-4.0])]]
+    chain = _cheapest_chain(start, layers, vmax)
+    assert [float(c[0]) for c in chain if c is not None] == [1.0, 2.0]
+    assert _cheapest_chain(start, [[], [np.array([5.0])]], vmax)[0] is None
