@@ -50,10 +50,17 @@ def reference(
     return np.asarray(result.x)
 
 
-@pytest.mark.parametrize("solver", ["osqp-workspace", "daqp", "proxqp", "clarabel", "osqp"])
+@pytest.mark.parametrize(
+    "solver", ["osqp-workspace", "daqp", "daqp-bound-rows", "proxqp", "clarabel", "osqp"]
+)
 def test_backends_solve_two_sided_rows_like_scipy(solver: str) -> None:
     rng = np.random.default_rng(11)
-    backend = OsqpWorkspace() if solver == "osqp-workspace" else QpsolversBackend(solver)
+    if solver == "osqp-workspace":
+        backend: OsqpWorkspace | QpsolversBackend = OsqpWorkspace()
+    elif solver == "daqp-bound-rows":  # told that the first 6 rows are the identity
+        backend = QpsolversBackend("daqp", bound_rows=6)
+    else:
+        backend = QpsolversBackend(solver)
     binding = 0
     for _ in range(8):
         H, c, A, lower, upper = random_qp(rng)

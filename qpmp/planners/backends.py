@@ -101,28 +101,39 @@ class OsqpWorkspace:
 
 
 class QpsolversBackend:
-    """A qpsolvers solver by name, asked for ``eps`` accuracy; unit rows become ``lb``/``ub``."""
+    """A qpsolvers solver by name, asked for ``eps`` accuracy.
 
-    def __init__(self, solver: str, eps: float = 1e-9) -> None:
+    Unit rows become qpsolvers' ``lb``/``ub``, every other row ``G x <= h`` on each finite side.
+    ``bound_rows = k`` says that the first k rows of ``A`` are the identity (the QP step's layout);
+    without it unit rows are found by inspection.
+    """
+
+    def __init__(self, solver: str, eps: float = 1e-9, bound_rows: int | None = None) -> None:
         if solver not in qpsolvers.available_solvers:
             raise SolverError(f"qpsolvers has no solver {solver!r}; available: {qpsolvers.available_solvers}")
         self.solver = solver
         self.eps = eps
+        self.bound_rows = bound_rows
 
     def solve(self, H: Array, c: Array, A: Array, lower: Array, upper: Array, polish: bool = True) -> Array:
         n = H.shape[0]
-        rows = np.flatnonzero(np.isfinite(lower) | np.isfinite(upper))  # open rows say nothing
-        A, lower, upper = A[rows], lower[rows], upper[rows]
-        nonzero = A != 0.0
-        column = np.argmax(nonzero, axis=1)
-        unit = (nonzero.sum(axis=1) == 1) & (A[np.arange(len(A)), column] == 1.0)
-        lb, ub = np.full(n, -np.inf), np.full(n, np.inf)
-        np.maximum.at(lb, column[unit], lower[unit])
-        np.minimum.at(ub, column[unit], upper[unit])
-        low, high = ~unit & np.isfinite(lower), ~unit & np.isfinite(upper)
-        G_rows = np.vstack([-A[low], A[high]])
+        if self.bound_rows is not None:
+            k = self.bound_rows
+            lb, ub, has_bounds = lower[:k], upper[:k], k > 0
+            A, lower, upper = A[k:], lower[k:], upper[k:]
+        else:
+            rows = np.flatnonzero(np.isfinite(lower) | np.isfinite(upper))  # open rows say nothing
+            A, lower, upper = A[rows], lower[rows], upper[rows]
+            nonzero = A != 0.0
+            column = np.argmax(nonzero, axis=1)
+            unit = (nonzero.sum(axis=1) == 1) & (A[np.arange(len(A)), column] == 1.0)
+            lb, ub, has_bounds = np.full(n, -np.inf), np.full(n, np.inf), bool(unit.any())
+            np.maximum.at(lb, column[unit], lower[unit])
+            np.minimum.at(ub, column[unit], upper[unit])
+            A, lower, upper = A[~unit], lower[~unit], upper[~unit]
+        low, high = np.isfinite(lower), np.isfinite(upper)
         h = np.concatenate([-lower[low], upper[high]])
-        G: Array | sp.csc_matrix | None = G_rows if len(h) else None
+        G: Array | sp.csc_matrix | None = np.vstack([-A[low], A[high]]) if len(h) else None
         P: Array | sp.csc_matrix = H
         if self.solver in SPARSE_SOLVERS:
             P = sp.csc_matrix(H)
@@ -132,8 +143,8 @@ class QpsolversBackend:
             c,
             G=G,
             h=h if len(h) else None,
-            lb=lb if unit.any() else None,
-            ub=ub if unit.any() else None,
+            lb=lb if has_bounds else None,
+            ub=ub if has_bounds else None,
             solver=self.solver,
             **_tolerances(self.solver, self.eps),
         )

@@ -132,16 +132,14 @@ class QpOptions:
         out["constraints"] = [block.label for block in self.constraints]
         return out
 
-    def make_backend(self) -> QpBackend:
-        """The solver back-end these options ask for."""
+    def make_backend(self, bound_rows: int | None = None) -> QpBackend:
+        """The solver back-end these options ask for (``bound_rows``: see :class:`QpsolversBackend`)."""
         if self.solver != PERSISTENT:
-            return QpsolversBackend(self.backend, self.eps)
+            return QpsolversBackend(self.backend, self.eps, bound_rows)
         workspace = OsqpWorkspace(self.eps)
-        return (
-            workspace
-            if self.fallback is None
-            else Fallback(workspace, QpsolversBackend(self.fallback, self.eps))
-        )
+        if self.fallback is None:
+            return workspace
+        return Fallback(workspace, QpsolversBackend(self.fallback, self.eps, bound_rows))
 
 
 def default_blocks(
@@ -251,7 +249,7 @@ class QpStep:
         self.options = opts = options or QpOptions()
         self.objective = TaskObjective(robot, opts, posture)
         self.stack = BlockStack(check_blocks(blocks, "blocks"), robot.n)
-        self.backend = backend if backend is not None else opts.make_backend()
+        self.backend = backend if backend is not None else opts.make_backend(bound_rows=robot.n)
         self._all_rows = np.arange(len(self.stack.names))
         self._last: tuple[Array, NDArray[np.intp]] | None = None
 
