@@ -17,6 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from qpmp._typing import Array
 from qpmp.errors import JointError, TaskFileError
+from qpmp.planners.bmatrix import DAMPING_CONVENTION
 from qpmp.planners.loop import LoopResult, Status
 from qpmp.robot import Robot
 
@@ -244,7 +245,7 @@ def _current_damping(method: str, options: dict[str, Any]) -> dict[str, Any]:
     squared there, so the value the rule used, λ², is what ``damping`` means now."""
     if "damping_convention" in options or method != "bmatrix" or not options.get("damping"):
         return options
-    return {**options, "damping": float(options["damping"]) ** 2, "damping_convention": 2}
+    return {**options, "damping": float(options["damping"]) ** 2, "damping_convention": DAMPING_CONVENTION}
 
 
 def _jsonable(value: Any) -> Any:
