@@ -4,9 +4,11 @@
   World = torso frame.
   Joint origins, axes, position limits and velocity limits (custom numeric velocity_limit,
   rad/s) are the URDF's. Collision geoms (group 3): each URDF collision cylinder as a capsule
-  of the same radius around the same axis segment; torso and pedestal meshes approximated
-  by static boxes. Sites: left_hand (the URDF frame) and tool = left_hand rotated +90 deg
-  about its x axis.
+  of the same radius around the same axis segment; the torso and pedestal collision meshes
+  covered by static boxes, one per horizontal slab (the slab's exact bounding box, rounded
+  out to 0.1 mm). Sites: left_hand (the URDF frame) and tool = left_hand rotated +90 deg
+  about its x axis. The <contact> excludes are the allowed-collision list
+  (qpmp/allowed_collisions.py).
   Do not edit by hand: rerun the generator.
 -->
 <mujoco model="baxter_left">
@@ -20,8 +22,18 @@
     <geom group="3" contype="0" conaffinity="0" density="500" rgba="0.6 0.15 0.15 1"/>
   </default>
   <worldbody>
-    <geom name="torso_box" type="box" pos="-0.03 0 0.2" size="0.15 0.17 0.28" rgba="0.25 0.25 0.28 1"/>
-    <geom name="pedestal_box" type="box" pos="-0.05 0 -0.55" size="0.23 0.23 0.45" rgba="0.25 0.25 0.28 1"/>
+    <body name="torso">
+      <geom name="torso_base" type="box" pos="-0.011 0 -0.01175" size="0.191 0.2216 0.04985" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_back" type="box" pos="-0.11885 0 0.128" size="0.09895 0.2259 0.0901" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_shoulder_mounts" type="box" pos="0.08975 -0.0002 0.12795" size="0.10985 0.3354 0.09005" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_chest_back" type="box" pos="-0.1164 0 0.39795" size="0.1014 0.2259 0.18005" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_chest_front" type="box" pos="0.0538 0 0.39795" size="0.0689 0.0719 0.18005" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_head" type="box" pos="-0.02625 -0.00075 0.72665" size="0.16855 0.12855 0.14865" rgba="0.25 0.25 0.28 1"/>
+    </body>
+    <body name="pedestal">
+      <geom name="pedestal_foot" type="box" pos="-0.04245 0 -0.7841" size="0.45955 0.4157 0.1401" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_column" type="box" pos="0 0 -0.35275" size="0.1622 0.1606 0.29125" rgba="0.25 0.25 0.28 1"/>
+    </body>
     <body name="left_arm_mount" pos="0.024645 0.219645 0.118588" quat="0.923879181092213 0 0 0.3826842807646818">
       <body name="left_upper_shoulder" pos="0.055695 0 0.011038" quat="1.0 0 0 0">
         <joint name="left_s0" axis="0 0 1.0" range="-1.70167993878 1.70167993878"/>
@@ -64,4 +76,32 @@
       </body>
     </body>
   </worldbody>
+  <contact>
+    <!-- adjacent bodies -->
+    <exclude body1="torso" body2="pedestal"/>
+    <exclude body1="torso" body2="left_upper_shoulder"/>
+    <exclude body1="pedestal" body2="left_upper_shoulder"/>
+    <exclude body1="left_upper_shoulder" body2="left_lower_shoulder"/>
+    <exclude body1="left_upper_shoulder" body2="left_upper_elbow_visual"/>
+    <exclude body1="left_lower_shoulder" body2="left_upper_elbow"/>
+    <exclude body1="left_lower_shoulder" body2="left_upper_elbow_visual"/>
+    <exclude body1="left_upper_elbow" body2="left_lower_elbow"/>
+    <exclude body1="left_upper_elbow" body2="left_upper_forearm_visual"/>
+    <exclude body1="left_upper_elbow" body2="left_upper_elbow_visual"/>
+    <exclude body1="left_lower_elbow" body2="left_upper_forearm"/>
+    <exclude body1="left_lower_elbow" body2="left_upper_forearm_visual"/>
+    <exclude body1="left_upper_forearm" body2="left_lower_forearm"/>
+    <exclude body1="left_upper_forearm" body2="left_upper_forearm_visual"/>
+    <exclude body1="left_lower_forearm" body2="left_wrist"/>
+    <exclude body1="left_lower_forearm" body2="left_hand"/>
+    <exclude body1="left_wrist" body2="left_hand"/>
+    <!-- in contact in all 1000 sampled configurations (seed 0) -->
+    <exclude body1="left_upper_shoulder" body2="left_upper_elbow"/>
+    <exclude body1="left_lower_elbow" body2="left_upper_elbow_visual"/>
+    <exclude body1="left_upper_forearm" body2="left_upper_elbow_visual"/>
+    <exclude body1="left_lower_forearm" body2="left_upper_forearm_visual"/>
+    <exclude body1="left_wrist" body2="left_upper_forearm_visual"/>
+    <!-- in contact at the reference configuration -->
+    <exclude body1="left_upper_forearm_visual" body2="left_upper_elbow_visual"/>
+  </contact>
 </mujoco>

@@ -58,4 +58,18 @@
       </body>
     </body>
   </worldbody>
+  <contact>
+    <!-- adjacent bodies -->
+    <exclude body1="world" body2="link1"/>
+    <exclude body1="link1" body2="link2"/>
+    <exclude body1="link2" body2="link3"/>
+    <exclude body1="link3" body2="link4"/>
+    <exclude body1="link4" body2="link5"/>
+    <exclude body1="link5" body2="link6"/>
+    <!-- in contact in all 1000 sampled configurations (seed 0) -->
+    <exclude body1="world" body2="link2"/>
+    <exclude body1="link3" body2="link5"/>
+    <exclude body1="link3" body2="link6"/>
+    <exclude body1="link4" body2="link6"/>
+  </contact>
 </mujoco>

@@ -136,12 +136,15 @@ def test_far_scene_sends_nothing_to_fcl(elbow: qpmp.Robot) -> None:
 
 
 def test_obstacle_inside_a_robot_box_is_penetrating(baxter: qpmp.Robot) -> None:
-    """A small box wholly inside the torso box: no surface triangles meet, yet it penetrates."""
-    inner = qpmp.Box((-0.03, 0.0, 0.2), (0.05, 0.05, 0.05))
+    """A small box wholly inside a torso box: no surface triangles meet, yet it penetrates."""
+    chest = next(g for g in baxter.collision_geoms if g.name == "torso_chest_back")
+    centre = baxter.model.geom_pos[chest.geom_id]
+    inner = qpmp.Box(centre, (0.05, 0.05, 0.05))
     d = CollisionChecker(baxter, [inner]).distances(np.zeros(7))
-    torso = [g.name for g in baxter.collision_geoms].index("torso_box")
-    # the shortest way out is along x: torso half-width 0.15 plus the inner half-width 0.025
-    assert d.distance[torso] == pytest.approx(-0.175, abs=1e-6)
+    torso = [g.name for g in baxter.collision_geoms].index("torso_chest_back")
+    # the shortest way out is along x (the box's thinnest half extent) plus the inner half-width
+    assert min(chest.size) == chest.size[0]
+    assert d.distance[torso] == pytest.approx(-(chest.size[0] + 0.025), abs=1e-6)
 
 
 def test_capsule_core_wholly_inside_an_obstacle(elbow: qpmp.Robot) -> None:

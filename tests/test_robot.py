@@ -111,8 +111,8 @@ def test_baxter_collision_capsules_cover_the_urdf_cylinders(baxter: qpmp.Robot) 
     assert set(prims) == set(capsules)
     for link, p in prims.items():
         assert capsules[link].size == (p["radius"], p["length"] / 2)
-    static = {g.name for g in baxter.collision_geoms if g.static}
-    assert static == {"torso_box", "pedestal_box"}
+    static = {g.link for g in baxter.collision_geoms if g.static}
+    assert static == {"torso", "pedestal"}
 
 
 def test_baxter_mjcf_is_generated_from_the_urdf() -> None:

@@ -3,8 +3,10 @@
 The MJCF keeps the URDF's joint origins, axes, position and velocity limits digit for digit,
 turns every collision cylinder of the left arm into a capsule of the same radius around the
 same axis segment (a conservative cover of the cylinder), adds the tool frame of
-docs/conventions.md (``left_hand`` turned +90° about its x axis) and approximates the torso
-and pedestal collision meshes, which are not shipped, by static boxes.
+docs/conventions.md (``left_hand`` turned +90° about its x axis), covers the URDF's torso and
+pedestal collision meshes (robots/source/baxter/meshes/, binary STL) by static boxes, one per
+horizontal slab of the mesh (the exact bounding box of the mesh between two heights), and writes
+the allowed-collision list (:mod:`qpmp.allowed_collisions`).
 
     python tools/build_baxter_left.py            # rewrite robots/baxter_left.xml
     python tools/build_baxter_left.py --check    # exit 1 if the committed file is stale
@@ -20,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from qpmp.allowed_collisions import with_contact_section
 from qpmp.dualquat import quat_from_matrix, rotation
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,11 +30,27 @@ URDF = ROOT / "robots" / "source" / "baxter" / "baxter.urdf"
 OUT = ROOT / "robots" / "baxter_left.xml"
 
 ARM_JOINTS = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
-# Torso and pedestal collision meshes approximated by boxes: (name, centre, full size), torso frame.
-STATIC_BOXES = [
-    ("torso_box", (-0.03, 0.0, 0.2), (0.30, 0.34, 0.56)),
-    ("pedestal_box", (-0.05, 0.0, -0.55), (0.46, 0.46, 0.90)),
-]
+MESHES = ROOT / "robots" / "source" / "baxter" / "meshes"
+INF = float("inf")
+# The static bodies' collision meshes (torso frame) cut into regions (x range, z range; y whole),
+# chosen where the mesh's cross-section changes (docs/conventions.md): one box per region.
+STATIC_MESHES = {
+    "torso": (
+        "base_link_collision.STL",
+        {
+            "base": ((-INF, INF), (-INF, 0.038)),
+            "back": ((-INF, -0.02), (0.038, 0.218)),
+            "shoulder_mounts": ((-0.02, INF), (0.038, 0.218)),
+            "chest_back": ((-INF, -0.015), (0.218, 0.578)),
+            "chest_front": ((-0.015, INF), (0.218, 0.578)),
+            "head": ((-INF, INF), (0.578, INF)),
+        },
+    ),
+    "pedestal": (
+        "pedestal_link_collision.STL",
+        {"foot": ((-INF, INF), (-INF, -0.644)), "column": ((-INF, INF), (-0.644, INF))},
+    ),
+}
 
 
 @dataclass
@@ -126,9 +145,11 @@ def build(urdf: Path) -> str:
         "  World = torso frame.",
         "  Joint origins, axes, position limits and velocity limits (custom numeric velocity_limit,",
         "  rad/s) are the URDF's. Collision geoms (group 3): each URDF collision cylinder as a capsule",
-        "  of the same radius around the same axis segment; torso and pedestal meshes approximated",
-        "  by static boxes. Sites: left_hand (the URDF frame) and tool = left_hand rotated +90 deg",
-        "  about its x axis.",
+        "  of the same radius around the same axis segment; the torso and pedestal collision meshes",
+        "  covered by static boxes, one per horizontal slab (the slab's exact bounding box, rounded",
+        "  out to 0.1 mm). Sites: left_hand (the URDF frame) and tool = left_hand rotated +90 deg",
+        "  about its x axis. The <contact> excludes are the allowed-collision list",
+        "  (qpmp/allowed_collisions.py).",
         "  Do not edit by hand: rerun the generator.",
         "-->",
         '<mujoco model="baxter_left">',
@@ -143,11 +164,17 @@ def build(urdf: Path) -> str:
         "  </default>",
         "  <worldbody>",
     ]
-    for name, centre, size in STATIC_BOXES:
-        out.append(
-            f'    <geom name="{name}" type="box" pos="{_vec(centre)}" size="{_vec(np.array(size) / 2)}" '
-            'rgba="0.25 0.25 0.28 1"/>'
-        )
+    for body, (mesh, regions) in STATIC_MESHES.items():
+        out.append(f'    <body name="{body}">')
+        triangles = read_stl(MESHES / mesh)
+        for part, ((x0, x1), (z0, z1)) in regions.items():
+            lower, upper = region_box(triangles, (x0, -INF, z0), (x1, INF, z1))
+            lower, upper = np.floor(lower * 1e4) / 1e4, np.ceil(upper * 1e4) / 1e4  # out to 0.1 mm
+            out.append(
+                f'      <geom name="{body}_{part}" type="box" pos="{_vec(np.round((lower + upper) / 2, 5))}" '
+                f'size="{_vec(np.round((upper - lower) / 2, 5))}" rgba="0.25 0.25 0.28 1"/>'
+            )
+        out.append("    </body>")
 
     def emit(link: str, indent: str) -> None:
         for j in sorted(children.get(link, []), key=lambda j: j.name):
@@ -173,7 +200,49 @@ def build(urdf: Path) -> str:
 
     emit("torso", "    ")
     out += ["  </worldbody>", "</mujoco>", ""]
-    return "\n".join(out)
+    return with_contact_section("\n".join(out))
+
+
+def read_stl(path: Path) -> np.ndarray:
+    """Triangles (m, 3, 3) of a binary STL file."""
+    raw = path.read_bytes()
+    count = int.from_bytes(raw[80:84], "little")
+    record = np.dtype([("normal", "<f4", 3), ("vertices", "<f4", (3, 3)), ("attribute", "<u2")])
+    return np.frombuffer(raw[84 : 84 + record.itemsize * count], dtype=record)["vertices"].astype(float)
+
+
+def clip_polygon(polygon: list[np.ndarray], axis: int, value: float, keep_below: bool) -> list[np.ndarray]:
+    """Sutherland–Hodgman: the part of a convex polygon on one side of the plane ``x[axis] = value``."""
+    out: list[np.ndarray] = []
+    for k, a in enumerate(polygon):
+        b = polygon[(k + 1) % len(polygon)]
+        a_in = (a[axis] <= value) if keep_below else (a[axis] >= value)
+        b_in = (b[axis] <= value) if keep_below else (b[axis] >= value)
+        if a_in:
+            out.append(a)
+        if a_in != b_in:
+            out.append(a + (value - a[axis]) / (b[axis] - a[axis]) * (b - a))
+    return out
+
+
+def region_box(
+    triangles: np.ndarray, lower: tuple[float, ...], upper: tuple[float, ...]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact bounding box of the mesh surface inside the region ``lower <= x <= upper`` (±inf
+    allowed): every triangle clipped to the region's planes. For a closed mesh this bounds the
+    solid in the region too, as the solid's cut faces are bounded by the surface."""
+    lo, hi = np.array(lower), np.array(upper)
+    inside = np.all((triangles.max(axis=1) >= lo) & (triangles.min(axis=1) <= hi), axis=1)
+    points = []
+    for tri in triangles[inside]:
+        polygon = list(tri)
+        for axis in range(3):
+            for value, below in ((lo[axis], False), (hi[axis], True)):
+                if np.isfinite(value) and polygon:
+                    polygon = clip_polygon(polygon, axis, value, below)
+        points += polygon
+    stacked = np.array(points)
+    return stacked.min(axis=0), stacked.max(axis=0)
 
 
 def _limit(joint: Joint, key: str) -> float:
