@@ -64,8 +64,8 @@ def requests(task: qpmp.Task, count: int) -> list[StepRequest]:
 
 def rule_step(method: Method, task: qpmp.Task, **options: object) -> Callable[[StepRequest], Array]:
     """The step of ``method``'s rule for ``task`` with ``options`` (the registry's builder)."""
-    _, rule_options = method.parse(options)
-    rule: StepRule = method.build(task, rule_options)[0]
+    loop_options, rule_options = method.parse(options)
+    rule: StepRule = method.build(task, rule_options, loop_options)[0]
     return rule.step
 
 

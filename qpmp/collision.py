@@ -98,7 +98,7 @@ def box_mesh(size: ArrayLike) -> fcl.BVHModel:
     return _mesh(_CUBE_CORNERS * (np.asarray(size, dtype=float) / 2.0), _CUBE_TRIANGLES)
 
 
-def _core(geom: CollisionGeom) -> tuple[fcl.BVHModel, fcl.CollisionGeometry, float]:
+def core_shapes(geom: CollisionGeom) -> tuple[fcl.BVHModel, fcl.CollisionGeometry, float]:
     """The geom's core as a mesh, the geom itself as an FCL primitive, and the core's inflation radius."""
     if geom.shape == "box":
         size = 2.0 * np.asarray(geom.size)
@@ -136,7 +136,8 @@ class CollisionChecker:
     With a ``product``, the carried box is one more geom (the last), attached to the tool's body;
     its pairs count only when ``distances(..., carrying=True)``. With ``moving_only``, the robot's
     static geoms (welded to the world: a base column, a pedestal) are left out, as a planner's
-    rows never need them; ``geoms`` lists the geoms the pairs refer to.
+    rows never need them; ``geoms`` lists the geoms the pairs refer to. Pairs flagged in ``skip``
+    (bool, one per pair) are never measured and read ``inf`` (allowed collisions).
     """
 
     def __init__(
@@ -145,6 +146,7 @@ class CollisionChecker:
         obstacles: Sequence[Box],
         product: Product | None = None,
         moving_only: bool = False,
+        skip: NDArray[np.bool_] | None = None,
     ) -> None:
         self.robot = robot
         self.obstacles = tuple(obstacles)
@@ -170,7 +172,7 @@ class CollisionChecker:
         self._pos = np.zeros((len(geoms), 3))
         self._mat = np.zeros((len(geoms), 9))
         self._rot = self._mat.reshape(-1, 3, 3)  # a view of _mat
-        cores = [_core(g) for g in self.geoms]
+        cores = [core_shapes(g) for g in self.geoms]
         self._core_objects = [fcl.CollisionObject(mesh, fcl.Transform()) for mesh, _, _ in cores]
         self._shape_objects = [fcl.CollisionObject(prim, fcl.Transform()) for _, prim, _ in cores]
         self._inflation = np.array([radius for _, _, radius in cores])
@@ -228,6 +230,7 @@ class CollisionChecker:
         self.geom_index = np.repeat(np.arange(n_geom), n_obs)
         self.obstacle_index = np.tile(np.arange(n_obs), n_geom)
         self._product_pairs = self.geom_index == len(geoms) - 1 if product is not None else None
+        self._skip = np.flatnonzero(skip) if skip is not None else np.zeros(0, dtype=np.intp)
         self._mesh_request = fcl.DistanceRequest(enable_nearest_points=True)
         self._signed_request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
 
@@ -315,6 +318,7 @@ class CollisionChecker:
         distance = self.lower_bounds(pos, rot, cutoff) if n_pairs else np.zeros(0)
         if self._product_pairs is not None and not carrying:
             distance[self._product_pairs] = np.inf
+        distance[self._skip] = np.inf
         exact = distance < cutoff
         witness = np.empty((3, n_pairs, 3))
         witness.fill(np.nan)

@@ -6,7 +6,7 @@ read this registry and the options it names; none of them tests method names. A 
 
     register(Method("mine", "my step rule", MyOptions, build_mine))
 
-with ``build_mine(task, options) -> (rule, recorded)``: ``options`` an instance of ``MyOptions`` (a
+with ``build_mine(task, options, loop) -> (rule, recorded)``: ``options`` an instance of ``MyOptions`` (a
 frozen dataclass whose fields are the method's options, with :func:`qpmp._options.option` help
 texts and a ``record()`` method), ``rule`` an object with ``step(request) -> dtheta`` and
 ``recorded`` extra JSON-able values to keep with the trajectory.
@@ -24,12 +24,14 @@ from qpmp._options import option_help
 from qpmp.collision import CollisionChecker
 from qpmp.errors import JointError, OptionError, PoseError
 from qpmp.planners.bmatrix import DAMPING_CONVENTION, BMatrixOptions, BMatrixStep
+from qpmp.planners.escape import OmplEscape, StateValidity
 from qpmp.planners.ik import posture_targets
 from qpmp.planners.loop import LoopOptions, StepRule
 from qpmp.planners.qp import QpOptions, QpStep, default_blocks
+from qpmp.self_collision import SelfCollisionChecker
 from qpmp.task import Task
 
-Builder = Callable[[Task, Any], tuple[StepRule, dict[str, Any]]]
+Builder = Callable[[Task, Any, LoopOptions], tuple[StepRule, dict[str, Any]]]
 
 
 @dataclass(frozen=True)
@@ -91,19 +93,23 @@ def recorded_options(loop: LoopOptions, rule_options: Any, extra: Mapping[str, A
     return {**asdict(loop), **rule_options.record(), **extra, "damping_convention": DAMPING_CONVENTION}
 
 
-def build_bmatrix(task: Task, options: BMatrixOptions) -> tuple[BMatrixStep, dict[str, Any]]:
+def build_bmatrix(
+    task: Task, options: BMatrixOptions, loop: LoopOptions
+) -> tuple[BMatrixStep, dict[str, Any]]:
     """The B-matrix step rule for ``task``; a singular start raises."""
     rule = BMatrixStep(task.robot, options)
     rule.check(task.start)  # a singular start is bad input: raise, with the report's remedy
     return rule, {}
 
 
-def build_qp(task: Task, options: QpOptions) -> tuple[QpStep, dict[str, Any]]:
-    """The QP step rule for ``task``: refuses a start in collision and waypoints inside obstacles,
-    and computes the IK posture targets when the options ask for them."""
+def build_qp(task: Task, options: QpOptions, loop: LoopOptions) -> tuple[QpStep, dict[str, Any]]:
+    """The QP step rule for ``task``: refuses a start in collision (obstacles, own body, self) and
+    waypoints inside obstacles, computes the IK posture targets when the options ask for them, and
+    attaches the OMPL escape unless ``escape="none"``."""
     robot, product = task.robot, task.product
     checker = CollisionChecker(robot, task.obstacles, product)
-    start = checker.distances(task.start, carrying=bool(product and product.carried(0)))
+    carrying = bool(product and product.carried(0))
+    start = checker.distances(task.start, carrying=carrying)
     worst = int(np.argmin(start.distance)) if start.distance.size else -1
     if worst >= 0 and start.distance[worst] < 0.0:
         geom = checker.geoms[start.geom[worst]].name
@@ -113,6 +119,16 @@ def build_qp(task: Task, options: QpOptions) -> tuple[QpStep, dict[str, Any]]:
             f"in collision: {geom} penetrates {task.obstacle_names[start.obstacle[worst]]} "
             f"by {-start.distance[worst]:.4f} m",
         )
+    own_checker = SelfCollisionChecker(robot, product)
+    own = own_checker.distances(task.start, carrying=carrying)
+    if own.distance.size and own.distance.min() < 0.0:
+        k = int(np.argmin(own.distance))
+        raise JointError(
+            "start",
+            task.start.tolist(),
+            f"in collision with the robot itself: {own_checker.kind[k]} pair {own_checker.pair_names[k]} "
+            f"overlaps by {-own.distance[k]:.4f} m",
+        )
     for k, W in enumerate(task.waypoints):
         for b, box in enumerate(task.obstacles):
             if box.contains(W[:3, 3]):
@@ -121,6 +137,15 @@ def build_qp(task: Task, options: QpOptions) -> tuple[QpStep, dict[str, Any]]:
                     W[:3, 3].tolist(),
                     f"the tool point lies inside obstacle {task.obstacle_names[b]}",
                 )
+    validity = StateValidity(
+        robot,
+        task.obstacles,
+        product,
+        options.d_safe,
+        options.d_safe_self if options.self_collision else -np.inf,
+        options.limit_margin,
+        options.constraints,
+    )
     targets = None
     if options.wants_posture(robot):
         near = [
@@ -128,10 +153,27 @@ def build_qp(task: Task, options: QpOptions) -> tuple[QpStep, dict[str, Any]]:
             for k in range(len(task.waypoints))
         ]
         targets = posture_targets(
-            robot, task.start, task.waypoints, checker, near, options.limit_margin, options.d_safe
+            robot,
+            task.start,
+            task.waypoints,
+            lambda q, carry: validity.slack(q, carry)[0],
+            near,
+            options.limit_margin,
+            0.0,
         )
     rule = QpStep(robot, default_blocks(robot, task.obstacles, options, product), options, targets)
     recorded = {"posture_targets": [None if t is None else t.tolist() for t in targets] if targets else None}
+    if options.escape == "ompl":
+        rule.escape = OmplEscape(
+            robot,
+            task.waypoints,
+            task.obstacles,
+            validity,
+            options.escape_settings(loop.schedule.near_distance),
+            product,
+            rule.objective.posture,
+            [b.label for b in options.constraints if not callable(getattr(b, "valid", None))],
+        )
     return rule, recorded
 
 

@@ -35,7 +35,7 @@ def plan(
     entry = get(method)
     loop_options, rule_options = entry.parse(options)
     t0 = time.perf_counter()
-    rule, extra = entry.build(task, rule_options)
+    rule, extra = entry.build(task, rule_options, loop_options)
     setup = time.perf_counter() - t0
     result = run(task.robot, task.start, task.waypoints, rule, loop_options, on_step=on_step)
     result.compute_time += setup

@@ -23,16 +23,68 @@
   </default>
   <worldbody>
     <body name="torso">
-      <geom name="torso_base" type="box" pos="-0.011 0 -0.01175" size="0.191 0.2216 0.04985" rgba="0.25 0.25 0.28 1"/>
-      <geom name="torso_back" type="box" pos="-0.11885 0 0.128" size="0.09895 0.2259 0.0901" rgba="0.25 0.25 0.28 1"/>
-      <geom name="torso_shoulder_mounts" type="box" pos="0.08975 -0.0002 0.12795" size="0.10985 0.3354 0.09005" rgba="0.25 0.25 0.28 1"/>
-      <geom name="torso_chest_back" type="box" pos="-0.1164 0 0.39795" size="0.1014 0.2259 0.18005" rgba="0.25 0.25 0.28 1"/>
-      <geom name="torso_chest_front" type="box" pos="0.0538 0 0.39795" size="0.0689 0.0719 0.18005" rgba="0.25 0.25 0.28 1"/>
-      <geom name="torso_head" type="box" pos="-0.02625 -0.00075 0.72665" size="0.16855 0.12855 0.14865" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_0" type="box" pos="-0.19695 0 0.03365" size="0.00505 0.0701 0.00435" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_1" type="box" pos="-0.18195 0 -0.0118" size="0.01005 0.1577 0.0498" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_2" type="box" pos="-0.13195 0 -0.0118" size="0.04005 0.2216 0.0498" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_3" type="box" pos="-0.05695 -0.0001 -0.01175" size="0.03505 0.2014 0.04985" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_4" type="box" pos="-0.00195 0 -0.01175" size="0.02005 0.18 0.04985" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_5" type="box" pos="0.04805 5e-05 -0.01175" size="0.03005 0.15435 0.04985" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_6" type="box" pos="0.09305 0 -0.01075" size="0.01505 0.1335 0.04885" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_7" type="box" pos="0.11805 0 -0.01075" size="0.01005 0.111 0.04885" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_8" type="box" pos="0.13805 0 -0.01175" size="0.01005 0.0866 0.04985" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_9" type="box" pos="0.15305 0 -0.01175" size="0.00505 0.0439 0.04985" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_10" type="box" pos="0.169 5e-05 -0.05655" size="0.011 0.01595 0.00505" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_11" type="box" pos="-0.21275 0 0.1305" size="0.00505 0.0697 0.0875" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_12" type="box" pos="-0.19775 0 0.12805" size="0.01005 0.1554 0.09005" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_13" type="box" pos="-0.12775 0 0.128" size="0.06005 0.2259 0.0901" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_14" type="box" pos="-0.04275 0 0.12795" size="0.02505 0.2038 0.09005" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_15" type="box" pos="-0.00775 -0.00055 0.128" size="0.01005 0.30265 0.09" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_16" type="box" pos="0.02725 -0.0003 0.12795" size="0.02505 0.3342 0.09005" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_17" type="box" pos="0.08725 -0.0002 0.12795" size="0.03505 0.3354 0.09005" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_18" type="box" pos="0.13225 -0.00035 0.128" size="0.01005 0.30705 0.09" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_19" type="box" pos="0.15725 0 0.1257" size="0.01505 0.1474 0.0878" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_20" type="box" pos="0.18225 0 0.1859" size="0.01005 0.1217 0.0158" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_21" type="box" pos="0.1959 0 0.1859" size="0.0037 0.0871 0.0132" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_22" type="box" pos="-0.21275 0 0.3851" size="0.00505 0.0697 0.1672" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_23" type="box" pos="-0.19775 0 0.39795" size="0.01005 0.1554 0.18005" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_24" type="box" pos="-0.16275 0 0.39795" size="0.02505 0.2259 0.18005" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_25" type="box" pos="-0.09775 0 0.398" size="0.04005 0.1886 0.18" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_26" type="box" pos="-0.03775 0 0.39795" size="0.02005 0.1638 0.18005" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_27" type="box" pos="-0.01275 0 0.39795" size="0.00505 0.0911 0.18005" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_28" type="box" pos="0.04225 0 0.39795" size="0.05005 0.0677 0.18005" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_29" type="box" pos="0.10745 0 0.39105" size="0.01525 0.0465 0.17315" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_30" type="box" pos="-0.18475 0 0.59775" size="0.01005 0.04 0.01975" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_31" type="box" pos="-0.15475 -0.00075 0.63105" size="0.02005 0.12855 0.05305" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_32" type="box" pos="-0.12475 5e-05 0.6425" size="0.01005 0.10495 0.0645" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_33" type="box" pos="-0.10975 0 0.6482" size="0.00505 0.0822 0.0702" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_34" type="box" pos="-0.04975 0 0.72665" size="0.05505 0.06 0.14865" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_35" type="box" pos="0.06025 0 0.72665" size="0.05505 0.0819 0.14865" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_36" type="box" pos="0.12525 0 0.79475" size="0.01005 0.0596 0.08055" rgba="0.25 0.25 0.28 1"/>
+      <geom name="torso_37" type="box" pos="0.13875 0 0.79475" size="0.00355 0.032 0.08055" rgba="0.25 0.25 0.28 1"/>
     </body>
     <body name="pedestal">
-      <geom name="pedestal_foot" type="box" pos="-0.04245 0 -0.7841" size="0.45955 0.4157 0.1401" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_column" type="box" pos="0 0 -0.35275" size="0.1622 0.1606 0.29125" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_0" type="box" pos="-0.43695 0 -0.7854" size="0.06505 0.4157 0.1388" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_1" type="box" pos="-0.36695 0 -0.7854" size="0.00505 0.3754 0.1388" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_2" type="box" pos="-0.35695 0 -0.7854" size="0.00505 0.3457 0.1388" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_3" type="box" pos="-0.34695 0 -0.7854" size="0.00505 0.316 0.1388" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_4" type="box" pos="-0.32195 0 -0.7854" size="0.02005 0.2863 0.1388" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_5" type="box" pos="-0.25695 0 -0.7854" size="0.04505 0.2661 0.1388" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_6" type="box" pos="-0.16695 0 -0.69785" size="0.04505 0.2441 0.05385" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_7" type="box" pos="-0.07695 0 -0.69785" size="0.04505 0.2221 0.05385" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_8" type="box" pos="0.02305 0 -0.69785" size="0.05505 0.2127 0.05385" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_9" type="box" pos="0.11805 0 -0.69785" size="0.04005 0.2335 0.05385" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_10" type="box" pos="0.19805 0 -0.69785" size="0.04005 0.2544 0.05385" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_11" type="box" pos="0.32755 0 -0.7854" size="0.08955 0.4157 0.1388" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_12" type="box" pos="-0.15715 0 -0.35275" size="0.00505 0.0533 0.29125" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_13" type="box" pos="-0.14215 0 -0.35275" size="0.01005 0.0926 0.29125" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_14" type="box" pos="-0.12215 0 -0.35275" size="0.01005 0.1157 0.29125" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_15" type="box" pos="-0.09215 0 -0.3528" size="0.02005 0.1445 0.2913" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_16" type="box" pos="0.00785 0 -0.35275" size="0.08005 0.1606 0.29125" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_17" type="box" pos="0.10285 0 -0.35275" size="0.01505 0.1345 0.29125" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_18" type="box" pos="0.12785 0 -0.35275" size="0.01005 0.1093 0.29125" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_19" type="box" pos="0.14285 0 -0.35275" size="0.00505 0.0848 0.29125" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_20" type="box" pos="0.15285 0 -0.35275" size="0.00505 0.0629 0.29125" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_21" type="box" pos="0.16 0 -0.35275" size="0.0022 0.0306 0.29125" rgba="0.25 0.25 0.28 1"/>
     </body>
     <body name="left_arm_mount" pos="0.024645 0.219645 0.118588" quat="0.923879181092213 0 0 0.3826842807646818">
       <body name="left_upper_shoulder" pos="0.055695 0 0.011038" quat="1.0 0 0 0">

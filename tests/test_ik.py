@@ -6,6 +6,7 @@ import numpy as np
 
 import qpmp
 from qpmp import dualquat as dq
+from qpmp.self_collision import SelfCollisionChecker
 from qpmp.planners.ik import IkSolver, _cheapest_chain, posture_targets
 
 
@@ -32,13 +33,19 @@ def test_posture_targets_are_valid_solutions_of_the_report_task() -> None:
     task = qpmp.Task.load("report_baxter")
     checker = qpmp.CollisionChecker(task.robot, task.obstacles)
     carrying = [False] * len(task.waypoints)
-    targets = posture_targets(task.robot, task.start, task.waypoints, checker, carrying, 0.02, 0.02)
+    own = SelfCollisionChecker(task.robot)
+
+    def distance(q: np.ndarray, carry: bool) -> float:
+        return min(checker.distances(q).min_distance(), own.distances(q).min_distance())
+
+    targets = posture_targets(task.robot, task.start, task.waypoints, distance, carrying, 0.02, 0.02)
     assert len(targets) == len(task.waypoints) and all(t is not None for t in targets)
     for target, W in zip(targets, task.waypoints, strict=True):
         assert target is not None
         d, phi = dq.pose_distance(task.robot.fk(target), W)
         assert d < 1e-6 and phi < 1e-6
         assert checker.distances(target).min_distance() >= 0.02
+        assert own.distances(target).min_distance() >= 0.02
 
 
 def test_cheapest_chain_is_the_least_time_path() -> None:

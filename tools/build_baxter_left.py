@@ -32,25 +32,16 @@ OUT = ROOT / "robots" / "baxter_left.xml"
 ARM_JOINTS = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
 MESHES = ROOT / "robots" / "source" / "baxter" / "meshes"
 INF = float("inf")
-# The static bodies' collision meshes (torso frame) cut into regions (x range, z range; y whole),
-# chosen where the mesh's cross-section changes (docs/conventions.md): one box per region.
+# The static bodies' collision meshes (torso frame): the heights (m) that cut them into slabs where
+# the cross-section changes (base / shoulder mounts / chest / neck and head; pedestal foot /
+# column). Each slab is cut along x into bands of X_BAND, and neighbouring bands are merged while
+# their y half-widths differ by at most MERGE_TOL: one box per merged band (docs/conventions.md).
 STATIC_MESHES = {
-    "torso": (
-        "base_link_collision.STL",
-        {
-            "base": ((-INF, INF), (-INF, 0.038)),
-            "back": ((-INF, -0.02), (0.038, 0.218)),
-            "shoulder_mounts": ((-0.02, INF), (0.038, 0.218)),
-            "chest_back": ((-INF, -0.015), (0.218, 0.578)),
-            "chest_front": ((-0.015, INF), (0.218, 0.578)),
-            "head": ((-INF, INF), (0.578, INF)),
-        },
-    ),
-    "pedestal": (
-        "pedestal_link_collision.STL",
-        {"foot": ((-INF, INF), (-INF, -0.644)), "column": ((-INF, INF), (-0.644, INF))},
-    ),
+    "torso": ("base_link_collision.STL", (0.038, 0.218, 0.578)),
+    "pedestal": ("pedestal_link_collision.STL", (-0.644,)),
 }
+X_BAND = 0.01
+MERGE_TOL = 0.02
 
 
 @dataclass
@@ -164,14 +155,12 @@ def build(urdf: Path) -> str:
         "  </default>",
         "  <worldbody>",
     ]
-    for body, (mesh, regions) in STATIC_MESHES.items():
+    for body, (mesh, cuts) in STATIC_MESHES.items():
         out.append(f'    <body name="{body}">')
-        triangles = read_stl(MESHES / mesh)
-        for part, ((x0, x1), (z0, z1)) in regions.items():
-            lower, upper = region_box(triangles, (x0, -INF, z0), (x1, INF, z1))
+        for k, (lower, upper) in enumerate(static_boxes(read_stl(MESHES / mesh), cuts)):
             lower, upper = np.floor(lower * 1e4) / 1e4, np.ceil(upper * 1e4) / 1e4  # out to 0.1 mm
             out.append(
-                f'      <geom name="{body}_{part}" type="box" pos="{_vec(np.round((lower + upper) / 2, 5))}" '
+                f'      <geom name="{body}_{k}" type="box" pos="{_vec(np.round((lower + upper) / 2, 5))}" '
                 f'size="{_vec(np.round((upper - lower) / 2, 5))}" rgba="0.25 0.25 0.28 1"/>'
             )
         out.append("    </body>")
@@ -201,6 +190,36 @@ def build(urdf: Path) -> str:
     emit("torso", "    ")
     out += ["  </worldbody>", "</mujoco>", ""]
     return with_contact_section("\n".join(out))
+
+
+def static_boxes(triangles: np.ndarray, cuts: tuple[float, ...]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Boxes (lower, upper corners) covering the mesh: per slab between consecutive heights, x bands
+    of X_BAND merged while their y half-widths stay within MERGE_TOL, each the exact bounding box of
+    the mesh in its region (:func:`region_box`)."""
+    vertices = triangles.reshape(-1, 3)
+    heights = [-INF, *cuts, INF]
+    boxes = []
+    for z0, z1 in zip(heights[:-1], heights[1:], strict=False):
+        lo, hi = region_box(triangles, (-INF, -INF, z0), (INF, INF, z1))
+        edges = [*np.arange(lo[0], hi[0], X_BAND)[1:], INF]
+        bands, start = [], -INF
+        for x in edges:
+            try:
+                bands.append(((start, x), region_box(triangles, (start, -INF, z0), (x, INF, z1))))
+            except ValueError:  # no surface in this band
+                pass
+            start = x
+        group = [bands[0]]
+        for band in bands[1:]:
+            widths = [b[1][1][1] - b[1][0][1] for b in [*group, band]]
+            if max(widths) - min(widths) <= 2 * MERGE_TOL:
+                group.append(band)
+                continue
+            boxes.append(region_box(triangles, (group[0][0][0], -INF, z0), (group[-1][0][1], INF, z1)))
+            group = [band]
+        boxes.append(region_box(triangles, (group[0][0][0], -INF, z0), (group[-1][0][1], INF, z1)))
+    del vertices
+    return boxes
 
 
 def read_stl(path: Path) -> np.ndarray:

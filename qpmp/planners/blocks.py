@@ -26,7 +26,9 @@ from numpy.typing import NDArray
 
 from qpmp._typing import Array
 from qpmp.errors import ConstraintError
-from qpmp.planners.loop import StepRequest
+from qpmp.planners.loop import Status, StepFailed, StepRequest
+
+ACCEPT_PASSES = 4  # passes of BlockStack.accept that may still shorten the step
 
 
 class RowBlock:
@@ -175,10 +177,16 @@ class BlockStack:
         return self._bound_rows if active is None else np.concatenate([self._bound_rows, active])
 
     def accept(self, request: StepRequest, dtheta: Array) -> Array:
-        """Every block's post-step check, in order."""
-        for block in self._checks:
-            dtheta = block.accept(request, dtheta)
-        return dtheta
+        """Every block's post-step check, in order, repeated until a whole pass leaves the step as it
+        is (one block shortening the step may change what an earlier one saw)."""
+        for _ in range(ACCEPT_PASSES):
+            start = dtheta
+            for block in self._checks:
+                dtheta = block.accept(request, dtheta)
+            if dtheta is start or len(self._checks) < 2:
+                return dtheta
+        names = ", ".join(block.label for block in self._checks)
+        raise StepFailed(Status.INFEASIBLE, f"the post-step checks of {names} keep shortening the step")
 
     def row_name(self, row: int, at_lower: bool) -> str:
         """The name of row ``row`` at its lower (or upper) bound; for a bound row, the blocks whose

@@ -8,28 +8,35 @@ previous waypoint's target is kept, so consecutive targets lie on one IK branch.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import mink
 import numpy as np
 
 from qpmp._typing import Array
-from qpmp.collision import CollisionChecker
 from qpmp.planners.limits import JointPositionLimit
 from qpmp.robot import Robot
 
 
 class IkSolver:
-    """Pose → joints with mink, within the joint limits less ``margin``."""
+    """Pose → joints with mink, within the joint limits less ``margin`` and any further mink
+    ``limits`` (collision rows make it a collision-aware IK from a collision-free seed)."""
 
-    def __init__(self, robot: Robot, margin: float = 0.0, tol: float = 1e-9, max_iter: int = 100) -> None:
+    def __init__(
+        self,
+        robot: Robot,
+        margin: float = 0.0,
+        tol: float = 1e-9,
+        max_iter: int = 100,
+        limits: Sequence[mink.Limit] = (),
+    ) -> None:
         self.robot = robot
         self.margin = margin
         self.tol = tol
         self.max_iter = max_iter
         self._config = mink.Configuration(robot.model)
         self._task = mink.FrameTask("tool", "site", position_cost=1.0, orientation_cost=1.0, lm_damping=1e-6)
-        self._limits = [JointPositionLimit(robot, margin)]
+        self._limits = [JointPositionLimit(robot, margin), *limits]
 
     def solve(self, target: Array, seed: Array) -> Array | None:
         """Joints reaching ``target`` (4×4) from ``seed``, or None if this seed gets stuck."""
@@ -43,9 +50,12 @@ class IkSolver:
             best, since = (err, 0) if err < 0.9 * best else (best, since + 1)
             if since > 10:
                 return None
-            v = mink.solve_ik(
-                self._config, [self._task], dt=1.0, solver="daqp", damping=1e-9, limits=self._limits
-            )
+            try:
+                v = mink.solve_ik(
+                    self._config, [self._task], dt=1.0, solver="daqp", damping=1e-9, limits=self._limits
+                )
+            except mink.NoSolutionFound:  # rows that cannot all hold (a seed in collision)
+                return None
             self._config.integrate_inplace(v, 1.0)
         return None
 
@@ -54,7 +64,7 @@ def posture_targets(
     robot: Robot,
     start: Array,
     waypoints: Sequence[Array],
-    checker: CollisionChecker,
+    distance: Callable[[Array, bool], float],
     carrying: Sequence[bool],
     margin: float,
     clearance: float,
@@ -64,8 +74,8 @@ def posture_targets(
     """One IK target per waypoint (None where no valid solution was found).
 
     Candidates per waypoint come from IK seeded with the previous waypoint's candidates and random
-    joints; a candidate must respect the limits less ``margin`` and keep ``clearance`` from every
-    obstacle. Among all chains of candidates, the one with the least total motion time from
+    joints; a candidate must respect the limits less ``margin`` and keep ``clearance``:
+    ``distance(q, carrying)`` is its smallest distance over the collision model. Among all chains of candidates, the one with the least total motion time from
     ``start`` (sum over segments of max_i |Δθ_i| / v_max,i) is chosen, by dynamic programming.
     """
     ik = IkSolver(robot, margin)
@@ -83,7 +93,7 @@ def posture_targets(
                 continue
             if any(np.abs(q - other).max() < 1e-3 for other in found):
                 continue
-            if checker.distances(q, carrying=carry).min_distance() < clearance:
+            if distance(q, carry) < clearance:
                 continue
             found.append(q)
         layers.append(found)

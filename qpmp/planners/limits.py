@@ -15,13 +15,14 @@ All rows bound the joint displacement :math:`\Delta\theta` of one step (mink's :
 :class:`JointRows` and :class:`CollisionRows` compute the arrays. As constraint blocks
 (:mod:`qpmp.planners.blocks`) they are :class:`JointPositionBlock`, :class:`JointVelocityBlock`
 and :class:`CollisionBlock` (whose ``accept`` is the FCL guard), which the QP step stacks into one
-persistent OSQP workspace. :class:`JointPositionLimit`, :class:`JointVelocityLimit` and
-:class:`FclCollisionLimit` wrap the same code as mink limits, so they also work in ``mink.solve_ik``.
+persistent OSQP workspace. :class:`JointPositionLimit`, :class:`JointVelocityLimit`,
+:class:`FclCollisionLimit` and :class:`SelfCollisionLimit` wrap the same code as mink limits, so
+they also work in ``mink.solve_ik`` (the escape's collision-aware IK uses them).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import mink
@@ -34,6 +35,7 @@ from qpmp.errors import OptionError
 from qpmp.planners.blocks import BoundBlock, RowBlock
 from qpmp.planners.loop import Status, StepFailed, StepRequest
 from qpmp.robot import Robot
+from qpmp.self_collision import PairDistances, SelfCollisionChecker
 from qpmp.scene import Box, Product, obstacle_names
 
 GUARD_TOL = 1e-4  # m: how far below d_s a pair may end a step (see CollisionBlock.accept)
@@ -230,39 +232,145 @@ class CollisionBlock(RowBlock):
         return self._filled
 
     def accept(self, request: StepRequest, dtheta: Array) -> Array:
-        """Halve the step while a pair would end below its floor.
-
-        The rows are first-order; on curved paths the true distance after a long step can fall a
-        little short of the linear prediction. Checking the next configuration with FCL (cached for
-        the next step's rows) and shortening the step keeps the safety distance to 0.1–0.2 mm.
-        A pair at d >= d_s - GUARD_TOL may not go below that; a pair in the band down to
-        d_s - 2 GUARD_TOL (sliding along an obstacle at the safety distance) may creep by 1 µm a
-        step but not leave the band; a pair below the band (a start closer than d_s) may not get
-        closer. Shortening keeps every joint row and every row of a pair at d >= d_s satisfied.
-        """
-        carrying = self.carrying(request)
-        rows = self.collisions
-        before = rows.distances(request.q, carrying).distance
-        top, bottom = rows.settings.d_safe - GUARD_TOL, rows.settings.d_safe - 2 * GUARD_TOL
-        floor: Array | float = top
-        if before.size and before.min() < top:  # only then does the floor differ between pairs
-            floor = np.where(
-                before >= top,
-                top,
-                np.where(before >= bottom, np.maximum(before - GUARD_CREEP, bottom), before - GUARD_CREEP),
-            )
-        x = dtheta
-        for _ in range(GUARD_HALVINGS):
-            after = rows.distances(request.q + x, carrying).distance
-            if not (after < floor).any():
-                return x
-            x = 0.5 * x
-        k = int(np.argmax(floor - after))
-        raise StepFailed(
-            Status.INFEASIBLE,
-            f"pair {rows.pair_names[k]} would close to {after[k]:.4f} m even after "
-            f"{GUARD_HALVINGS} halvings of the step",
+        """The FCL guard (:func:`guard_step`) on the obstacle pairs."""
+        carrying, rows = self.carrying(request), self.collisions
+        return guard_step(
+            request,
+            dtheta,
+            lambda q: rows.distances(q, carrying).distance,
+            rows.settings.d_safe,
+            rows.pair_names,
         )
+
+
+class SelfCollisionRows:
+    """Rows ``C[k] Δθ ≥ lo[k]`` for the robot's own pairs (:mod:`qpmp.self_collision`): both witness
+    points may move, so ``C[k] = n̂ᵀ (J_a(p_a) - J_b(p_b))``; rows of far pairs get ``lo = -inf``."""
+
+    def __init__(
+        self, robot: Robot, settings: CollisionSettings | None = None, product: Product | None = None
+    ) -> None:
+        self.robot = robot
+        self.settings = settings or CollisionSettings()
+        self.checker = SelfCollisionChecker(robot, product)
+        c = self.checker
+        self.pair_names = [f"{kind} {name}" for kind, name in zip(c.kind, c.pair_names, strict=True)]
+        self._body_a = np.array([c.geoms[a].body_id for a in c.a], dtype=np.intp)
+        self._body_b = np.array([c.geoms[b].body_id for b in c.b], dtype=np.intp)
+        self._static_b = np.array([c.geoms[b].static for b in c.b], dtype=bool)
+        self._cache: tuple[bytes, bool, PairDistances] | None = None
+
+    @property
+    def n_rows(self) -> int:
+        """Number of rows: one per counted pair."""
+        return self.checker.n_pairs
+
+    def distances(self, q: Array, carrying: bool = False) -> PairDistances:
+        """Pair distances at ``q`` (beyond the influence distance not refined); the last is cached."""
+        key = np.asarray(q, dtype=float).tobytes()
+        if self._cache is not None and self._cache[0] == key and self._cache[1] == carrying:
+            return self._cache[2]
+        dist = self.checker.distances(q, max_distance=self.settings.d_influence, carrying=carrying)
+        self._cache = (key, carrying, dist)
+        return dist
+
+    def rows(
+        self, q: Array, carrying: bool = False, out: tuple[Array, Array] | None = None
+    ) -> tuple[Array, Array, NDArray[np.intp]]:
+        """(C, lo, active) at ``q``, as :meth:`CollisionRows.rows`."""
+        s = self.settings
+        if out is None:
+            C, lo = np.zeros((self.n_rows, self.robot.n)), np.full(self.n_rows, -np.inf)
+        else:
+            C, lo = out
+        dist = self.distances(q, carrying)
+        active = np.flatnonzero(dist.exact & (dist.distance < s.d_influence))
+        for k in active.tolist():
+            jac = self.robot.point_jacobian(q, int(self._body_a[k]), dist.point_a[k])
+            if not self._static_b[k]:
+                jac -= self.robot.point_jacobian(q, int(self._body_b[k]), dist.point_b[k])
+            C[k] = dist.normal[k] @ jac
+            lo[k] = -s.gain * (dist.distance[k] - s.d_safe)
+        return C, lo, active
+
+
+class SelfCollisionBlock(RowBlock):
+    """Own-body and self rows (:class:`SelfCollisionRows`; the product's while it is carried), with
+    the guard of :func:`guard_step`. Rows are named ``"self (a, b)"`` or ``"body (a, b)"``."""
+
+    def __init__(
+        self, robot: Robot, settings: CollisionSettings | None = None, product: Product | None = None
+    ) -> None:
+        self.collisions = SelfCollisionRows(robot, settings, product)
+        self.product = product
+        self.names = list(self.collisions.pair_names)
+        self._filled = np.zeros(0, dtype=np.intp)
+
+    def carrying(self, request: StepRequest) -> bool:
+        """Whether the product is held on this step's segment."""
+        return bool(self.product is not None and self.product.carried(request.segment))
+
+    def rows(self, request: StepRequest) -> tuple[Array, Array, Array]:
+        C, lo, _ = self.collisions.rows(request.q, self.carrying(request))
+        return C, lo, np.full(len(lo), np.inf)
+
+    def fill(self, request: StepRequest, A: Array, lower: Array, upper: Array) -> NDArray[np.intp]:
+        """In place, as :meth:`CollisionBlock.fill`."""
+        if self._filled.size:
+            A[self._filled] = 0.0
+            lower[self._filled] = -np.inf
+        _, _, self._filled = self.collisions.rows(request.q, self.carrying(request), out=(A, lower))
+        return self._filled
+
+    def accept(self, request: StepRequest, dtheta: Array) -> Array:
+        carrying, rows = self.carrying(request), self.collisions
+        return guard_step(
+            request,
+            dtheta,
+            lambda q: rows.distances(q, carrying).distance,
+            rows.settings.d_safe,
+            rows.pair_names,
+        )
+
+
+def guard_step(
+    request: StepRequest,
+    dtheta: Array,
+    distances: Callable[[Array], Array],
+    d_safe: float,
+    pair_names: Sequence[str],
+) -> Array:
+    """Halve the step while a pair would end below its floor.
+
+    The rows are first-order; on curved paths the true distance after a long step can fall a
+    little short of the linear prediction. Checking the next configuration (``distances(q)``, the
+    pairs' distances, cached for the next step's rows) and shortening the step keeps the safety
+    distance to 0.1–0.2 mm. A pair at d >= d_s - GUARD_TOL may not go below that; a pair in the band
+    down to d_s - 2 GUARD_TOL (sliding along an obstacle at the safety distance) may creep by 1 µm
+    a step but not leave the band; a pair below the band (a start closer than d_s) may not get
+    closer. Shortening keeps every joint row and every row of a pair at d >= d_s satisfied.
+    """
+    before = distances(request.q)
+    top, bottom = d_safe - GUARD_TOL, d_safe - 2 * GUARD_TOL
+    floor: Array | float = top
+    if before.size and before.min() < top:  # only then does the floor differ between pairs
+        floor = np.where(
+            before >= top,
+            top,
+            np.where(before >= bottom, np.maximum(before - GUARD_CREEP, bottom), before - GUARD_CREEP),
+        )
+    x = dtheta
+    for _ in range(GUARD_HALVINGS):
+        after = distances(request.q + x)
+        if not (after < floor).any():
+            return x
+        x = 0.5 * x
+    k = int(np.argmax(floor - after))
+    raise StepFailed(
+        Status.INFEASIBLE,
+        f"pair {pair_names[k]} would close to {after[k]:.4f} m even after "
+        f"{GUARD_HALVINGS} halvings of the step",
+    )
 
 
 class JointPositionLimit(mink.Limit):
@@ -299,6 +407,26 @@ class FclCollisionLimit(mink.Limit):
         carrying: bool = False,
     ) -> None:
         self.rows = CollisionRows(robot, obstacles, settings, product)
+        self.carrying = carrying
+
+    def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> mink.Constraint:
+        C, lo, active = self.rows.rows(configuration.q, self.carrying)
+        if not active.size:
+            return mink.Constraint()
+        return mink.Constraint(G=-C[active], h=-lo[active])
+
+
+class SelfCollisionLimit(mink.Limit):
+    """qpmp's own-body and self rows as a mink limit: ``-n̂ᵀ (J_a - J_b) Δq ≤ ξ (d - d_s)``."""
+
+    def __init__(
+        self,
+        robot: Robot,
+        settings: CollisionSettings | None = None,
+        product: Product | None = None,
+        carrying: bool = False,
+    ) -> None:
+        self.rows = SelfCollisionRows(robot, settings, product)
         self.carrying = carrying
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> mink.Constraint:

@@ -40,7 +40,8 @@ class Status(enum.Enum):
     SUCCESS = "success"  # every waypoint reached within the tolerances
     STALLED = "stalled"  # no progress towards the current waypoint over the stall window
     STEP_BUDGET = "step_budget"  # the segment's step budget ran out
-    INFEASIBLE = "infeasible"  # the step rule could not produce an admissible step
+    INFEASIBLE = "infeasible"  # no admissible step, or a waypoint with no valid IK solution
+    ESCAPE_TIMEOUT = "escape_timeout"  # the global escape found no path within its time limit
 
 
 class StepFailed(QpmpError):
@@ -83,8 +84,12 @@ class StepRequest:
 class StepRule(Protocol):
     """Turns one ScLERP target into a joint step.
 
-    A rule may also expose ``binding: str``, the constraints that limited its last step; the
-    loop names them when a segment stalls.
+    A rule may also expose ``binding: str``, the constraints that limited its last step (the loop
+    names them when a segment stalls), and ``escape``: an object with
+    ``escape(rows, segment, dt, reason) -> path`` (:class:`qpmp.planners.escape.OmplEscape`), which
+    the loop calls instead of ending a segment STALLED or STEP_BUDGET; it returns how many of the
+    segment's rows to keep and the configurations to append (``path.keep``, ``path.q``), or raises
+    :class:`StepFailed`.
     """
 
     def step(self, request: StepRequest) -> Array:
@@ -196,6 +201,8 @@ class LoopResult:
     status: Status
     message: str
     compute_time: float  # seconds, planning only
+    escapes: list[tuple[int, int]] = field(default_factory=list)  # (first, last) rows of each escape
+    escape_time: float = 0.0  # seconds of compute_time spent in escapes
 
 
 def run(
@@ -206,10 +213,13 @@ def run(
     options: LoopOptions,
     on_step: Callable[[int], None] | None = None,
 ) -> LoopResult:
-    """Run algorithm M from ``start`` through ``waypoints`` with ``rule``."""
+    """Run algorithm M from ``start`` through ``waypoints`` with ``rule`` (and its ``escape``, if any)."""
     t0 = time.perf_counter()
+    escape = getattr(rule, "escape", None)
     q = np.array(start, dtype=float)
     rows_q, rows_pose, rows_seg, rows_d, rows_phi, rows_tau, rows_beta = [], [], [], [], [], [], []
+    escapes: list[tuple[int, int]] = []
+    escape_time = 0.0
     status, message = Status.SUCCESS, "every waypoint reached"
 
     def record(q: Array, pose: Array, seg: int, d: float, phi: float) -> None:
@@ -228,31 +238,59 @@ def run(
             record(q, pose, seg, d, phi)
         else:  # the configuration that ended the last segment starts this one
             rows_seg[-1], rows_d[-1], rows_phi[-1] = seg, d, phi
+        first = len(rows_q) - 1  # this segment's first row
         steps = 0
         while not (d < options.tol_d and phi < options.tol_phi):
-            if steps >= options.max_steps:
-                status = Status.STEP_BUDGET
-                message = (
-                    f"segment {seg}: step budget of {options.max_steps} steps used up "
-                    f"(d = {d:.4g} m, φ = {phi:.4g})"
-                )
-                break
+            failure: StepFailed | None = None
             error = d + phi
-            if error < best * (1.0 - options.stall_rtol):
+            if steps >= options.max_steps:
+                failure = StepFailed(
+                    Status.STEP_BUDGET,
+                    f"step budget of {options.max_steps} steps used up (d = {d:.4g} m, φ = {phi:.4g})",
+                )
+            elif error < best * (1.0 - options.stall_rtol):
                 best, since_best, q_best = error, 0, q
             else:
                 since_best += 1
                 if since_best >= options.stall_window and np.abs(q - q_best).max() > options.stall_motion:
                     best, since_best, q_best = error, 0, q  # not stuck: the arm is moving
                 elif since_best >= options.stall_window:
-                    status = Status.STALLED
                     binding = getattr(rule, "binding", "")
-                    message = (
-                        f"segment {seg}: no progress in {options.stall_window} steps "
-                        f"({options.stall_time} s) "
-                        f"(d = {d:.4g} m, φ = {phi:.4g})" + (f"; binding: {binding}" if binding else "")
+                    failure = StepFailed(
+                        Status.STALLED,
+                        f"no progress in {options.stall_window} steps ({options.stall_time} s) "
+                        f"(d = {d:.4g} m, φ = {phi:.4g})" + (f"; binding: {binding}" if binding else ""),
                     )
+            if failure is not None:
+                if escape is None:
+                    status, message = failure.status, f"segment {seg}: {failure}"
                     break
+                t_escape = time.perf_counter()
+                try:
+                    path = escape.escape(np.array(rows_q[first:]), seg, options.dt, failure)
+                except StepFailed as exc:
+                    status, message = exc.status, f"segment {seg}: {exc}"
+                    break
+                finally:
+                    escape_time += time.perf_counter() - t_escape
+                keep = first + path.keep
+                for rows in (rows_q, rows_pose, rows_seg, rows_d, rows_phi):
+                    del rows[keep:]
+                del rows_tau[keep - 1 :], rows_beta[keep - 1 :]
+                escapes = [(a, min(b, keep - 1)) for a, b in escapes if a < keep]
+                for q_next in path.q:
+                    rows_tau.append(np.nan)
+                    rows_beta.append(np.nan)
+                    pose = robot.fk(q_next)
+                    d, phi = dq.pose_distance(pose, W)
+                    record(q_next, pose, seg, d, phi)
+                escapes.append((keep, len(rows_q) - 1))
+                q = rows_q[-1].copy()
+                pose = rows_pose[-1]
+                best, since_best, q_best, steps = np.inf, 0, q, 0
+                if on_step is not None:
+                    on_step(len(rows_q) - 1)
+                continue
             tau, beta = options.schedule(d)
             request = StepRequest.toward(q, pose, B, tau, beta, seg, options.dt)
             try:
@@ -271,6 +309,8 @@ def run(
                 on_step(len(rows_q) - 1)
         if status is not Status.SUCCESS:
             break
+    if status is Status.SUCCESS and escapes:
+        message += f" ({len(escapes)} escape{'s' if len(escapes) > 1 else ''})"
     rows_tau.append(np.nan)
     rows_beta.append(np.nan)
     return LoopResult(
@@ -284,4 +324,6 @@ def run(
         status=status,
         message=message,
         compute_time=time.perf_counter() - t0,
+        escapes=escapes,
+        escape_time=escape_time,
     )

@@ -50,7 +50,14 @@ from qpmp._typing import Array
 from qpmp.errors import OptionError
 from qpmp.planners.backends import Fallback, OsqpWorkspace, QpBackend, QpsolversBackend, SolverError
 from qpmp.planners.blocks import BlockStack, RowBlock, check_blocks
-from qpmp.planners.limits import CollisionBlock, CollisionSettings, JointPositionBlock, JointVelocityBlock
+from qpmp.planners.escape import PLANNERS, EscapeSettings
+from qpmp.planners.limits import (
+    CollisionBlock,
+    CollisionSettings,
+    JointPositionBlock,
+    JointVelocityBlock,
+    SelfCollisionBlock,
+)
 from qpmp.planners.loop import Status, StepFailed, StepRequest
 from qpmp.robot import Robot
 from qpmp.scene import Box, Product
@@ -67,7 +74,8 @@ class QpOptions:
     w_rot: float = option(3.0, "weight of the orientation error (per radian)")
     damping: float = option(1e-4, "λ: weight of |Δθ|² in the objective (added to the normal equations)")
     limit_margin: float = option(0.02, "rad: joints stay this far inside their position limits")
-    d_safe: float = option(0.02, "m: safety distance of every collision row")
+    d_safe: float = option(0.02, "m: safety distance of the obstacle rows (robot and product to the scene)")
+    d_safe_self: float = option(0.01, "m: safety distance of the own-body and self rows")
     d_influence: float = option(0.10, "m: pairs closer than this get collision rows")
     gain: float = option(0.3, "ξ: a pair may close this fraction of its distance beyond d_safe per step")
     posture: str = option(
@@ -84,6 +92,21 @@ class QpOptions:
         "daqp", "qpsolvers solver tried once when the OSQP workspace fails; None: none"
     )
     eps: float = option(1e-9, "OSQP's absolute and relative tolerances")
+    self_collision: bool = option(
+        True, "rows for the arm against its own body and itself (the model's allowed-collision list)"
+    )
+    escape: str = option(
+        "ompl", '"ompl": a global OMPL escape when a segment stalls; "none": the local QP only'
+    )
+    escape_planner: str = option("RRTConnect", f"OMPL planner of the escape: one of {', '.join(PLANNERS)}")
+    escape_time: float = option(1.0, "s: time limit of one escape's search (simplification: half as much)")
+    escape_seed: int = option(0, "seed of OMPL's RNG and of the IK seeds (plans stay bitwise repeatable)")
+    escape_resolution: float = option(0.02, "rad: the escape checks motions at this joint-space resolution")
+    carry_tilt: float = option(
+        float(np.radians(10.0)), "rad: an escape may tilt the carried product this much beyond its ends"
+    )
+    ik_seeds: int = option(24, "random IK seeds per waypoint for the escape's goal set")
+    max_escapes: int = option(2, "escapes per segment before the segment ends STALLED / STEP_BUDGET")
     constraints: Sequence[RowBlock] = option((), "extra constraint blocks (qpmp.RowBlock instances)")
 
     def __post_init__(self) -> None:
@@ -110,7 +133,22 @@ class QpOptions:
         if isinstance(self.constraints, RowBlock) or not isinstance(self.constraints, (list, tuple)):
             raise OptionError("constraints", self.constraints, "expected a list of qpmp.RowBlock")
         object.__setattr__(self, "constraints", tuple(check_blocks(self.constraints)))
+        if self.escape not in ("ompl", "none"):
+            raise OptionError("escape", self.escape, 'must be "ompl" or "none"')
+        if self.escape_planner not in PLANNERS:
+            raise OptionError("escape_planner", self.escape_planner, f"choose one of {list(PLANNERS)}")
+        for name in ("escape_time", "escape_resolution"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0.0):
+                raise OptionError(name, value, "must be a positive number")
+        if not (np.isfinite(self.carry_tilt) and 0.0 <= self.carry_tilt <= np.pi):
+            raise OptionError("carry_tilt", self.carry_tilt, "must be an angle in [0, π] (radians)")
+        for name in ("escape_seed", "ik_seeds", "max_escapes"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+                raise OptionError(name, value, "must be a non-negative integer")
         CollisionSettings(self.d_safe, self.d_influence, self.gain)
+        CollisionSettings(self.d_safe_self, self.d_influence, self.gain)
 
     @property
     def backend(self) -> str:
@@ -122,6 +160,11 @@ class QpOptions:
         """The collision-row settings."""
         return CollisionSettings(self.d_safe, self.d_influence, self.gain)
 
+    @property
+    def self_collision_settings(self) -> CollisionSettings:
+        """The own-body and self rows' settings (``d_safe_self``)."""
+        return CollisionSettings(self.d_safe_self, self.d_influence, self.gain)
+
     def wants_posture(self, robot: Robot) -> bool:
         """Whether this rule pulls towards IK posture targets on ``robot``."""
         return self.posture == "ik" or (self.posture == "auto" and robot.n > 6)
@@ -131,6 +174,20 @@ class QpOptions:
         out = {f.name: getattr(self, f.name) for f in fields(self)}
         out["constraints"] = [block.label for block in self.constraints]
         return out
+
+    def escape_settings(self, near_distance: float) -> EscapeSettings:
+        """The escape's settings (``near_distance``: where it hands over to the QP)."""
+        return EscapeSettings(
+            planner=self.escape_planner,
+            time_limit=float(self.escape_time),
+            seed=int(self.escape_seed),
+            resolution=float(self.escape_resolution),
+            carry_tilt=float(self.carry_tilt),
+            ik_seeds=int(self.ik_seeds),
+            limit_margin=self.limit_margin,
+            near_distance=near_distance,
+            max_escapes=int(self.max_escapes),
+        )
 
     def make_backend(self, bound_rows: int | None = None) -> QpBackend:
         """The solver back-end these options ask for (``bound_rows``: see :class:`QpsolversBackend`)."""
@@ -145,11 +202,17 @@ class QpOptions:
 def default_blocks(
     robot: Robot, obstacles: Sequence[Box], options: QpOptions, product: Product | None = None
 ) -> list[RowBlock]:
-    """Joint position (with the margin), joint velocity and FCL collision blocks, then the user's."""
+    """Joint position (with the margin), joint velocity, FCL obstacle and (unless switched off)
+    own-body and self collision blocks, then the user's."""
     return [
         JointPositionBlock(robot, options.limit_margin),
         JointVelocityBlock(robot),
         CollisionBlock(robot, obstacles, options.collision, product),
+        *(
+            [SelfCollisionBlock(robot, options.self_collision_settings, product)]
+            if options.self_collision
+            else []
+        ),
         *options.constraints,
     ]
 

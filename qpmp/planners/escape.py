@@ -1,0 +1,349 @@
+r"""A global escape for the local QP: a collision-free joint-space path with OMPL.
+
+When algorithm M would end a segment STALLED or STEP_BUDGET (the QP caught in a joint-limit or
+obstacle local minimum), :class:`OmplEscape` plans a joint-space path from the last configuration
+of the segment that is valid at the safety distance to a goal set of IK solutions of the
+waypoint, and hands it to the loop, which resumes the QP on the same segment:
+
+1. **Goals**: IK solutions of the waypoint (mink, :class:`qpmp.planners.ik.IkSolver`) from the
+   configured number of seeds that are within the limits less the limit margin and valid.
+2. **Validity** of a state is the whole collision model at the safety distance :math:`d_s`:
+   obstacles (:mod:`qpmp.collision`), own body and self (:mod:`qpmp.self_collision`), the carried
+   product; the tilt bound while carrying; and every user block's optional ``valid(q)``.
+   Motions are checked every ``escape_resolution`` radians (OMPL's resolution is a fraction of
+   the space's extent, about 12 rad here).
+3. **Tilt bound**: while the product is carried, no state may tilt it (angle between the tool's
+   z axis, the product's up axis, and world z) by more than
+   :math:`\max(\text{tilt at the segment's start}, \text{tilt at the waypoint}) + ` ``carry_tilt``.
+4. The planner (RRT-Connect by default) solves within ``escape_time``; the path is simplified,
+   then sampled at ``dt`` with every joint within its velocity limit, and every sample is checked
+   again (densely) before it is used.
+5. **Hand-over**: the sampled path is cut where the tool first comes within ``near_distance`` of
+   the waypoint, so the final approach is still the ScLERP/QP path; the goal becomes the segment's
+   posture target. A second escape on the same segment goes all the way to the goal.
+
+OMPL's RNG is seeded before every escape (``escape_seed`` and the segment), so plans are bitwise
+repeatable.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from ompl import base as ob
+from ompl import geometric as og
+from ompl import util as ou
+
+from qpmp import dualquat as dq
+from qpmp._typing import Array
+from qpmp.collision import CollisionChecker
+from qpmp.planners.blocks import RowBlock
+from qpmp.planners.ik import IkSolver
+from qpmp.planners.limits import CollisionSettings, FclCollisionLimit, SelfCollisionLimit
+from qpmp.planners.loop import Status, StepFailed
+from qpmp.robot import Robot
+from qpmp.scene import Box, Product, obstacle_names
+from qpmp.self_collision import SelfCollisionChecker
+
+ou.setLogLevel(ou.LOG_WARN)
+
+PLANNERS = ("RRTConnect", "RRT", "BKPIECE1", "KPIECE1", "LBKPIECE1", "PRM")
+GOALS = 8  # distinct IK goals kept per waypoint
+SPEED_FRACTION = 0.95  # sampled escape steps use at most this share of each velocity limit
+SIMPLIFY_SHARE = 0.5  # share of escape_time given to path simplification
+SAMPLE_TRIES = 20  # random configurations tried per IK seed for a valid one
+
+
+def tilt(rotation: Array) -> float:
+    """Angle (rad) between the tool's z axis (the carried product's up axis) and world z."""
+    return float(np.arccos(np.clip(rotation[2, 2], -1.0, 1.0)))
+
+
+@dataclass(frozen=True)
+class EscapeSettings:
+    """What the escape needs of the QP options (see :class:`qpmp.planners.qp.QpOptions`)."""
+
+    planner: str = "RRTConnect"
+    time_limit: float = 1.0
+    seed: int = 0
+    resolution: float = 0.02
+    carry_tilt: float = float(np.radians(10.0))
+    ik_seeds: int = 24
+    limit_margin: float = 0.02
+    near_distance: float = 0.1
+    max_escapes: int = 2
+
+
+class StateValidity:
+    """Whether a configuration is valid for the escape: within the limits less the margin, clear of
+    obstacles by ``d_safe`` and of the robot's own body and itself by ``d_self`` (the carried
+    product included), and accepted by every user block that offers ``valid(q)``."""
+
+    def __init__(
+        self,
+        robot: Robot,
+        obstacles: Sequence[Box],
+        product: Product | None,
+        d_safe: float,
+        d_self: float,
+        limit_margin: float,
+        blocks: Sequence[RowBlock] = (),
+    ) -> None:
+        self.robot = robot
+        self.d_safe, self.d_self = d_safe, d_self
+        self.lower, self.upper = robot.lower + limit_margin, robot.upper - limit_margin
+        self.obstacles = CollisionChecker(robot, obstacles, product, moving_only=True)
+        self.own = SelfCollisionChecker(robot, product)
+        self.blocks = [b for b in blocks if callable(getattr(b, "valid", None))]
+        self._obstacle_names = obstacle_names(obstacles)
+
+    def slack(self, q: Array, carrying: bool) -> tuple[float, str, float]:
+        """The smallest ``d - d_safe`` (obstacle pairs) or ``d - d_self`` (own pairs), the pair's
+        name and its distance; pairs farther than their threshold plus 1 mm are not refined."""
+        best, name, distance = np.inf, "", np.inf
+        obs = self.obstacles.distances(q, max_distance=self.d_safe + 1e-3, carrying=carrying)
+        if obs.distance.size:
+            k = int(np.argmin(obs.distance))
+            g = self.obstacles.geoms[obs.geom[k]].name
+            distance = float(obs.distance[k])
+            best, name = distance - self.d_safe, f"({g}, {self._obstacle_names[obs.obstacle[k]]})"
+        own = self.own.distances(q, max_distance=self.d_self + 1e-3, carrying=carrying)
+        if own.distance.size and own.distance.min() - self.d_self < best:
+            k = int(np.argmin(own.distance))
+            distance = float(own.distance[k])
+            best, name = distance - self.d_self, f"{self.own.kind[k]} {self.own.pair_names[k]}"
+        return best, name, distance
+
+    def valid(self, q: Array, carrying: bool, tilt_bound: float = np.inf) -> bool:
+        """The full state test."""
+        if np.any(q < self.lower) or np.any(q > self.upper):
+            return False
+        if tilt_bound < np.pi and tilt(self.robot.fk(q)[:3, :3]) > tilt_bound:
+            return False
+        if self.slack(q, carrying)[0] < 0.0:
+            return False
+        return all(block.valid(q) for block in self.blocks)  # type: ignore[attr-defined]
+
+
+@dataclass(frozen=True)
+class EscapePath:
+    """An escape for the loop: keep the segment's rows up to ``keep`` (exclusive of later ones),
+    then append ``q`` (k, n), sampled at ``dt``."""
+
+    keep: int
+    q: Array
+    goal: Array
+    planning_time: float
+
+
+class OmplEscape:
+    """Plans escapes for one task (see the module docstring); the loop calls :meth:`escape`."""
+
+    def __init__(
+        self,
+        robot: Robot,
+        waypoints: Sequence[Array],
+        obstacles: Sequence[Box],
+        validity: StateValidity,
+        settings: EscapeSettings,
+        product: Product | None = None,
+        posture: list[Array | None] | None = None,
+        blocks_without_test: Sequence[str] = (),
+    ) -> None:
+        self.robot = robot
+        self.waypoints = list(waypoints)
+        self.validity = validity
+        self.settings = settings
+        self.product = product
+        self.posture = posture
+        self.blocks_without_test = list(blocks_without_test)
+        self._goals: dict[tuple[int, float], list[Array]] = {}
+        self._obstacles = obstacles
+        self._ik: dict[bool, IkSolver] = {}
+        self.used: dict[int, int] = {}
+
+    def carrying(self, segment: int) -> bool:
+        """Whether the product is held on ``segment``."""
+        return bool(self.product is not None and self.product.carried(segment))
+
+    def tilt_bound(self, segment: int, q_start: Array) -> float:
+        """The tilt bound of a carried segment (``inf`` when nothing is carried)."""
+        if not self.carrying(segment):
+            return np.inf
+        start = tilt(self.robot.fk(q_start)[:3, :3])
+        goal = tilt(self.waypoints[segment][:3, :3])
+        return max(start, goal) + self.settings.carry_tilt
+
+    def goals(self, segment: int, seeds: Sequence[Array], tilt_bound: float) -> list[Array]:
+        """Valid IK solutions of waypoint ``segment`` (cached); raises INFEASIBLE if there are none."""
+        key = (segment, tilt_bound)
+        if key in self._goals:
+            return self._goals[key]
+        s, robot = self.settings, self.robot
+        rng = np.random.default_rng([s.seed, segment])
+        lower, upper = robot.lower + s.limit_margin, robot.upper - s.limit_margin
+        carrying = self.carrying(segment)
+        W = self.waypoints[segment]
+        found: list[Array] = []
+        reached: list[Array] = []
+        candidates = [*seeds, *(self._valid_sample(rng, lower, upper, carrying) for _ in range(s.ik_seeds))]
+        ik = self._ik_solver(carrying)
+        for seed in candidates:
+            q = ik.solve(W, seed)
+            if q is None or not robot.within_limits(q, tol=-s.limit_margin + 1e-9):
+                continue
+            if any(np.abs(q - other).max() < 1e-3 for other in reached):
+                continue
+            reached.append(q)
+            if self.validity.valid(q, carrying, tilt_bound):
+                found.append(q)
+                if len(found) >= GOALS:
+                    break
+        if not found:
+            raise StepFailed(
+                Status.INFEASIBLE, self._no_goal_message(segment, reached, carrying, len(candidates))
+            )
+        self._goals[key] = found
+        return found
+
+    def _ik_solver(self, carrying: bool) -> IkSolver:
+        """The collision-aware IK (rows at the safety distance) for a carried or a free segment."""
+        if carrying not in self._ik:
+            s = self.settings
+            v = self.validity
+            limits = [
+                FclCollisionLimit(
+                    self.robot, self._obstacles, CollisionSettings(v.d_safe), self.product, carrying
+                ),
+                SelfCollisionLimit(self.robot, CollisionSettings(v.d_self), self.product, carrying),
+            ]
+            self._ik[carrying] = IkSolver(self.robot, s.limit_margin, limits=limits)
+        return self._ik[carrying]
+
+    def _valid_sample(self, rng: np.random.Generator, lower: Array, upper: Array, carrying: bool) -> Array:
+        """A uniform sample within the limits, the first valid one of SAMPLE_TRIES (else the last)."""
+        q = rng.uniform(lower, upper)
+        for _ in range(SAMPLE_TRIES - 1):
+            if self.validity.valid(q, carrying):
+                break
+            q = rng.uniform(lower, upper)
+        return q
+
+    def _no_goal_message(self, segment: int, reached: list[Array], carrying: bool, seeds: int) -> str:
+        if not reached:
+            return f"waypoint {segment} is out of reach: no IK solution within the limits from {seeds} seeds"
+        slack, name, d = max(self.validity.slack(q, carrying) for q in reached)
+        return (
+            f"waypoint {segment} has no collision-free IK solution: {len(reached)} solutions within the "
+            f"limits from {seeds} seeds; in the best, pair {name} is {d:.4f} m apart, {-slack:.4f} m "
+            "short of its safety distance"
+        )
+
+    def escape(self, rows: Array, segment: int, dt: float, reason: StepFailed) -> EscapePath:
+        """An escape from the end of ``rows`` (this segment's configurations so far) towards waypoint
+        ``segment``, whose QP loop would end with ``reason``; raises :class:`StepFailed` when there
+        is none (``reason`` itself once the segment has used its escapes)."""
+        if self.used.get(segment, 0) >= self.settings.max_escapes:
+            raise StepFailed(reason.status, f"{reason} (after {self.used[segment]} escapes)")
+        if self.blocks_without_test:
+            raise StepFailed(
+                reason.status,
+                f"{reason}; no escape: constraint block(s) {', '.join(self.blocks_without_test)} "
+                "offer no valid(q) state test",
+            )
+        s = self.settings
+        carrying = self.carrying(segment)
+        bound = self.tilt_bound(segment, rows[0])
+        keep = len(rows)
+        while keep > 0 and not self.validity.valid(rows[keep - 1], carrying, bound):
+            keep -= 1
+        if keep == 0:
+            raise StepFailed(
+                Status.INFEASIBLE, f"segment {segment}: no configuration of it is valid to escape from"
+            )
+        start = rows[keep - 1]
+        seeds = [start] + (
+            [self.posture[segment]] if self.posture and self.posture[segment] is not None else []
+        )
+        goals = self.goals(segment, seeds, bound)
+        path, elapsed = self._plan(start, goals, segment, carrying, bound)
+        sampled = self._sample(path, dt)
+        for q in sampled:
+            if not self.validity.valid(q, carrying, bound):
+                raise StepFailed(
+                    Status.INFEASIBLE, f"segment {segment}: the escape path fails its dense re-check"
+                )
+        attempt = self.used.get(segment, 0)
+        self.used[segment] = attempt + 1
+        goal = path[-1]
+        if attempt == 0:
+            sampled = self._hand_over(sampled, segment)
+        if self.posture is not None:
+            self.posture[segment] = goal
+        return EscapePath(keep, sampled, goal, elapsed)
+
+    def _plan(
+        self, start: Array, goals: list[Array], segment: int, carrying: bool, bound: float
+    ) -> tuple[list[Array], float]:
+        s, n = self.settings, self.robot.n
+        ou.RNG.setSeed(int(s.seed) * 1000 + segment + 1)
+        space = ob.RealVectorStateSpace(n)
+        limits = ob.RealVectorBounds(n)
+        for i in range(n):
+            limits.setLow(i, float(self.validity.lower[i]))
+            limits.setHigh(i, float(self.validity.upper[i]))
+        space.setBounds(limits)
+        setup = og.SimpleSetup(space)
+        buffer = np.zeros(n)
+
+        def is_valid(state: ob.State) -> bool:
+            for i in range(n):
+                buffer[i] = state[i]
+            return self.validity.valid(buffer, carrying, bound)
+
+        setup.setStateValidityChecker(is_valid)
+        info = setup.getSpaceInformation()
+        info.setStateValidityCheckingResolution(s.resolution / space.getMaximumExtent())
+        setup.setStartState(_state(space, start))
+        goal_set = ob.GoalStates(info)
+        for g in goals:
+            goal_set.addState(_state(space, g))
+        setup.setGoal(goal_set)
+        setup.setPlanner(getattr(og, s.planner)(info))
+        status = setup.solve(s.time_limit)
+        elapsed = float(setup.getLastPlanComputationTime())
+        if not setup.haveExactSolutionPath():
+            raise StepFailed(
+                Status.ESCAPE_TIMEOUT,
+                f"segment {segment}: the {s.planner} escape found no path in {s.time_limit} s ({status})",
+            )
+        setup.simplifySolution(SIMPLIFY_SHARE * s.time_limit)
+        states = setup.getSolutionPath().getStates()
+        return [np.array([st[i] for i in range(n)]) for st in states], elapsed
+
+    def _sample(self, path: list[Array], dt: float) -> Array:
+        """The path at ``dt``: each edge in equal steps, every joint within its velocity limit."""
+        step = SPEED_FRACTION * self.robot.velocity_limit * dt
+        out = []
+        for a, b in zip(path[:-1], path[1:], strict=True):
+            k = max(1, int(np.ceil(np.max(np.abs(b - a) / step))))
+            out += [a + (b - a) * (i / k) for i in range(1, k + 1)]
+        return np.array(out).reshape(-1, self.robot.n)
+
+    def _hand_over(self, sampled: Array, segment: int) -> Array:
+        """``sampled`` up to where the tool first comes within ``near_distance`` of the waypoint."""
+        W = self.waypoints[segment]
+        for k, q in enumerate(sampled):
+            d, _ = dq.pose_distance(self.robot.fk(q), W)
+            if d < self.settings.near_distance:
+                return sampled[: max(k, 1)]
+        return sampled
+
+
+def _state(space: ob.RealVectorStateSpace, values: Array) -> ob.State:
+    state = space.allocState()
+    for i, x in enumerate(values):
+        state[i] = float(x)
+    return state

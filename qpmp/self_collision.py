@@ -1,0 +1,265 @@
+r"""Signed distances between the robot's own collision geoms: self pairs and own-body pairs.
+
+A **self** pair is two geoms that both move with the joints (and, while it is carried, the product
+against the arm's links); an **own-body** pair is a moving geom (or the product) against one of the
+robot's static geoms (Baxter's torso and pedestal, the elbow arm's base column). Which pairs count
+is the model's allowed-collision list (:mod:`qpmp.allowed_collisions`): pairs of bodies listed as
+MuJoCo ``<exclude>`` entries are left out; the product is not checked against the link it hangs
+from or that link's neighbours.
+
+Every pair :math:`(a, b)` gets the signed distance :math:`d`, witness points :math:`p_a`,
+:math:`p_b` and the unit normal :math:`\hat n` from :math:`b` towards :math:`a`, so that
+:math:`\dot d = \hat n^\top(\dot p_a - \dot p_b)` to first order. A capsule or sphere is its core
+segment (or point) swept by its radius, so between two of them the distance is the closed-form
+segment–segment distance less both radii. A pair with a box (a static box, the product) goes to
+FCL as in :mod:`qpmp.collision`: the cores as triangle meshes, exact triangle–triangle distance,
+and FCL's signed distance on the primitive shapes when the cores touch or one holds the other.
+Pairs whose segment bound (a box counts as its bounding sphere) is at least ``max_distance`` are
+reported as that bound, ``exact = False``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import fcl
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from qpmp._typing import Array
+from qpmp.allowed_collisions import adjacent, excluded_body_pairs
+from qpmp.collision import CollisionChecker, core_shapes
+from qpmp.robot import CollisionGeom, Robot
+from qpmp.scene import PRODUCT_GEOM, Box, Product
+
+_TOUCH = 1e-9
+_EPS = 1e-12
+
+
+@dataclass(frozen=True)
+class PairDistances:
+    """Distances of every counted pair; ``a``/``b`` index :attr:`SelfCollisionChecker.geoms`.
+
+    ``distance`` (P,), ``exact`` (P,), ``point_a``, ``point_b``, ``normal`` (P, 3), NaN where not
+    exact; ``normal`` points from ``b`` to ``a``.
+    """
+
+    distance: Array
+    exact: NDArray[np.bool_]
+    point_a: Array
+    point_b: Array
+    normal: Array
+
+    def min_distance(self) -> float:
+        """Smallest distance over all pairs (``inf`` with none)."""
+        return float(self.distance.min()) if self.distance.size else float("inf")
+
+
+def collision_pairs(robot: Robot, product: Product | None = None) -> list[tuple[int, int]]:
+    """Pairs ``(a, b)`` of indices into the robot's collision geoms (and ``len(collision_geoms)``
+    for the product) that count: different bodies, ``a`` moving, not both static, not excluded,
+    and for the product not the tool's link or its neighbours. Own-body pairs have ``b`` static."""
+    model = robot.model
+    excluded = excluded_body_pairs(model)
+    geoms = robot.collision_geoms
+    pairs = []
+    for i, gi in enumerate(geoms):
+        for j in range(i + 1, len(geoms)):
+            gj = geoms[j]
+            if gi.static and gj.static:
+                continue
+            bodies = (min(gi.body_id, gj.body_id), max(gi.body_id, gj.body_id))
+            if gi.body_id == gj.body_id or bodies in excluded:
+                continue
+            pairs.append((j, i) if gi.static else (i, j))
+    if product is not None:
+        tool_body = int(model.site_bodyid[robot.tool_site])
+        pairs += [(len(geoms), k) for k, g in enumerate(geoms) if not adjacent(model, tool_body, g.body_id)]
+    return pairs
+
+
+def segment_distances(p1: Array, q1: Array, p2: Array, q2: Array) -> tuple[Array, Array, Array]:
+    """Closest points of segments ``p1 q1`` and ``p2 q2`` (arrays of shape (P, 3)) and their
+    distances (Ericson, Real-Time Collision Detection, 5.1.9), vectorised; a segment may be a point."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a = np.einsum("ij,ij->i", d1, d1)
+    e = np.einsum("ij,ij->i", d2, d2)
+    f = np.einsum("ij,ij->i", d2, r)
+    c = np.einsum("ij,ij->i", d1, r)
+    b = np.einsum("ij,ij->i", d1, d2)
+    denom = a * e - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(denom > _EPS * np.maximum(a * e, _EPS), np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
+        t = np.where(e > _EPS, (b * s + f) / e, 0.0)
+        s_low = np.where(a > _EPS, np.clip(-c / a, 0.0, 1.0), 0.0)
+        s_high = np.where(a > _EPS, np.clip((b - c) / a, 0.0, 1.0), 0.0)
+    s = np.where(t < 0.0, s_low, np.where(t > 1.0, s_high, s))
+    s = np.where(e > _EPS, s, s_low)  # the second segment is a point: its nearest point on the first
+    t = np.clip(t, 0.0, 1.0)
+    c1 = p1 + s[:, None] * d1
+    c2 = p2 + t[:, None] * d2
+    return c1, c2, np.linalg.norm(c1 - c2, axis=1)
+
+
+class SelfCollisionChecker:
+    """Distances of the counted self and own-body pairs of one robot (and its carried product)."""
+
+    def __init__(self, robot: Robot, product: Product | None = None) -> None:
+        self.robot = robot
+        self.product = product
+        geoms = list(robot.collision_geoms)
+        if product is not None:
+            body = int(robot.model.site_bodyid[robot.tool_site])
+            geoms.append(
+                CollisionGeom(
+                    geom_id=-1,
+                    name=PRODUCT_GEOM,
+                    body_id=body,
+                    link=robot.model.body(body).name,
+                    shape="box",
+                    size=tuple(v / 2.0 for v in product.size),
+                    static=False,
+                )
+            )
+        self.geoms = tuple(geoms)
+        pairs = collision_pairs(robot, product)
+        self.a = np.array([p[0] for p in pairs], dtype=np.intp)
+        self.b = np.array([p[1] for p in pairs], dtype=np.intp)
+        self.kind = ["body" if self.geoms[b].static else "self" for _, b in pairs]
+        self.pair_names = [f"({self.geoms[a].name}, {self.geoms[b].name})" for a, b in pairs]
+        self._product_pairs = (
+            (self.a == len(geoms) - 1) if product is not None else np.zeros(len(pairs), bool)
+        )
+        self._geom_ids = np.array([g.geom_id for g in robot.collision_geoms], dtype=np.intp)
+        self._half = np.array([g.size[1] if g.shape == "capsule" else 0.0 for g in self.geoms])
+        self._radius = np.array([0.0 if g.shape == "box" else g.size[0] for g in self.geoms])
+        self._bound_radius = np.array(
+            [g.size[0] if g.shape != "box" else g.bounding_radius for g in self.geoms]
+        )
+        is_box = np.array([g.shape == "box" for g in self.geoms])
+        self._is_box = is_box
+        # Own-body pairs with an axis-aligned static box go to a CollisionChecker whose obstacles are
+        # those boxes (its sphere-chain pre-filter is tighter than one bounding sphere per box).
+        robot.forward(np.clip(np.zeros(robot.n), robot.lower, robot.upper))
+        aligned = [
+            k
+            for k, g in enumerate(robot.collision_geoms)
+            if g.static
+            and g.shape == "box"
+            and np.allclose(robot.data.geom_xmat[g.geom_id], np.eye(3).ravel())
+        ]
+        boxes = [
+            Box(
+                robot.data.geom_xpos[robot.collision_geoms[k].geom_id],
+                2.0 * np.array(robot.collision_geoms[k].size),
+            )
+            for k in aligned
+        ]
+        moving = [k for k, g in enumerate(self.geoms) if not g.static]
+        box_pairs = np.array([int(b) in aligned for b in self.b], dtype=bool)
+        self._box_pairs = np.flatnonzero(box_pairs)
+        self._box_index = np.array(
+            [
+                moving.index(int(self.a[k])) * len(aligned) + aligned.index(int(self.b[k]))
+                for k in self._box_pairs
+            ],
+            dtype=np.intp,
+        )
+        others = np.flatnonzero(~box_pairs)
+        self._segment_pairs = others  # the closed form (with FCL for the few pairs with a moving box)
+        self._segment_pairs_free = others[~self._product_pairs[others]]  # while not carrying
+        skip = np.ones(len(moving) * len(aligned), dtype=bool)
+        skip[self._box_index] = False
+        self._boxes = CollisionChecker(robot, boxes, product, moving_only=True, skip=skip)
+        self._fcl_pairs = (is_box[self.a] | is_box[self.b]) & ~box_pairs
+        cores = [core_shapes(g) for g in self.geoms]
+        self._core_objects = [fcl.CollisionObject(mesh, fcl.Transform()) for mesh, _, _ in cores]
+        self._shape_objects = [fcl.CollisionObject(prim, fcl.Transform()) for _, prim, _ in cores]
+        self._mesh_request = fcl.DistanceRequest(enable_nearest_points=True)
+        self._signed_request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
+        self._pos = np.zeros((len(geoms), 3))
+        self._rot = np.zeros((len(geoms), 3, 3))
+
+    @property
+    def n_pairs(self) -> int:
+        """Number of counted pairs."""
+        return len(self.a)
+
+    def geom_poses(self, q: ArrayLike) -> tuple[Array, Array]:
+        """World positions (k, 3) and rotations (k, 3, 3) of every geom, the product's last (buffers)."""
+        self.robot.forward(q)
+        data = self.robot.data
+        n = len(self._geom_ids)
+        self._pos[:n] = data.geom_xpos[self._geom_ids]
+        self._rot[:n] = data.geom_xmat[self._geom_ids].reshape(-1, 3, 3)
+        if self.product is not None:
+            tool = self.robot.tool_site
+            R = data.site_xmat[tool].reshape(3, 3)
+            self._pos[-1] = data.site_xpos[tool] + R @ self.product.offset
+            self._rot[-1] = R
+        return self._pos, self._rot
+
+    def distances(self, q: ArrayLike, max_distance: float = np.inf, carrying: bool = False) -> PairDistances:
+        """Signed distance, witness points and normal of every counted pair at ``q``; the product's
+        pairs only when ``carrying`` (``inf`` otherwise)."""
+        pos, rot = self.geom_poses(q)
+        P = len(self.a)
+        distance, exact = np.full(P, np.inf), np.zeros(P, dtype=bool)
+        witness = np.full((3, P, 3), np.nan)
+        point_a, point_b, normal = witness[0], witness[1], witness[2]
+        cutoff = max(max_distance, 0.0)
+        if self._box_pairs.size:
+            boxes = self._boxes.distances(q, max_distance, carrying)
+            k, i = self._box_pairs, self._box_index
+            distance[k], exact[k] = boxes.distance[i], boxes.exact[i]
+            point_a[k], point_b[k], normal[k] = boxes.point_robot[i], boxes.point_obstacle[i], boxes.normal[i]
+        pairs = self._segment_pairs if carrying else self._segment_pairs_free
+        if not pairs.size:
+            return PairDistances(distance, exact, point_a, point_b, normal)
+        a, b = self.a[pairs], self.b[pairs]
+        axis = rot[:, :, 2] * self._half[:, None]
+        pa, pb, d_core = segment_distances(
+            pos[a] - axis[a], pos[a] + axis[a], pos[b] - axis[b], pos[b] + axis[b]
+        )
+        bound = d_core - self._bound_radius[a] - self._bound_radius[b]
+        distance[pairs] = bound
+        exact[pairs] = close = bound < cutoff
+        closed_form = close & ~self._fcl_pairs[pairs] & (d_core > _TOUCH)
+        if closed_form.any():
+            k = pairs[closed_form]
+            n = (pa[closed_form] - pb[closed_form]) / d_core[closed_form, None]
+            normal[k] = n
+            point_a[k] = pa[closed_form] - self._radius[a[closed_form], None] * n
+            point_b[k] = pb[closed_form] + self._radius[b[closed_form], None] * n
+        for k in pairs[close & ~closed_form].tolist():
+            distance[k], point_a[k], point_b[k], normal[k] = self._fcl_pair(
+                int(self.a[k]), int(self.b[k]), pos, rot
+            )
+        return PairDistances(distance, exact, point_a, point_b, normal)
+
+    def _holds(self, box: int, other: int, pos: Array, rot: Array) -> bool:
+        """Whether box geom ``box`` holds the centre of geom ``other`` (surface meshes miss that)."""
+        local = rot[box].T @ (pos[other] - pos[box])
+        return bool(np.all(np.abs(local) <= np.asarray(self.geoms[box].size)))
+
+    def _fcl_pair(self, a: int, b: int, pos: Array, rot: Array) -> tuple[float, Array, Array, Array]:
+        poses = [fcl.Transform(rot[g], pos[g]) for g in (a, b)]
+        self._core_objects[a].setTransform(poses[0])
+        self._core_objects[b].setTransform(poses[1])
+        result = fcl.DistanceResult()
+        d_core = fcl.distance(self._core_objects[a], self._core_objects[b], self._mesh_request, result)
+        pa, pb = (np.asarray(x, dtype=float) for x in result.nearest_points)
+        ra, rb = self._radius[a], self._radius[b]
+        contained = (self._is_box[a] and self._holds(a, b, pos, rot)) or (
+            self._is_box[b] and self._holds(b, a, pos, rot)
+        )
+        if d_core > _TOUCH and not contained:
+            n = (pa - pb) / d_core
+            return d_core - ra - rb, pa - ra * n, pb + rb * n, n
+        self._shape_objects[a].setTransform(poses[0])
+        self._shape_objects[b].setTransform(poses[1])
+        result = fcl.DistanceResult()
+        d = fcl.distance(self._shape_objects[a], self._shape_objects[b], self._signed_request, result)
+        pa, pb = (np.asarray(x, dtype=float) for x in result.nearest_points)
+        n = (pa - pb) / d if d < -_TOUCH else (pos[a] - pos[b]) / max(np.linalg.norm(pos[a] - pos[b]), _EPS)
+        return (min(d, -(ra + rb)) if d_core <= _TOUCH and not contained else d), pa, pb, n
