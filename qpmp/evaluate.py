@@ -2,8 +2,10 @@
 
 Everything here is recomputed from the joint path ``traj.q`` with MuJoCo directly: the tool pose
 from a fresh ``MjData`` of the robot-plus-scene model, clearances from MuJoCo's own
-``mj_geomDistance`` (not ``qpmp.collision``), limits from the compiled model's ``jnt_range`` and
-``velocity_limit``. Nothing calls into the planners.
+``mj_geomDistance`` (not ``qpmp.collision`` or ``qpmp.self_collision``), limits from the compiled
+model's ``jnt_range`` and ``velocity_limit``. Own-body and self clearance use the pairs of the
+model's allowed-collision list, read here from the compiled model's ``<exclude>`` entries and body
+tree. Nothing calls into the planners.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from qpmp.task import Task
 from qpmp.trajectory import Trajectory
 
 DIST_MAX = 10.0  # metres: clearances beyond this are reported as this
+OWN_DIST_MAX = 1.0  # metres: own-body and self clearances beyond this are reported as this
 LIMIT_TOL = 1e-9  # rad: a joint further than this outside its range is a violation
 SPEED_RTOL = 1e-6  # a speed above (1 + this) x its limit is a violation
 HOLD_TOL = 1e-9  # waypoint rotations this close to R_0 count as "holding the orientation"
@@ -76,12 +79,22 @@ class Report:
     velocity_violations: int  # (step, joint) entries above the limit
     dt: float
     median_step: float  # median |Δθ| inside segments, rad
+    self_clearance: float  # min signed distance between two moving geoms (and the carried product), m
+    self_clearance_pair: tuple[str, str]
+    body_clearance: float  # min signed distance, a moving geom or the product to a static robot geom, m
+    body_clearance_pair: tuple[str, str]
+    own_penetrating_rows: int  # rows with a negative self or own-body clearance
+    product_tilt_max: float | None  # rad: max angle of the held product's up axis from world z
+    product_tilt_beyond_ends: float | None  # rad: max over carried segments of tilt beyond its two ends
+    escapes: int  # escapes the plan took
+    valid: bool  # SUCCESS and no penetration of any kind, no joint-limit or velocity violation
     switch_jumps: list[SwitchJump] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary."""
         out = asdict(self)
-        out["clearance_pair"] = list(self.clearance_pair)
+        for key in ("clearance_pair", "self_clearance_pair", "body_clearance_pair"):
+            out[key] = list(getattr(self, key))
         return out
 
 
@@ -106,7 +119,8 @@ class Measurements:
 
     ``clearance[i, a, b]`` is the signed distance at row ``i`` from ``geom_names[a]`` (robot
     collision geoms, then the product) to obstacle ``b``; ``DIST_MAX`` where farther, and on
-    the product's rows while it is not carried.
+    the product's rows while it is not carried. ``own_clearance[i, k]`` is the same for the robot's
+    own pair ``own_pairs[k]`` (self, or own-body where ``own_static[k]``).
     """
 
     positions: Array
@@ -114,6 +128,9 @@ class Measurements:
     clearance: Array
     geom_names: list[str]
     carrying: NDArray[np.bool_]
+    own_clearance: Array  # (rows, pairs): signed distance of each own pair, OWN_DIST_MAX where farther
+    own_pairs: list[tuple[str, str]]
+    own_static: NDArray[np.bool_]  # per own pair: is its second geom static (an own-body pair)?
 
 
 def carried_rows(traj: Trajectory, task: Task) -> NDArray[np.bool_]:
@@ -137,9 +154,14 @@ def measure(traj: Trajectory, task: Task) -> Measurements:
     carrying = carried_rows(traj, task)
     robot_geoms = [model.geom(name).id for name in geom_names]
 
+    own_a, own_b, static = own_pairs(model, robot_geoms)
+    product_pair = np.array([model.geom(g).name == PRODUCT_GEOM for g in own_a], dtype=bool)
+    own_a_arr, own_b_arr = np.array(own_a, dtype=np.intp), np.array(own_b, dtype=np.intp)
+    reach = model.geom_rbound[own_a_arr] + model.geom_rbound[own_b_arr]
     positions = np.empty((rows, 3))
     rotations = np.empty((rows, 3, 3))
     clearance = np.full((rows, len(robot_geoms), len(obstacle_ids)), DIST_MAX)
+    own = np.full((rows, len(own_a)), OWN_DIST_MAX)
     for i in range(rows):
         data.qpos[:] = q[i]
         mujoco.mj_kinematics(model, data)
@@ -150,7 +172,45 @@ def measure(traj: Trajectory, task: Task) -> Measurements:
                 continue
             for b, o in enumerate(obstacle_ids):
                 clearance[i, a, b] = mujoco.mj_geomDistance(model, data, g, o, DIST_MAX, None)
-    return Measurements(positions, rotations, clearance, geom_names, carrying)
+        # MuJoCo's bounding spheres: pairs that cannot come within OWN_DIST_MAX are not queried
+        gap = np.linalg.norm(data.geom_xpos[own_a_arr] - data.geom_xpos[own_b_arr], axis=1) - reach
+        for k in np.flatnonzero(gap < OWN_DIST_MAX).tolist():
+            if product_pair[k] and not carrying[i]:
+                continue
+            own[i, k] = mujoco.mj_geomDistance(model, data, own_a[k], own_b[k], OWN_DIST_MAX, None)
+    names = [(model.geom(a).name, model.geom(b).name) for a, b in zip(own_a, own_b, strict=True)]
+    return Measurements(positions, rotations, clearance, geom_names, carrying, own, names, static)
+
+
+def own_pairs(model: mujoco.MjModel, geoms: list[int]) -> tuple[list[int], list[int], NDArray[np.bool_]]:
+    """The pairs of the robot's collision geoms (and the product, if among ``geoms``) that count:
+    on different bodies, not both static, not an ``<exclude>`` entry of the model, and for the
+    product not its own link, that link's parent across a joint or a child of it. Returns the
+    first geoms, the second geoms (the static one second), and which pairs are own-body pairs."""
+    excluded = set()
+    for signature in model.exclude_signature:
+        b1, b2 = int(signature) >> 16, int(signature) & 0xFFFF
+        excluded |= {(b1, b2), (b2, b1)}
+    weld = model.body_weldid
+    first, second, static = [], [], []
+    for i, ga in enumerate(geoms):
+        for gb in geoms[i + 1 :]:
+            ba, bb = int(model.geom_bodyid[ga]), int(model.geom_bodyid[gb])
+            fixed_a, fixed_b = weld[ba] == 0, weld[bb] == 0
+            if ba == bb or (fixed_a and fixed_b) or (ba, bb) in excluded:
+                continue
+            if PRODUCT_GEOM in (model.geom(ga).name, model.geom(gb).name):
+                hand, other = (ba, bb) if model.geom(ga).name == PRODUCT_GEOM else (bb, ba)
+                hand_group, other_group = weld[hand], weld[other]
+                if other_group in (hand_group, weld[model.body_parentid[hand_group]]) or (
+                    weld[model.body_parentid[other_group]] == hand_group
+                ):
+                    continue
+            a, b = (gb, ga) if fixed_a else (ga, gb)
+            first.append(a)
+            second.append(b)
+            static.append(bool(fixed_a or fixed_b))
+    return first, second, np.array(static, dtype=bool)
 
 
 def evaluate(traj: Trajectory, task: Task) -> Report:
@@ -222,6 +282,44 @@ def evaluate(traj: Trajectory, task: Task) -> Report:
         for r in switch_rows
     ]
 
+    own, own_names, own_static = m.own_clearance, m.own_pairs, m.own_static
+
+    def worst_pair(mask: NDArray[np.bool_]) -> tuple[float, tuple[str, str]]:
+        if not mask.any() or not own.size:
+            return OWN_DIST_MAX, ("", "")
+        sub = own[:, mask]
+        k = int(np.argmin(sub.min(axis=0)))
+        return float(sub[:, k].min()), own_names[int(np.flatnonzero(mask)[k])]
+
+    self_clear, self_pair = worst_pair(~own_static)
+    body_clear, body_pair = worst_pair(own_static)
+    own_penetrating = int(np.sum(own.min(axis=1) < 0.0)) if own.size else 0
+
+    tilt_max: float | None = None
+    beyond: float | None = None
+    if task.product is not None and m.carrying.any():
+        # the product rests on a horizontal line at pick: its up axis is world z there
+        up = task.waypoints[task.product.pick][:3, :3].T @ np.array([0.0, 0.0, 1.0])
+        tilt = np.arccos(np.clip(rotations[:, 2, :] @ up, -1.0, 1.0))
+        tilt_max = float(tilt[m.carrying].max())
+        ends = traj.segment_ends()
+        beyond = max(
+            float(
+                tilt[traj.segment == k].max() - max(tilt[np.flatnonzero(traj.segment == k)[0]], tilt[ends[k]])
+            )
+            for k in np.unique(traj.segment[m.carrying])
+        )
+
+    status_ok = traj.status.name == "SUCCESS" and len(waypoints) == len(task.waypoints)
+    valid = bool(
+        status_ok
+        and all(w.reached for w in waypoints)
+        and penetrating == 0
+        and own_penetrating == 0
+        and not np.any(excess > LIMIT_TOL)
+        and not np.any(speed > vmax * (1.0 + SPEED_RTOL))
+    )
+
     return Report(
         task=task.name,
         method=traj.method,
@@ -247,5 +345,14 @@ def evaluate(traj: Trajectory, task: Task) -> Report:
         velocity_violations=int(np.sum(speed > vmax * (1.0 + SPEED_RTOL))),
         dt=dt,
         median_step=median,
+        self_clearance=self_clear,
+        self_clearance_pair=self_pair,
+        body_clearance=body_clear,
+        body_clearance_pair=body_pair,
+        own_penetrating_rows=own_penetrating,
+        product_tilt_max=tilt_max,
+        product_tilt_beyond_ends=beyond,
+        escapes=len(traj.escapes),
+        valid=valid,
         switch_jumps=jumps,
     )

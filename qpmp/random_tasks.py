@@ -3,7 +3,8 @@
 Each task starts at a random configuration within the joint limits and visits the poses of
 further random configurations (so every waypoint is reachable), with boxes placed near the
 straight tool path between them, where a planner that ignores them would hit them. All these
-configurations are kept clear of every box.
+configurations are kept clear of every box and of the robot's own body and itself (the model's
+allowed-collision list), so no task starts in contact.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from qpmp.collision import CollisionChecker
 from qpmp.errors import QpmpError
 from qpmp.robot import Robot
 from qpmp.scene import Box
+from qpmp.self_collision import SelfCollisionChecker
 from qpmp.task import Task
 
 
@@ -26,16 +28,21 @@ def random_task(
     boxes: tuple[int, int] = (1, 3),
     waypoints: tuple[int, int] = (1, 1),
     clearance: float = 0.05,
+    own_clearance: float = 0.02,
     name: str = "random",
     max_tries: int = 200,
 ) -> Task:
     """One random task for ``robot``: a start, reachable waypoint poses (the poses of random
-    configurations within the limits), boxes near the straight tool path of the segments."""
+    configurations within the limits), boxes near the straight tool path of the segments; every
+    configuration ``clearance`` from the boxes and ``own_clearance`` from the robot's own body."""
     margin = 0.1
     lower, upper = robot.lower + margin, robot.upper - margin
+    own = SelfCollisionChecker(robot)
     for _ in range(max_tries):
         count = int(rng.integers(waypoints[0], waypoints[1] + 1))
         configs = [rng.uniform(lower, upper) for _ in range(count + 1)]
+        if min(own.distances(q, max_distance=own_clearance).min_distance() for q in configs) < own_clearance:
+            continue
         poses = [robot.fk(q) for q in configs]
         points = [T[:3, 3] for T in poses]
         if min(np.linalg.norm(b - a) for a, b in itertools.pairwise(points)) < 0.2:

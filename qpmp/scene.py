@@ -116,6 +116,12 @@ class Product:
         """Centre of the box in the tool frame."""
         return np.array([0.0, self.size[1] / 2.0, 0.0])
 
+    def up_axis(self, waypoints: Sequence[Array]) -> Array:
+        """The product's up axis in the tool frame: world z at the pick waypoint, where it rests on
+        a horizontal line (``R_pickᵀ ẑ``). Its tilt is the angle between this axis, turned into the
+        world, and world z."""
+        return np.asarray(waypoints[self.pick])[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+
     def carried(self, segment: int | NDArray[np.intp]) -> NDArray[np.bool_]:
         """Whether the product is held while approaching waypoint ``segment``."""
         seg = np.asarray(segment)

@@ -3,8 +3,10 @@
 Tasks: a random start, 1–3 reachable waypoints, 1–5 boxes near the straight tool path (see
 qpmp.random_tasks). Per robot and method it prints and writes (JSON) the success rate, status
 counts, penetrations (plans with negative whole-arm clearance, MuJoCo's measurement, and the
-deepest), joint-limit and velocity violations, the smallest clearance and planning-time
-percentiles. The QP method must show no penetration and no limit violation.
+deepest), own-body and self penetrations, joint-limit and velocity violations, valid success
+(SUCCESS and none of those), escapes, the smallest clearance and planning-time percentiles, for
+the B-matrix rule, the local QP alone and the QP with its OMPL escape. The QP must show no
+penetration of any kind and no limit violation.
 
     python experiments/stress.py [--n 1000] [--seed 7] [--out stress.json]
 
@@ -27,40 +29,52 @@ from qpmp import summary
 from qpmp.random_tasks import random_tasks
 
 OPTIONS: dict[str, Any] = {"max_steps": 200, "dt": 0.02, "stall_time": 0.5, "tau": 0.05, "near_tau": 0.2}
-METHODS = ("bmatrix", "qp")
+# label -> (method, options): the report's rule, the local QP alone, and the QP with its escape
+METHODS: dict[str, tuple[str, dict[str, Any]]] = {
+    "bmatrix": ("bmatrix", {}),
+    "qp, no escape": ("qp", {"escape": "none"}),
+    "qp": ("qp", {}),
+}
 
 
 def run(n: int, seed: int) -> dict[str, dict[str, Any]]:
-    """Plan and evaluate ``n`` tasks with both methods; aggregate per robot and method."""
+    """Plan and evaluate ``n`` tasks with every method of :data:`METHODS`; aggregate per robot and method."""
     raw: dict[str, dict[str, list[Any]]] = collections.defaultdict(lambda: collections.defaultdict(list))
     tasks = random_tasks(("elbow6", "baxter_left"), n, seed=seed, boxes=(1, 5), waypoints=(1, 3))
     for task in tqdm(tasks, total=n, desc="stress", unit="task", disable=None):
-        for method in METHODS:
-            key = f"{task.robot.name}/{method}"
+        for label, (method, options) in METHODS.items():
+            key = f"{task.robot.name}/{label}"
             try:
-                traj = qpmp.plan(task, method=method, **OPTIONS)
+                traj = qpmp.plan(task, method=method, **OPTIONS, **options)
             except qpmp.SingularityError:
                 raw[key]["status"].append("SINGULAR_START")
                 continue
             report = qpmp.evaluate(traj, task)
             raw[key]["status"].append(traj.status.name)
+            raw[key]["valid"].append(report.valid)
             raw[key]["clearance"].append(report.clearance)
+            raw[key]["own"].append(min(report.self_clearance, report.body_clearance))
             raw[key]["limits"].append(report.joint_limit_violations)
             raw[key]["speed"].append(report.velocity_violations)
+            raw[key]["escapes"].append(report.escapes)
             raw[key]["time"].append(traj.compute_time)
     out = {}
     for key, r in sorted(raw.items()):
-        clearance, times = np.array(r["clearance"]), np.array(r["time"]) * 1000
+        clearance, own, times = np.array(r["clearance"]), np.array(r["own"]), np.array(r["time"]) * 1000
         counts = collections.Counter(r["status"])
         out[key] = {
             "plans": len(r["status"]),
             "success_rate": counts["SUCCESS"] / len(r["status"]),
+            "valid_success_rate": float(np.mean(r["valid"])) if r["valid"] else 0.0,
             "statuses": dict(counts),
             "penetrating_plans": int(np.sum(clearance < 0.0)),
             "deepest_penetration_m": float(max(0.0, -clearance.min())) if clearance.size else 0.0,
             "min_clearance_m": float(clearance.min()) if clearance.size else None,
+            "own_penetrating_plans": int(np.sum(own < 0.0)),
+            "min_own_clearance_m": float(own.min()) if own.size else None,
             "plans_outside_joint_limits": int(np.sum(np.array(r["limits"]) > 0)),
             "plans_over_velocity_limits": int(np.sum(np.array(r["speed"]) > 0)),
+            "plans_with_escapes": int(np.sum(np.array(r["escapes"]) > 0)),
             "time_ms_p50_p90_p99": [float(np.percentile(times, p)) for p in (50, 90, 99)]
             if times.size
             else None,
@@ -72,11 +86,14 @@ HEADER = [
     "robot/method",
     "plans",
     "success",
+    "valid success",
     "statuses",
     "penetrating (deepest)",
     "min clearance",
+    "own-body/self penetrating (min)",
     "outside limits",
     "over speed",
+    "escaped",
     "time p50/p90/p99 (ms)",
 ]
 
@@ -91,11 +108,15 @@ def rows(results: dict[str, dict[str, Any]]) -> list[list[str]]:
                 key,
                 str(r["plans"]),
                 f"{r['success_rate']:.1%}",
+                f"{r.get('valid_success_rate', float('nan')):.1%}",
                 " ".join(f"{k}:{v}" for k, v in r["statuses"].items()),
                 f"{r['penetrating_plans']} ({r['deepest_penetration_m'] * 1000:.0f} mm)",
                 f"{(r['min_clearance_m'] or 0.0) * 1000:+.1f} mm",
+                f"{r.get('own_penetrating_plans', '-')} "
+                f"({(r.get('min_own_clearance_m') or 0.0) * 1000:+.1f} mm)",
                 str(r["plans_outside_joint_limits"]),
                 str(r["plans_over_velocity_limits"]),
+                str(r.get("plans_with_escapes", "-")),
                 "/".join(f"{v:.0f}" for v in t),
             ]
         )
@@ -116,9 +137,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"\nwrote {args.out}")
     qp_bad = sum(
-        r["penetrating_plans"] + r["plans_outside_joint_limits"]
+        r["penetrating_plans"] + r["own_penetrating_plans"] + r["plans_outside_joint_limits"]
         for k, r in results.items()
-        if k.endswith("/qp")
+        if "/qp" in k
     )
     return 1 if qp_bad else 0
 

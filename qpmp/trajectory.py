@@ -28,7 +28,9 @@ class Trajectory:
 
     ``segment[i]`` is the index of the waypoint being approached at row ``i``; the row that
     reaches waypoint k already belongs to segment k + 1. Per-row records ``d``, ``phi`` (distance
-    to that waypoint) and ``tau``, ``beta`` (of the step leaving the row, NaN on the last row).
+    to that waypoint) and ``tau``, ``beta`` (of the step leaving the row, NaN on the last row and
+    on the rows an escape planned). ``escapes`` lists the (first, last) rows of every escape
+    (:mod:`qpmp.planners.escape`).
     """
 
     q: Array
@@ -47,6 +49,8 @@ class Trajectory:
     beta: Array
     options: dict[str, Any] = field(default_factory=dict)
     task_data: dict[str, Any] | None = None  # the task as Task.to_dict(), so files are self-contained
+    escapes: list[tuple[int, int]] = field(default_factory=list)  # (first, last) rows of each escape
+    escape_time: float = 0.0  # seconds of compute_time spent planning escapes
 
     @classmethod
     def from_loop(
@@ -77,6 +81,8 @@ class Trajectory:
             beta=result.beta,
             options=options,
             task_data=task_data,
+            escapes=[(int(a), int(b)) for a, b in result.escapes],
+            escape_time=result.escape_time,
         )
 
     @classmethod
@@ -127,6 +133,14 @@ class Trajectory:
         return len(self.q) - 1
 
     @property
+    def escape_rows(self) -> NDArray[np.bool_]:
+        """For every row: was it planned by an escape?"""
+        mask = np.zeros(len(self.q), dtype=bool)
+        for first, last in self.escapes:
+            mask[first : last + 1] = True
+        return mask
+
+    @property
     def theta(self) -> Array:
         """The report's n × (m+1) view of the joint path."""
         return self.q.T
@@ -160,6 +174,8 @@ class Trajectory:
             "task": self.task,
             "options": _jsonable(self.options),
             "task_data": self.task_data,
+            "escapes": [list(e) for e in self.escapes],
+            "escape_time": self.escape_time,
         }
         with p.open("wb") as fh:
             np.savez_compressed(
@@ -188,11 +204,14 @@ class Trajectory:
             task=meta["task"],
             options=_current_damping(meta["method"], meta["options"]),
             task_data=meta.get("task_data"),
+            escapes=[(int(a), int(b)) for a, b in meta.get("escapes", [])],
+            escape_time=float(meta.get("escape_time", 0.0)),
             **arrays,
         )
 
     def to_csv(self, path: str | Path, joint_names: list[str] | None = None) -> Path:
-        """One row per configuration: t, segment, joints, tool position and quaternion, d, φ."""
+        """One row per configuration: t, segment, joints, tool position and quaternion, d, φ, and
+        whether an escape planned the row."""
         from qpmp.dualquat import quat_from_matrix
 
         p = Path(path)
@@ -200,14 +219,17 @@ class Trajectory:
         quats = quat_from_matrix(self.poses[:, :3, :3])
         with p.open("w", newline="") as fh:
             writer = csv.writer(fh)
-            writer.writerow(["t", "segment", *names, "x", "y", "z", "qw", "qx", "qy", "qz", "d", "phi"])
+            writer.writerow(
+                ["t", "segment", *names, "x", "y", "z", "qw", "qx", "qy", "qz", "d", "phi", "escape"]
+            )
+            escape = self.escape_rows
             for i in range(len(self.q)):
                 writer.writerow(
                     [repr(float(self.t[i])), int(self.segment[i])]
                     + [repr(float(v)) for v in self.q[i]]
                     + [repr(float(v)) for v in self.poses[i, :3, 3]]
                     + [repr(float(v)) for v in quats[i]]
-                    + [repr(float(self.d[i])), repr(float(self.phi[i]))]
+                    + [repr(float(self.d[i])), repr(float(self.phi[i])), int(escape[i])]
                 )
         return p
 
@@ -224,6 +246,8 @@ class Trajectory:
             task=self.task,
             options=_jsonable(self.options),
             task_data=self.task_data,
+            escapes=[list(e) for e in self.escapes],
+            escape_time=self.escape_time,
         )
         return out
 

@@ -8,6 +8,7 @@ import qpsolvers
 from scipy.optimize import minimize
 
 import qpmp
+from qpmp.planners import LoopOptions
 from qpmp.planners.backends import Fallback, OsqpWorkspace, QpsolversBackend, SolverError
 from qpmp.planners.limits import CollisionBlock
 from qpmp.planners.qp import QpOptions, QpStep, default_blocks
@@ -113,10 +114,10 @@ def test_a_plan_whose_primary_solver_fails_finishes_on_the_fallback() -> None:
         task.robot,
         default_blocks(task.robot, task.obstacles, opts, task.product),
         opts,
-        qpmp.methods.build_qp(task, opts)[0].posture,
+        qpmp.methods.build_qp(task, opts, LoopOptions())[0].posture,
         Fallback(primary, QpsolversBackend("daqp")),
     )
-    from qpmp.planners import LoopOptions, run
+    from qpmp.planners import run
 
     result = run(task.robot, task.start, task.waypoints, rule, LoopOptions())
     assert result.status is qpmp.Status.SUCCESS, result.message
@@ -130,7 +131,7 @@ def test_without_a_fallback_a_failed_solve_ends_infeasible_naming_rows() -> None
     rule = QpStep(
         task.robot, default_blocks(task.robot, task.obstacles, opts, task.product), opts, None, Failing()
     )
-    from qpmp.planners import LoopOptions, run
+    from qpmp.planners import run
 
     result = run(task.robot, task.start, task.waypoints, rule, LoopOptions())
     assert result.status is qpmp.Status.INFEASIBLE

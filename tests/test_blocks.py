@@ -81,11 +81,12 @@ def test_stack_layout_and_names(baxter: qpmp.Robot) -> None:
     task = qpmp.Task.load("report_baxter")
     blocks = default_blocks(baxter, task.obstacles, QpOptions(), task.product)
     stack = BlockStack([*blocks, ToolBelowCeiling(baxter, 1.0)], baxter.n)
-    n_pairs = len(blocks[2].names)
+    n_pairs = len(blocks[2].names) + len(blocks[3].names)  # obstacle pairs, then own-body and self
     assert stack.A.shape == (baxter.n + n_pairs + 1, baxter.n)
     np.testing.assert_array_equal(stack.A[: baxter.n], np.eye(baxter.n))
     assert stack.names[-1] == "tool z <= 1.0"
     assert stack.names[baxter.n].startswith("pair (")
+    assert stack.names[baxter.n + len(blocks[2].names)].startswith(("self (", "body ("))
 
 
 def test_built_in_blocks_public_rows_match_their_fast_path() -> None:

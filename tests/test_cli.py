@@ -80,7 +80,7 @@ def test_plan_each_report_task(task: str, tmp_path: Path) -> None:
 
 
 def test_plan_that_does_not_succeed_exits_1(tmp_path: Path) -> None:
-    result = qpmp("plan", "report_elbow_direct", "--method", "qp", "--out", str(tmp_path))
+    result = qpmp("plan", "report_elbow_direct", "--method", "qp", "--out", str(tmp_path), "escape=none")
     assert result.returncode == 1
     assert "STALLED" in result.stdout
 

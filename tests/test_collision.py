@@ -137,14 +137,13 @@ def test_far_scene_sends_nothing_to_fcl(elbow: qpmp.Robot) -> None:
 
 def test_obstacle_inside_a_robot_box_is_penetrating(baxter: qpmp.Robot) -> None:
     """A small box wholly inside a torso box: no surface triangles meet, yet it penetrates."""
-    chest = next(g for g in baxter.collision_geoms if g.name == "torso_chest_back")
+    chest = max((g for g in baxter.collision_geoms if g.link == "torso"), key=lambda g: min(g.size))
     centre = baxter.model.geom_pos[chest.geom_id]
     inner = qpmp.Box(centre, (0.05, 0.05, 0.05))
     d = CollisionChecker(baxter, [inner]).distances(np.zeros(7))
-    torso = [g.name for g in baxter.collision_geoms].index("torso_chest_back")
-    # the shortest way out is along x (the box's thinnest half extent) plus the inner half-width
-    assert min(chest.size) == chest.size[0]
-    assert d.distance[torso] == pytest.approx(-(chest.size[0] + 0.025), abs=1e-6)
+    torso = [g.name for g in baxter.collision_geoms].index(chest.name)
+    # the shortest way out is along the box's thinnest half extent, plus the inner half-width
+    assert d.distance[torso] == pytest.approx(-(min(chest.size) + 0.025), abs=1e-6)
 
 
 def test_capsule_core_wholly_inside_an_obstacle(elbow: qpmp.Robot) -> None:

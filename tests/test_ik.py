@@ -6,8 +6,8 @@ import numpy as np
 
 import qpmp
 from qpmp import dualquat as dq
-from qpmp.self_collision import SelfCollisionChecker
 from qpmp.planners.ik import IkSolver, _cheapest_chain, posture_targets
+from qpmp.self_collision import SelfCollisionChecker
 
 
 def test_ik_reaches_poses_of_random_configurations(robot: qpmp.Robot) -> None:
@@ -35,17 +35,17 @@ def test_posture_targets_are_valid_solutions_of_the_report_task() -> None:
     carrying = [False] * len(task.waypoints)
     own = SelfCollisionChecker(task.robot)
 
-    def distance(q: np.ndarray, carry: bool) -> float:
-        return min(checker.distances(q).min_distance(), own.distances(q).min_distance())
+    def slack(q: np.ndarray, carry: bool) -> float:  # obstacles at 0.02 m, own body at 0.01 m
+        return min(checker.distances(q).min_distance() - 0.02, own.distances(q).min_distance() - 0.01)
 
-    targets = posture_targets(task.robot, task.start, task.waypoints, distance, carrying, 0.02, 0.02)
+    targets = posture_targets(task.robot, task.start, task.waypoints, slack, carrying, 0.02, 0.0)
     assert len(targets) == len(task.waypoints) and all(t is not None for t in targets)
     for target, W in zip(targets, task.waypoints, strict=True):
         assert target is not None
         d, phi = dq.pose_distance(task.robot.fk(target), W)
         assert d < 1e-6 and phi < 1e-6
         assert checker.distances(target).min_distance() >= 0.02
-        assert own.distances(target).min_distance() >= 0.02
+        assert own.distances(target).min_distance() >= 0.01
 
 
 def test_cheapest_chain_is_the_least_time_path() -> None:

@@ -50,7 +50,7 @@ class HalfStep:
 
 def test_a_new_method_is_one_registry_entry(tmp_path: Path) -> None:
     method = Method(
-        "half", "half the B-matrix step", HalfOptions, lambda t, o: (HalfStep(t.robot, o.scale), {})
+        "half", "half the B-matrix step", HalfOptions, lambda t, o, loop: (HalfStep(t.robot, o.scale), {})
     )
     register(method)
     try:

@@ -75,8 +75,9 @@ def test_without_via_points_bmatrix_penetrates_and_qp_does_not(qp_runs: dict, na
     assert_safe(report)
 
 
-def test_a_blocked_plan_stalls_naming_the_binding_pairs(qp_runs: dict) -> None:
-    _, traj, _ = qp_runs["report_elbow_direct"]  # the 6-DOF arm cannot get round the bench
+def test_a_blocked_plan_stalls_naming_the_binding_pairs() -> None:
+    task = qpmp.Task.load("report_elbow_direct")  # the local QP alone cannot get round the bench
+    traj = qpmp.plan(task, method="qp", escape="none")
     assert traj.status is qpmp.Status.STALLED
     assert "binding: " in traj.message and "pair (" in traj.message and "workbench" in traj.message
 
@@ -146,7 +147,8 @@ def test_one_osqp_workspace_per_plan(monkeypatch: pytest.MonkeyPatch) -> None:
 def test_qp_step_is_the_bmatrix_step_when_no_row_binds(robot_name: str) -> None:
     robot = qpmp.Robot.load(robot_name)
     rng = np.random.default_rng(0)
-    rule = QpStep.for_scene(robot, [], QpOptions(damping=1e-12, posture="none", limit_margin=0.0))
+    options = QpOptions(damping=1e-12, posture="none", limit_margin=0.0, self_collision=False)
+    rule = QpStep.for_scene(robot, [], options)
     bmatrix = BMatrixStep(robot)
     for _ in range(20):
         q = rng.uniform(robot.lower + 0.3, robot.upper - 0.3)

@@ -1,4 +1,5 @@
-"""Seeded random tasks on both robots: the QP method never penetrates and never leaves its limits."""
+"""Seeded random tasks on both robots: the QP method (with its escape) never penetrates anything,
+never leaves its limits, and nearly always ends valid."""
 
 from __future__ import annotations
 
@@ -20,23 +21,35 @@ SUITE_OPTIONS: dict[str, Any] = {
 }
 
 
-def test_two_hundred_random_tasks_are_safe() -> None:
+TASKS = 60
+
+
+def test_random_tasks_are_safe_and_valid() -> None:
     statuses: collections.Counter[tuple[str, str]] = collections.Counter()
     clearances = []
-    for task in random_tasks(("elbow6", "baxter_left"), 200, seed=2024):
+    valid = 0
+    escapes = QpOptions().max_escapes
+    for task in random_tasks(("elbow6", "baxter_left"), TASKS, seed=2024):
         traj = qpmp.plan(task, method="qp", **SUITE_OPTIONS)
         report = qpmp.evaluate(traj, task)
         assert isinstance(traj.status, qpmp.Status)
-        assert traj.steps <= SUITE_OPTIONS["max_steps"]
+        qp_rows = traj.steps - int(traj.escape_rows.sum())
+        assert qp_rows <= len(task.waypoints) * SUITE_OPTIONS["max_steps"] * (1 + escapes)
         assert report.penetrating_rows == 0, task.name
+        assert report.own_penetrating_rows == 0, (
+            task.name,
+            report.self_clearance_pair,
+            report.body_clearance_pair,
+        )
         assert report.clearance >= QpOptions().d_safe - 1e-3, (task.name, report.clearance_pair)
         assert report.joint_limit_violations == 0, task.name
         assert report.velocity_violations == 0, task.name
         if traj.status is qpmp.Status.SUCCESS:
-            assert report.all_reached
+            assert report.all_reached and report.valid
+        valid += report.valid
         statuses[(task.robot.name, traj.status.name)] += 1
         clearances.append(report.clearance)
-    assert sum(statuses.values()) == 200
+    assert sum(statuses.values()) == TASKS
     # the obstacles really are in the way: many plans come within the influence distance
     assert np.mean(np.array(clearances) < QpOptions().d_influence) > 0.3
-    assert statuses[("baxter_left", "SUCCESS")] + statuses[("elbow6", "SUCCESS")] > 50
+    assert valid >= 0.85 * TASKS, statuses

@@ -36,7 +36,7 @@ def test_csv_export(traj: qpmp.Trajectory, tmp_path: Path) -> None:
     path = traj.to_csv(tmp_path / "t.csv", joint_names=list(qpmp.Robot.load("baxter_left").joint_names))
     with path.open() as fh:
         rows = list(csv.reader(fh))
-    assert rows[0][:3] == ["t", "segment", "left_s0"] and rows[0][-2:] == ["d", "phi"]
+    assert rows[0][:3] == ["t", "segment", "left_s0"] and rows[0][-3:] == ["d", "phi", "escape"]
     assert len(rows) == traj.steps + 2
     last = rows[-1]
     np.testing.assert_array_equal(np.array(last[2:9], dtype=float), traj.q[-1])

@@ -17,7 +17,9 @@ from __future__ import annotations
 import argparse
 import sys
 import xml.etree.ElementTree as ET
+from contextlib import suppress
 from dataclasses import dataclass
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -196,18 +198,15 @@ def static_boxes(triangles: np.ndarray, cuts: tuple[float, ...]) -> list[tuple[n
     """Boxes (lower, upper corners) covering the mesh: per slab between consecutive heights, x bands
     of X_BAND merged while their y half-widths stay within MERGE_TOL, each the exact bounding box of
     the mesh in its region (:func:`region_box`)."""
-    vertices = triangles.reshape(-1, 3)
     heights = [-INF, *cuts, INF]
     boxes = []
-    for z0, z1 in zip(heights[:-1], heights[1:], strict=False):
+    for z0, z1 in pairwise(heights):
         lo, hi = region_box(triangles, (-INF, -INF, z0), (INF, INF, z1))
         edges = [*np.arange(lo[0], hi[0], X_BAND)[1:], INF]
         bands, start = [], -INF
         for x in edges:
-            try:
+            with suppress(ValueError):  # a band with no surface has no box
                 bands.append(((start, x), region_box(triangles, (start, -INF, z0), (x, INF, z1))))
-            except ValueError:  # no surface in this band
-                pass
             start = x
         group = [bands[0]]
         for band in bands[1:]:
@@ -218,7 +217,6 @@ def static_boxes(triangles: np.ndarray, cuts: tuple[float, ...]) -> list[tuple[n
             boxes.append(region_box(triangles, (group[0][0][0], -INF, z0), (group[-1][0][1], INF, z1)))
             group = [band]
         boxes.append(region_box(triangles, (group[0][0][0], -INF, z0), (group[-1][0][1], INF, z1)))
-    del vertices
     return boxes
 
 

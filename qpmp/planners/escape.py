@@ -12,12 +12,13 @@ waypoint, and hands it to the loop, which resumes the QP on the same segment:
    product; the tilt bound while carrying; and every user block's optional ``valid(q)``.
    Motions are checked every ``escape_resolution`` radians (OMPL's resolution is a fraction of
    the space's extent, about 12 rad here).
-3. **Tilt bound**: while the product is carried, no state may tilt it (angle between the tool's
-   z axis, the product's up axis, and world z) by more than
+3. **Tilt bound**: while the product is carried, no state may tilt it (angle between its up axis,
+   :meth:`qpmp.Product.up_axis`, and world z) by more than
    :math:`\max(\text{tilt at the segment's start}, \text{tilt at the waypoint}) + ` ``carry_tilt``.
-4. The planner (RRT-Connect by default) solves within ``escape_time``; the path is simplified,
-   then sampled at ``dt`` with every joint within its velocity limit, and every sample is checked
-   again (densely) before it is used.
+4. The planner (RRT-Connect by default) solves within ``escape_time``; the path is simplified
+   (OMPL's vertex reduction, rope shortcutting and collapsing, all bounded by iteration counts, not
+   time, so the result does not depend on the machine's speed), then sampled at ``dt`` with every
+   joint within its velocity limit, and every sample is checked again (densely) before it is used.
 5. **Hand-over**: the sampled path is cut where the tool first comes within ``near_distance`` of
    the waypoint, so the final approach is still the ScLERP/QP path; the goal becomes the segment's
    posture target. A second escape on the same segment goes all the way to the goal.
@@ -30,6 +31,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 from ompl import base as ob
@@ -52,13 +54,13 @@ ou.setLogLevel(ou.LOG_WARN)
 PLANNERS = ("RRTConnect", "RRT", "BKPIECE1", "KPIECE1", "LBKPIECE1", "PRM")
 GOALS = 8  # distinct IK goals kept per waypoint
 SPEED_FRACTION = 0.95  # sampled escape steps use at most this share of each velocity limit
-SIMPLIFY_SHARE = 0.5  # share of escape_time given to path simplification
 SAMPLE_TRIES = 20  # random configurations tried per IK seed for a valid one
 
 
-def tilt(rotation: Array) -> float:
-    """Angle (rad) between the tool's z axis (the carried product's up axis) and world z."""
-    return float(np.arccos(np.clip(rotation[2, 2], -1.0, 1.0)))
+def tilt(rotation: Array, up: Array) -> float:
+    """Angle (rad) between the carried product's up axis ``up`` (tool frame) and world z, for the
+    tool rotation ``rotation``."""
+    return float(np.arccos(np.clip(rotation[2] @ up, -1.0, 1.0)))
 
 
 @dataclass(frozen=True)
@@ -70,7 +72,7 @@ class EscapeSettings:
     seed: int = 0
     resolution: float = 0.02
     carry_tilt: float = float(np.radians(10.0))
-    ik_seeds: int = 24
+    ik_seeds: int = 48
     limit_margin: float = 0.02
     near_distance: float = 0.1
     max_escapes: int = 2
@@ -98,6 +100,7 @@ class StateValidity:
         self.own = SelfCollisionChecker(robot, product)
         self.blocks = [b for b in blocks if callable(getattr(b, "valid", None))]
         self._obstacle_names = obstacle_names(obstacles)
+        self.up = np.array([0.0, 0.0, 1.0])  # the product's up axis in the tool frame (set per task)
 
     def slack(self, q: Array, carrying: bool) -> tuple[float, str, float]:
         """The smallest ``d - d_safe`` (obstacle pairs) or ``d - d_self`` (own pairs), the pair's
@@ -117,10 +120,10 @@ class StateValidity:
         return best, name, distance
 
     def valid(self, q: Array, carrying: bool, tilt_bound: float = np.inf) -> bool:
-        """The full state test."""
+        """The full state test (``tilt_bound`` on the product's tilt while carrying)."""
         if np.any(q < self.lower) or np.any(q > self.upper):
             return False
-        if tilt_bound < np.pi and tilt(self.robot.fk(q)[:3, :3]) > tilt_bound:
+        if carrying and tilt_bound < np.pi and tilt(self.robot.fk(q)[:3, :3], self.up) > tilt_bound:
             return False
         if self.slack(q, carrying)[0] < 0.0:
             return False
@@ -159,6 +162,8 @@ class OmplEscape:
         self.product = product
         self.posture = posture
         self.blocks_without_test = list(blocks_without_test)
+        if product is not None:
+            validity.up = product.up_axis(waypoints)
         self._goals: dict[tuple[int, float], list[Array]] = {}
         self._obstacles = obstacles
         self._ik: dict[bool, IkSolver] = {}
@@ -172,8 +177,9 @@ class OmplEscape:
         """The tilt bound of a carried segment (``inf`` when nothing is carried)."""
         if not self.carrying(segment):
             return np.inf
-        start = tilt(self.robot.fk(q_start)[:3, :3])
-        goal = tilt(self.waypoints[segment][:3, :3])
+        up = self.validity.up
+        start = tilt(self.robot.fk(q_start)[:3, :3], up)
+        goal = tilt(self.waypoints[segment][:3, :3], up)
         return max(start, goal) + self.settings.carry_tilt
 
     def goals(self, segment: int, seeds: Sequence[Array], tilt_bound: float) -> list[Array]:
@@ -253,7 +259,6 @@ class OmplEscape:
                 f"{reason}; no escape: constraint block(s) {', '.join(self.blocks_without_test)} "
                 "offer no valid(q) state test",
             )
-        s = self.settings
         carrying = self.carrying(segment)
         bound = self.tilt_bound(segment, rows[0])
         keep = len(rows)
@@ -288,7 +293,12 @@ class OmplEscape:
         self, start: Array, goals: list[Array], segment: int, carrying: bool, bound: float
     ) -> tuple[list[Array], float]:
         s, n = self.settings, self.robot.n
+        # OMPL re-seeds its generator even after sampling has started (it logs an error saying it
+        # may not be deterministic; measured: the same seed gives the same path, in one process
+        # or two), so the log is silenced around the call.
+        ou.setLogLevel(ou.LOG_NONE)
         ou.RNG.setSeed(int(s.seed) * 1000 + segment + 1)
+        ou.setLogLevel(ou.LOG_WARN)
         space = ob.RealVectorStateSpace(n)
         limits = ob.RealVectorBounds(n)
         for i in range(n):
@@ -317,17 +327,21 @@ class OmplEscape:
         if not setup.haveExactSolutionPath():
             raise StepFailed(
                 Status.ESCAPE_TIMEOUT,
-                f"segment {segment}: the {s.planner} escape found no path in {s.time_limit} s ({status})",
+                f"the {s.planner} escape found no path in {s.time_limit} s ({status})",
             )
-        setup.simplifySolution(SIMPLIFY_SHARE * s.time_limit)
-        states = setup.getSolutionPath().getStates()
+        path = setup.getSolutionPath()
+        simplifier = og.PathSimplifier(info)  # iteration-bounded steps only: no timing in the result
+        simplifier.reduceVertices(path)
+        simplifier.ropeShortcutPath(path)
+        simplifier.collapseCloseVertices(path)
+        states = path.getStates()
         return [np.array([st[i] for i in range(n)]) for st in states], elapsed
 
     def _sample(self, path: list[Array], dt: float) -> Array:
         """The path at ``dt``: each edge in equal steps, every joint within its velocity limit."""
         step = SPEED_FRACTION * self.robot.velocity_limit * dt
         out = []
-        for a, b in zip(path[:-1], path[1:], strict=True):
+        for a, b in pairwise(path):
             k = max(1, int(np.ceil(np.max(np.abs(b - a) / step))))
             out += [a + (b - a) * (i / k) for i in range(1, k + 1)]
         return np.array(out).reshape(-1, self.robot.n)

@@ -74,9 +74,10 @@ def posture_targets(
     """One IK target per waypoint (None where no valid solution was found).
 
     Candidates per waypoint come from IK seeded with the previous waypoint's candidates and random
-    joints; a candidate must respect the limits less ``margin`` and keep ``clearance``:
-    ``distance(q, carrying)`` is its smallest distance over the collision model. Among all chains of candidates, the one with the least total motion time from
-    ``start`` (sum over segments of max_i |Δθ_i| / v_max,i) is chosen, by dynamic programming.
+    joints; a candidate must respect the limits less ``margin`` and have
+    ``distance(q, carrying) >= clearance`` (its distance over the collision model, or a slack).
+    Among all chains of candidates, the one with the least total motion time from ``start`` (sum
+    over segments of max_i |Δθ_i| / v_max,i) is chosen, by dynamic programming.
     """
     ik = IkSolver(robot, margin)
     rng = np.random.default_rng(rng_seed)

@@ -35,8 +35,8 @@ from qpmp.errors import OptionError
 from qpmp.planners.blocks import BoundBlock, RowBlock
 from qpmp.planners.loop import Status, StepFailed, StepRequest
 from qpmp.robot import Robot
-from qpmp.self_collision import PairDistances, SelfCollisionChecker
 from qpmp.scene import Box, Product, obstacle_names
+from qpmp.self_collision import PairDistances, SelfCollisionChecker
 
 GUARD_TOL = 1e-4  # m: how far below d_s a pair may end a step (see CollisionBlock.accept)
 GUARD_CREEP = 1e-6  # m: how far a pair in the band below d_s - GUARD_TOL may creep per step

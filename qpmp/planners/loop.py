@@ -217,7 +217,13 @@ def run(
     t0 = time.perf_counter()
     escape = getattr(rule, "escape", None)
     q = np.array(start, dtype=float)
-    rows_q, rows_pose, rows_seg, rows_d, rows_phi, rows_tau, rows_beta = [], [], [], [], [], [], []
+    rows_q: list[Array] = []
+    rows_pose: list[Array] = []
+    rows_seg: list[int] = []
+    rows_d: list[float] = []
+    rows_phi: list[float] = []
+    rows_tau: list[float] = []
+    rows_beta: list[float] = []
     escapes: list[tuple[int, int]] = []
     escape_time = 0.0
     status, message = Status.SUCCESS, "every waypoint reached"

@@ -50,7 +50,7 @@ from qpmp._typing import Array
 from qpmp.errors import OptionError
 from qpmp.planners.backends import Fallback, OsqpWorkspace, QpBackend, QpsolversBackend, SolverError
 from qpmp.planners.blocks import BlockStack, RowBlock, check_blocks
-from qpmp.planners.escape import PLANNERS, EscapeSettings
+from qpmp.planners.escape import PLANNERS, EscapeSettings, OmplEscape
 from qpmp.planners.limits import (
     CollisionBlock,
     CollisionSettings,
@@ -99,13 +99,13 @@ class QpOptions:
         "ompl", '"ompl": a global OMPL escape when a segment stalls; "none": the local QP only'
     )
     escape_planner: str = option("RRTConnect", f"OMPL planner of the escape: one of {', '.join(PLANNERS)}")
-    escape_time: float = option(1.0, "s: time limit of one escape's search (simplification: half as much)")
+    escape_time: float = option(1.0, "s: time limit of one escape's search")
     escape_seed: int = option(0, "seed of OMPL's RNG and of the IK seeds (plans stay bitwise repeatable)")
     escape_resolution: float = option(0.02, "rad: the escape checks motions at this joint-space resolution")
     carry_tilt: float = option(
         float(np.radians(10.0)), "rad: an escape may tilt the carried product this much beyond its ends"
     )
-    ik_seeds: int = option(24, "random IK seeds per waypoint for the escape's goal set")
+    ik_seeds: int = option(48, "random IK seeds per waypoint for the escape's goal set")
     max_escapes: int = option(2, "escapes per segment before the segment ends STALLED / STEP_BUDGET")
     constraints: Sequence[RowBlock] = option((), "extra constraint blocks (qpmp.RowBlock instances)")
 
@@ -314,6 +314,7 @@ class QpStep:
         self.stack = BlockStack(check_blocks(blocks, "blocks"), robot.n)
         self.backend = backend if backend is not None else opts.make_backend(bound_rows=robot.n)
         self._all_rows = np.arange(len(self.stack.names))
+        self.escape: OmplEscape | None = None  # the global escape the loop calls when a segment stalls
         self._last: tuple[Array, NDArray[np.intp]] | None = None
 
     @classmethod
