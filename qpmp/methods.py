@@ -167,7 +167,6 @@ def build_qp(task: Task, options: QpOptions, loop: LoopOptions) -> tuple[QpStep,
         rule.escape = OmplEscape(
             robot,
             task.waypoints,
-            task.obstacles,
             validity,
             options.escape_settings(loop.schedule.near_distance),
             product,

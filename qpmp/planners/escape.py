@@ -43,7 +43,6 @@ from qpmp._typing import Array
 from qpmp.collision import CollisionChecker
 from qpmp.planners.blocks import RowBlock
 from qpmp.planners.ik import IkSolver
-from qpmp.planners.limits import CollisionSettings, FclCollisionLimit, SelfCollisionLimit
 from qpmp.planners.loop import Status, StepFailed
 from qpmp.robot import Robot
 from qpmp.scene import Box, Product, obstacle_names
@@ -148,7 +147,6 @@ class OmplEscape:
         self,
         robot: Robot,
         waypoints: Sequence[Array],
-        obstacles: Sequence[Box],
         validity: StateValidity,
         settings: EscapeSettings,
         product: Product | None = None,
@@ -165,8 +163,7 @@ class OmplEscape:
         if product is not None:
             validity.up = product.up_axis(waypoints)
         self._goals: dict[tuple[int, float], list[Array]] = {}
-        self._obstacles = obstacles
-        self._ik: dict[bool, IkSolver] = {}
+        self._ik = IkSolver(robot, settings.limit_margin)
         self.used: dict[int, int] = {}
 
     def carrying(self, segment: int) -> bool:
@@ -195,9 +192,8 @@ class OmplEscape:
         found: list[Array] = []
         reached: list[Array] = []
         candidates = [*seeds, *(self._valid_sample(rng, lower, upper, carrying) for _ in range(s.ik_seeds))]
-        ik = self._ik_solver(carrying)
         for seed in candidates:
-            q = ik.solve(W, seed)
+            q = self._ik.solve(W, seed)
             if q is None or not robot.within_limits(q, tol=-s.limit_margin + 1e-9):
                 continue
             if any(np.abs(q - other).max() < 1e-3 for other in reached):
@@ -213,20 +209,6 @@ class OmplEscape:
             )
         self._goals[key] = found
         return found
-
-    def _ik_solver(self, carrying: bool) -> IkSolver:
-        """The collision-aware IK (rows at the safety distance) for a carried or a free segment."""
-        if carrying not in self._ik:
-            s = self.settings
-            v = self.validity
-            limits = [
-                FclCollisionLimit(
-                    self.robot, self._obstacles, CollisionSettings(v.d_safe), self.product, carrying
-                ),
-                SelfCollisionLimit(self.robot, CollisionSettings(v.d_self), self.product, carrying),
-            ]
-            self._ik[carrying] = IkSolver(self.robot, s.limit_margin, limits=limits)
-        return self._ik[carrying]
 
     def _valid_sample(self, rng: np.random.Generator, lower: Array, upper: Array, carrying: bool) -> Array:
         """A uniform sample within the limits, the first valid one of SAMPLE_TRIES (else the last)."""

@@ -16,8 +16,8 @@ All rows bound the joint displacement :math:`\Delta\theta` of one step (mink's :
 (:mod:`qpmp.planners.blocks`) they are :class:`JointPositionBlock`, :class:`JointVelocityBlock`
 and :class:`CollisionBlock` (whose ``accept`` is the FCL guard), which the QP step stacks into one
 persistent OSQP workspace. :class:`JointPositionLimit`, :class:`JointVelocityLimit`,
-:class:`FclCollisionLimit` and :class:`SelfCollisionLimit` wrap the same code as mink limits, so
-they also work in ``mink.solve_ik`` (the escape's collision-aware IK uses them).
+:class:`FclCollisionLimit` wrap the same code as mink limits, so they also work in
+``mink.solve_ik``.
 """
 
 from __future__ import annotations
@@ -407,26 +407,6 @@ class FclCollisionLimit(mink.Limit):
         carrying: bool = False,
     ) -> None:
         self.rows = CollisionRows(robot, obstacles, settings, product)
-        self.carrying = carrying
-
-    def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> mink.Constraint:
-        C, lo, active = self.rows.rows(configuration.q, self.carrying)
-        if not active.size:
-            return mink.Constraint()
-        return mink.Constraint(G=-C[active], h=-lo[active])
-
-
-class SelfCollisionLimit(mink.Limit):
-    """qpmp's own-body and self rows as a mink limit: ``-n̂ᵀ (J_a - J_b) Δq ≤ ξ (d - d_s)``."""
-
-    def __init__(
-        self,
-        robot: Robot,
-        settings: CollisionSettings | None = None,
-        product: Product | None = None,
-        carrying: bool = False,
-    ) -> None:
-        self.rows = SelfCollisionRows(robot, settings, product)
         self.carrying = carrying
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> mink.Constraint:

@@ -1,0 +1,151 @@
+"""The OMPL escape: valid success where the local QP stalls, clear endings, and what it respects."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+import qpmp
+from qpmp.planners.qp import QpOptions
+
+
+@pytest.fixture(scope="module")
+def direct_elbow() -> tuple[qpmp.Task, qpmp.Trajectory, qpmp.Report]:
+    task = qpmp.Task.load("report_elbow_direct")
+    traj = qpmp.plan(task, method="qp")
+    return task, traj, qpmp.evaluate(traj, task)
+
+
+def test_the_escape_turns_a_stall_into_valid_success(direct_elbow: tuple) -> None:
+    task, traj, report = direct_elbow
+    assert qpmp.plan(task, method="qp", escape="none").status is qpmp.Status.STALLED
+    assert traj.status is qpmp.Status.SUCCESS and traj.escapes
+    assert report.valid and report.escapes == len(traj.escapes)
+    assert "escape" in traj.message
+    assert report.clearance >= QpOptions().d_safe - 1e-3
+
+
+def test_every_waypoint_is_reached_by_the_qp_not_the_escape(direct_elbow: tuple) -> None:
+    _, traj, _ = direct_elbow
+    escape = traj.escape_rows
+    for row in traj.segment_ends():
+        assert not escape[row]
+    for first, last in traj.escapes:  # the QP takes over short of the waypoint
+        assert traj.d[last] >= 0.1 - 1e-9
+        assert np.all(np.isnan(traj.tau[first - 1 : last]))
+
+
+def test_the_carried_product_stays_within_its_tilt_bound(direct_elbow: tuple) -> None:
+    _, _, report = direct_elbow
+    assert report.product_tilt_beyond_ends is not None
+    assert report.product_tilt_beyond_ends <= QpOptions().carry_tilt + 1e-9
+
+
+def test_a_tighter_tilt_bound_is_kept() -> None:
+    """7°: a narrower free space, so a longer search (5° takes about 5 s here)."""
+    task = qpmp.Task.load("report_elbow_direct")
+    bound = np.radians(7.0)
+    traj = qpmp.plan(task, method="qp", carry_tilt=bound, escape_time=4.0)
+    report = qpmp.evaluate(traj, task)
+    assert report.valid and report.escapes
+    assert report.product_tilt_beyond_ends is not None and report.product_tilt_beyond_ends <= bound + 1e-9
+
+
+def test_escape_rows_keep_the_velocity_limits(direct_elbow: tuple) -> None:
+    task, traj, _ = direct_elbow
+    first, last = traj.escapes[0]
+    steps = np.abs(np.diff(traj.q[first - 1 : last + 1], axis=0)) / traj.dt
+    assert np.all(steps <= task.robot.velocity_limit * (1 + 1e-9))
+
+
+class Harmless(qpmp.RowBlock):
+    """An inactive row; optionally with a state test that keeps one joint below a value."""
+
+    def __init__(self) -> None:
+        self.names = ["harmless"]
+
+    def rows(self, request: qpmp.StepRequest) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return np.zeros((1, len(request.q))), np.array([-np.inf]), np.array([np.inf])
+
+
+class HarmlessWithTest(Harmless):
+    def __init__(self, joint: int, limit: float) -> None:
+        super().__init__()
+        self.joint, self.limit = joint, limit
+
+    def valid(self, q: np.ndarray) -> bool:
+        return bool(q[self.joint] < self.limit)
+
+
+def test_a_user_block_without_a_state_test_is_not_escaped_past_silently() -> None:
+    task = qpmp.Task.load("report_elbow_direct")
+    traj = qpmp.plan(task, method="qp", constraints=[Harmless()])
+    assert traj.status is qpmp.Status.STALLED
+    assert "Harmless" in traj.message and "valid(q)" in traj.message
+
+
+def test_a_user_block_state_test_is_respected_by_the_escape(direct_elbow: tuple) -> None:
+    task, free, _ = direct_elbow
+    first, last = free.escapes[0]
+    joint = 4  # j5: the free escape swings it up to about -0.1 rad
+    limit = float(free.q[first : last + 1, joint].max()) - 0.02
+    traj = qpmp.plan(task, method="qp", constraints=[HarmlessWithTest(joint, limit)])
+    assert traj.status is qpmp.Status.SUCCESS and traj.escapes, traj.message
+    for a, b in traj.escapes:
+        assert np.all(traj.q[a : b + 1, joint] < limit)
+
+
+def _blocked_waypoint_task() -> qpmp.Task:
+    """The elbow arm's report task with a small box where the flange must be at the first waypoint:
+    every IK solution of that pose puts the flange (rigid with the tool) inside the box."""
+    task = qpmp.Task.load("report_elbow")
+    W = task.waypoints[0]
+    centre = W[:3, 3] - 0.1 * W[:3, 1]  # the flange lies along -y of the tool frame
+    blocker = qpmp.Box(centre, (0.04, 0.04, 0.04), name="blocker")
+    return qpmp.Task(
+        task.robot,
+        task.start,
+        task.waypoints,
+        [*task.obstacles, blocker],
+        name="blocked",
+        waypoint_names=task.waypoint_names,
+        product=task.product,
+    )
+
+
+def test_a_waypoint_without_a_collision_free_ik_ends_infeasible_quickly() -> None:
+    task = _blocked_waypoint_task()
+    t0 = time.perf_counter()
+    traj = qpmp.plan(task, method="qp")
+    assert time.perf_counter() - t0 < 2.0 * 5  # the target is 2 s; CI machines are slower and shared
+    assert traj.status is qpmp.Status.INFEASIBLE
+    assert "waypoint 0" in traj.message and "no collision-free IK solution" in traj.message
+    assert "blocker" in traj.message
+
+
+def test_an_unreachable_waypoint_ends_infeasible() -> None:
+    task = qpmp.Task.load("report_elbow")
+    far = task.waypoints[0].copy()
+    far[:3, 3] = [2.5, 0.0, 0.8]  # beyond the arm's reach of 1.5 m
+    task = qpmp.Task(task.robot, task.start, [far], task.obstacles, name="far")
+    traj = qpmp.plan(task, method="qp")
+    assert traj.status is qpmp.Status.INFEASIBLE and "out of reach" in traj.message
+
+
+def test_an_escape_that_times_out_says_so() -> None:
+    task = qpmp.Task.load("report_elbow_direct")
+    traj = qpmp.plan(task, method="qp", escape_time=1e-6)
+    assert traj.status is qpmp.Status.ESCAPE_TIMEOUT
+    assert "found no path" in traj.message
+
+
+def test_escape_options_are_checked() -> None:
+    task = qpmp.Task.load("report_elbow")
+    with pytest.raises(qpmp.OptionError, match="escape"):
+        qpmp.plan(task, method="qp", escape="rrt")
+    with pytest.raises(qpmp.OptionError, match="escape_planner"):
+        qpmp.plan(task, method="qp", escape_planner="Dijkstra")
+    with pytest.raises(qpmp.OptionError, match="escape_time"):
+        qpmp.plan(task, method="qp", escape_time=0.0)

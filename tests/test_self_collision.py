@@ -1,0 +1,82 @@
+"""Own-body and self distances against MuJoCo's, and their rows against finite differences."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+import qpmp
+from qpmp.planners.limits import CollisionSettings, SelfCollisionRows
+from qpmp.self_collision import SelfCollisionChecker, collision_pairs, segment_distances
+
+
+def test_segment_distances_match_a_dense_search() -> None:
+    rng = np.random.default_rng(0)
+    p1, q1, p2, q2 = (rng.normal(size=(300, 3)) for _ in range(4))
+    q2[:50] = p2[:50]  # points
+    q1[50:80] = p1[50:80]
+    q2[100:150] = p2[100:150] + (q1[100:150] - p1[100:150])  # parallel
+    c1, c2, d = segment_distances(p1, q1, p2, q2)
+    np.testing.assert_allclose(np.linalg.norm(c1 - c2, axis=1), d, atol=1e-12)
+    t = np.linspace(0.0, 1.0, 301)
+    for i in range(300):
+        a = p1[i] + np.outer(t, q1[i] - p1[i])
+        b = p2[i] + np.outer(t, q2[i] - p2[i])
+        dense = np.min(np.linalg.norm(a[:, None] - b[None], axis=2))
+        assert dense - 0.02 <= d[i] <= dense + 1e-12  # never above a sampled distance
+
+
+@pytest.mark.parametrize("name", ["elbow6", "baxter_left"])
+def test_distances_match_mujoco(name: str) -> None:
+    """Exact pairs equal mj_geomDistance where they do not overlap deeply; every bound is below it."""
+    robot = qpmp.Robot.load(name)
+    product = qpmp.Product(0, 1, (0.06, 0.08, 0.05))
+    checker = SelfCollisionChecker(robot, product)
+    model, _ = qpmp.scene_model(robot, [], product)
+    data = mujoco.MjData(model)
+    ids = [model.geom(g.name).id for g in checker.geoms]
+    rng = np.random.default_rng(3)
+    exact_pairs = 0
+    for _ in range(150):
+        q = rng.uniform(robot.lower, robot.upper)
+        d = checker.distances(q, max_distance=0.1, carrying=True)
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        pairs = zip(checker.a, checker.b, strict=True)
+        ref = np.array([mujoco.mj_geomDistance(model, data, ids[a], ids[b], 10.0, None) for a, b in pairs])
+        assert np.all(d.distance[~d.exact] <= ref[~d.exact] + 1e-12)
+        assert np.all(np.sign(d.distance[d.exact]) == np.sign(ref[d.exact]))
+        shallow = d.exact & (ref > -0.005)
+        np.testing.assert_allclose(d.distance[shallow], ref[shallow], atol=1e-9)
+        exact_pairs += int(shallow.sum())
+    assert exact_pairs > 100
+
+
+def test_pairs_follow_the_allowed_collision_list(baxter: qpmp.Robot) -> None:
+    pairs = collision_pairs(baxter)
+    names = {(baxter.collision_geoms[a].link, baxter.collision_geoms[b].link) for a, b in pairs}
+    assert ("left_lower_shoulder", "torso") in names  # counted: it can swing into the chest
+    assert ("left_upper_shoulder", "torso") not in names  # adjacent
+    assert ("left_upper_forearm_visual", "left_upper_elbow_visual") not in names  # in contact at zero
+    assert all(not baxter.collision_geoms[a].static for a, _ in pairs)
+
+
+@pytest.mark.parametrize("name", ["elbow6", "baxter_left"])
+def test_rows_are_the_distance_gradient(name: str) -> None:
+    """For near pairs, C Δθ predicts the change of the distance to first order (both points move)."""
+    robot = qpmp.Robot.load(name)
+    rows = SelfCollisionRows(robot, CollisionSettings(d_safe=0.01, d_influence=0.3))
+    rng = np.random.default_rng(5)
+    checked = 0
+    while checked < 30:
+        q = rng.uniform(robot.lower + 0.2, robot.upper - 0.2)
+        C, _, active = rows.rows(q)
+        d0 = rows.distances(q).distance.copy()
+        for k in active[d0[active] > 0.005]:
+            direction = rng.normal(size=robot.n)
+            h = 1e-6
+            plus = rows.checker.distances(q + h * direction).distance[k]
+            minus = rows.checker.distances(q - h * direction).distance[k]
+            np.testing.assert_allclose(C[k] @ direction, (plus - minus) / (2 * h), atol=1e-5)
+            checked += 1
