@@ -63,28 +63,10 @@
       <geom name="torso_37" type="box" pos="0.13875 0 0.79475" size="0.00355 0.032 0.08055" rgba="0.25 0.25 0.28 1"/>
     </body>
     <body name="pedestal">
-      <geom name="pedestal_0" type="box" pos="-0.43695 0 -0.7854" size="0.06505 0.4157 0.1388" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_1" type="box" pos="-0.36695 0 -0.7854" size="0.00505 0.3754 0.1388" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_2" type="box" pos="-0.35695 0 -0.7854" size="0.00505 0.3457 0.1388" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_3" type="box" pos="-0.34695 0 -0.7854" size="0.00505 0.316 0.1388" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_4" type="box" pos="-0.32195 0 -0.7854" size="0.02005 0.2863 0.1388" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_5" type="box" pos="-0.25695 0 -0.7854" size="0.04505 0.2661 0.1388" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_6" type="box" pos="-0.16695 0 -0.69785" size="0.04505 0.2441 0.05385" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_7" type="box" pos="-0.07695 0 -0.69785" size="0.04505 0.2221 0.05385" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_8" type="box" pos="0.02305 0 -0.69785" size="0.05505 0.2127 0.05385" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_9" type="box" pos="0.11805 0 -0.69785" size="0.04005 0.2335 0.05385" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_10" type="box" pos="0.19805 0 -0.69785" size="0.04005 0.2544 0.05385" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_11" type="box" pos="0.32755 0 -0.7854" size="0.08955 0.4157 0.1388" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_12" type="box" pos="-0.15715 0 -0.35275" size="0.00505 0.0533 0.29125" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_13" type="box" pos="-0.14215 0 -0.35275" size="0.01005 0.0926 0.29125" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_14" type="box" pos="-0.12215 0 -0.35275" size="0.01005 0.1157 0.29125" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_15" type="box" pos="-0.09215 0 -0.3528" size="0.02005 0.1445 0.2913" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_16" type="box" pos="0.00785 0 -0.35275" size="0.08005 0.1606 0.29125" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_17" type="box" pos="0.10285 0 -0.35275" size="0.01505 0.1345 0.29125" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_18" type="box" pos="0.12785 0 -0.35275" size="0.01005 0.1093 0.29125" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_19" type="box" pos="0.14285 0 -0.35275" size="0.00505 0.0848 0.29125" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_20" type="box" pos="0.15285 0 -0.35275" size="0.00505 0.0629 0.29125" rgba="0.25 0.25 0.28 1"/>
-      <geom name="pedestal_21" type="box" pos="0.16 0 -0.35275" size="0.0022 0.0306 0.29125" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_0" type="box" pos="-0.39695 0 -0.7854" size="0.10505 0.4157 0.1388" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_1" type="box" pos="-0.02695 0 -0.7841" size="0.26505 0.2636 0.1401" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_2" type="box" pos="0.32755 0 -0.7854" size="0.08955 0.4157 0.1388" rgba="0.25 0.25 0.28 1"/>
+      <geom name="pedestal_3" type="box" pos="0 0 -0.35275" size="0.1622 0.1606 0.29125" rgba="0.25 0.25 0.28 1"/>
     </body>
     <body name="left_arm_mount" pos="0.024645 0.219645 0.118588" quat="0.923879181092213 0 0 0.3826842807646818">
       <body name="left_upper_shoulder" pos="0.055695 0 0.011038" quat="1.0 0 0 0">

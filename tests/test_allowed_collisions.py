@@ -75,7 +75,7 @@ def test_counted_pairs_are_not_in_contact_at_every_sample(robot: qpmp.Robot) -> 
 def test_baxter_static_boxes_cover_the_urdf_collision_meshes(baxter: qpmp.Robot) -> None:
     """Every vertex of the torso's and the pedestal's collision mesh lies in a box of that body, and
     every box touches its mesh's bounding box on every side (no box is grown beyond the mesh)."""
-    for body, (mesh, _) in STATIC_MESHES.items():
+    for body, (mesh, _, _) in STATIC_MESHES.items():
         vertices = read_stl(MESHES / mesh).reshape(-1, 3)
         boxes = [g for g in baxter.collision_geoms if g.link == body]
         inside = np.zeros(len(vertices), dtype=bool)

@@ -86,7 +86,10 @@ def test_stack_layout_and_names(baxter: qpmp.Robot) -> None:
     np.testing.assert_array_equal(stack.A[: baxter.n], np.eye(baxter.n))
     assert stack.names[-1] == "tool z <= 1.0"
     assert stack.names[baxter.n].startswith("pair (")
-    assert stack.names[baxter.n + len(blocks[2].names)].startswith(("self (", "body ("))
+    assert stack.names[baxter.n + len(blocks[2].names)] == "own-body/self slot 0"
+    stack.fill(qpmp.StepRequest.toward(task.start, baxter.fk(task.start), task.waypoints[0], 0.01, 1.0, 0))
+    own = stack.names[baxter.n + len(blocks[2].names)]  # a slot in use is named after its pair
+    assert own.startswith(("self (", "body (")), own
 
 
 def test_built_in_blocks_public_rows_match_their_fast_path() -> None:

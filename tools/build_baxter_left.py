@@ -37,13 +37,13 @@ INF = float("inf")
 # The static bodies' collision meshes (torso frame): the heights (m) that cut them into slabs where
 # the cross-section changes (base / shoulder mounts / chest / neck and head; pedestal foot /
 # column). Each slab is cut along x into bands of X_BAND, and neighbouring bands are merged while
-# their y half-widths differ by at most MERGE_TOL: one box per merged band (docs/conventions.md).
+# their y half-widths differ by at most the body's tolerance (m): one box per merged band
+# (docs/conventions.md). The pedestal's, below the arm's usual reach, is coarser (fewer rows).
 STATIC_MESHES = {
-    "torso": ("base_link_collision.STL", (0.038, 0.218, 0.578)),
-    "pedestal": ("pedestal_link_collision.STL", (-0.644,)),
+    "torso": ("base_link_collision.STL", (0.038, 0.218, 0.578), 0.02),
+    "pedestal": ("pedestal_link_collision.STL", (-0.644,), 0.15),
 }
 X_BAND = 0.01
-MERGE_TOL = 0.02
 
 
 @dataclass
@@ -157,9 +157,9 @@ def build(urdf: Path) -> str:
         "  </default>",
         "  <worldbody>",
     ]
-    for body, (mesh, cuts) in STATIC_MESHES.items():
+    for body, (mesh, cuts, tolerance) in STATIC_MESHES.items():
         out.append(f'    <body name="{body}">')
-        for k, (lower, upper) in enumerate(static_boxes(read_stl(MESHES / mesh), cuts)):
+        for k, (lower, upper) in enumerate(static_boxes(read_stl(MESHES / mesh), cuts, tolerance)):
             lower, upper = np.floor(lower * 1e4) / 1e4, np.ceil(upper * 1e4) / 1e4  # out to 0.1 mm
             out.append(
                 f'      <geom name="{body}_{k}" type="box" pos="{_vec(np.round((lower + upper) / 2, 5))}" '
@@ -194,10 +194,12 @@ def build(urdf: Path) -> str:
     return with_contact_section("\n".join(out))
 
 
-def static_boxes(triangles: np.ndarray, cuts: tuple[float, ...]) -> list[tuple[np.ndarray, np.ndarray]]:
+def static_boxes(
+    triangles: np.ndarray, cuts: tuple[float, ...], tolerance: float
+) -> list[tuple[np.ndarray, np.ndarray]]:
     """Boxes (lower, upper corners) covering the mesh: per slab between consecutive heights, x bands
-    of X_BAND merged while their y half-widths stay within MERGE_TOL, each the exact bounding box of
-    the mesh in its region (:func:`region_box`)."""
+    of X_BAND merged while their y half-widths stay within ``tolerance``, each the exact bounding
+    box of the mesh in its region (:func:`region_box`)."""
     heights = [-INF, *cuts, INF]
     boxes = []
     for z0, z1 in pairwise(heights):
@@ -211,7 +213,7 @@ def static_boxes(triangles: np.ndarray, cuts: tuple[float, ...]) -> list[tuple[n
         group = [bands[0]]
         for band in bands[1:]:
             widths = [b[1][1][1] - b[1][0][1] for b in [*group, band]]
-            if max(widths) - min(widths) <= 2 * MERGE_TOL:
+            if max(widths) - min(widths) <= 2 * tolerance:
                 group.append(band)
                 continue
             boxes.append(region_box(triangles, (group[0][0][0], -INF, z0), (group[-1][0][1], INF, z1)))

@@ -53,6 +53,11 @@ class RowBlock:
         """How messages name the block."""
         return type(self).__name__
 
+    def row_names(self) -> list[str]:
+        """The rows' names at the last step (default ``names``); a block whose rows change meaning
+        from step to step (slots) overrides this."""
+        return self.names
+
     def fill(self, request: StepRequest, A: Array, lower: Array, upper: Array) -> NDArray[np.intp]:
         """Write this step's rows into the views ``A`` (k, n), ``lower``, ``upper`` (k,) and return the
         rows that can bind (a finite bound). Built-in blocks override this with in-place code; the
@@ -152,6 +157,7 @@ class BlockStack:
         self._last_bounds: list[tuple[Array, Array]] = []  # each bound block's last (lower, upper)
         self._bound_rows = np.arange(n)
         self.names = [""] * n + [name for b in self.row_blocks for name in b.names]
+        self._renamed = [b for b in self.row_blocks if type(b).row_names is not RowBlock.row_names]
 
     @property
     def blocks(self) -> list[RowBlock]:
@@ -171,6 +177,8 @@ class BlockStack:
         active = None
         for offset, block, (A, lo, up) in self._row_views:
             rows = block.fill(request, A, lo, up)
+            if block in self._renamed:
+                self.names[offset : offset + len(block.names)] = block.row_names()
             if rows.size:
                 rows = rows + offset
                 active = rows if active is None else np.concatenate([active, rows])

@@ -5,8 +5,11 @@ obstacle local minimum), :class:`OmplEscape` plans a joint-space path from the l
 of the segment that is valid at the safety distance to a goal set of IK solutions of the
 waypoint, and hands it to the loop, which resumes the QP on the same segment:
 
-1. **Goals**: IK solutions of the waypoint (mink, :class:`qpmp.planners.ik.IkSolver`) from the
-   configured number of seeds that are within the limits less the limit margin and valid.
+1. **Goals**: IK solutions of the waypoint that are within the limits less the limit margin and
+   valid: all of them for the elbow arm (closed form, :mod:`qpmp.planners.analytic_ik`), else from
+   mink's IK (:class:`qpmp.planners.ik.IkSolver`) over the configured number of seeds. At the
+   first escape the goal sets of all later waypoints are computed too: a waypoint without one
+   ends the plan INFEASIBLE at once, naming it and its closest pair.
 2. **Validity** of a state is the whole collision model at the safety distance :math:`d_s`:
    obstacles (:mod:`qpmp.collision`), own body and self (:mod:`qpmp.self_collision`), the carried
    product; the tilt bound while carrying; and every user block's optional ``valid(q)``.
@@ -19,9 +22,12 @@ waypoint, and hands it to the loop, which resumes the QP on the same segment:
    (OMPL's vertex reduction, rope shortcutting and collapsing, all bounded by iteration counts, not
    time, so the result does not depend on the machine's speed), then sampled at ``dt`` with every
    joint within its velocity limit, and every sample is checked again (densely) before it is used.
-5. **Hand-over**: the sampled path is cut where the tool first comes within ``near_distance`` of
-   the waypoint, so the final approach is still the ScLERP/QP path; the goal becomes the segment's
-   posture target. A second escape on the same segment goes all the way to the goal.
+5. **Hand-over**: the first escape of a segment plans to pre-approach configurations (the
+   waypoint moved back by ``near_distance`` along the tool's approach axis, IK seeded at each
+   goal), or, where none is valid, to the goals with the sampled path cut where the tool first
+   comes within ``near_distance`` of the waypoint; so the final approach is the ScLERP/QP path,
+   straight along the approach axis. The nearest goal becomes the segment's posture target. A
+   second escape on the same segment goes all the way to the goal.
 
 OMPL's RNG is seeded before every escape (``escape_seed`` and the segment), so plans are bitwise
 repeatable.
@@ -41,6 +47,7 @@ from ompl import util as ou
 from qpmp import dualquat as dq
 from qpmp._typing import Array
 from qpmp.collision import CollisionChecker
+from qpmp.planners.analytic_ik import ANALYTIC_IK
 from qpmp.planners.blocks import RowBlock
 from qpmp.planners.ik import IkSolver
 from qpmp.planners.loop import Status, StepFailed
@@ -67,7 +74,7 @@ class EscapeSettings:
     """What the escape needs of the QP options (see :class:`qpmp.planners.qp.QpOptions`)."""
 
     planner: str = "RRTConnect"
-    time_limit: float = 1.0
+    time_limit: float = 3.0
     seed: int = 0
     resolution: float = 0.02
     carry_tilt: float = float(np.radians(10.0))
@@ -191,24 +198,48 @@ class OmplEscape:
         W = self.waypoints[segment]
         found: list[Array] = []
         reached: list[Array] = []
-        candidates = [*seeds, *(self._valid_sample(rng, lower, upper, carrying) for _ in range(s.ik_seeds))]
-        for seed in candidates:
-            q = self._ik.solve(W, seed)
+
+        def consider(q: Array | None) -> None:
             if q is None or not robot.within_limits(q, tol=-s.limit_margin + 1e-9):
-                continue
+                return
             if any(np.abs(q - other).max() < 1e-3 for other in reached):
-                continue
+                return
             reached.append(q)
             if self.validity.valid(q, carrying, tilt_bound):
                 found.append(q)
+
+        closed_form = ANALYTIC_IK.get(robot.name)
+        if closed_form is not None:  # every solution: the goal set is complete
+            for q in closed_form(robot, W):
+                consider(q)
+            searched = "its closed-form solutions"
+        else:
+            candidates = [
+                *seeds,
+                *(self._valid_sample(rng, lower, upper, carrying) for _ in range(s.ik_seeds)),
+            ]
+            for seed in candidates:
+                consider(self._ik.solve(W, seed))
                 if len(found) >= GOALS:
                     break
+            searched = f"{len(candidates)} IK seeds"
         if not found:
-            raise StepFailed(
-                Status.INFEASIBLE, self._no_goal_message(segment, reached, carrying, len(candidates))
-            )
+            raise StepFailed(Status.INFEASIBLE, self._no_goal_message(segment, reached, carrying, searched))
         self._goals[key] = found
         return found
+
+    def _check_later_waypoints(self, segment: int) -> None:
+        """Goal sets of the waypoints after ``segment`` (cached), so that a blocked one ends the plan
+        INFEASIBLE now, not after more stalls; a carried segment's tilt bound uses the previous
+        waypoint's tilt for its (not yet known) start."""
+        up = self.validity.up
+        for k in range(segment + 1, len(self.waypoints)):
+            bound = np.inf
+            if self.carrying(k):
+                ends = (self.waypoints[k - 1][:3, :3], self.waypoints[k][:3, :3])
+                bound = max(tilt(R, up) for R in ends) + self.settings.carry_tilt
+            seeds = [self.posture[k]] if self.posture and self.posture[k] is not None else []
+            self.goals(k, [s for s in seeds if s is not None], bound)
 
     def _valid_sample(self, rng: np.random.Generator, lower: Array, upper: Array, carrying: bool) -> Array:
         """A uniform sample within the limits, the first valid one of SAMPLE_TRIES (else the last)."""
@@ -219,13 +250,13 @@ class OmplEscape:
             q = rng.uniform(lower, upper)
         return q
 
-    def _no_goal_message(self, segment: int, reached: list[Array], carrying: bool, seeds: int) -> str:
+    def _no_goal_message(self, segment: int, reached: list[Array], carrying: bool, searched: str) -> str:
         if not reached:
-            return f"waypoint {segment} is out of reach: no IK solution within the limits from {seeds} seeds"
+            return f"waypoint {segment} is out of reach: no IK solution within the limits among {searched}"
         slack, name, d = max(self.validity.slack(q, carrying) for q in reached)
         return (
             f"waypoint {segment} has no collision-free IK solution: {len(reached)} solutions within the "
-            f"limits from {seeds} seeds; in the best, pair {name} is {d:.4f} m apart, {-slack:.4f} m "
+            f"limits among {searched}; in the best, pair {name} is {d:.4f} m apart, {-slack:.4f} m "
             "short of its safety distance"
         )
 
@@ -255,21 +286,38 @@ class OmplEscape:
             [self.posture[segment]] if self.posture and self.posture[segment] is not None else []
         )
         goals = self.goals(segment, seeds, bound)
-        path, elapsed = self._plan(start, goals, segment, carrying, bound)
+        self._check_later_waypoints(segment)
+        attempt = self.used.get(segment, 0)
+        self.used[segment] = attempt + 1
+        # First escape: to pre-approach configurations, the waypoint backed off along the tool's
+        # approach axis, so the QP makes the last straight approach; later ones: to the goals.
+        targets = (self._pre_approach(segment, goals, carrying, bound) if attempt == 0 else []) or goals
+        path, elapsed = self._plan(start, targets, segment, carrying, bound)
         sampled = self._sample(path, dt)
         for q in sampled:
             if not self.validity.valid(q, carrying, bound):
                 raise StepFailed(
                     Status.INFEASIBLE, f"segment {segment}: the escape path fails its dense re-check"
                 )
-        attempt = self.used.get(segment, 0)
-        self.used[segment] = attempt + 1
-        goal = path[-1]
-        if attempt == 0:
+        end = path[-1]
+        goal = min(goals, key=lambda g: float(np.abs(g - end).max()))
+        if attempt == 0 and targets is goals:
             sampled = self._hand_over(sampled, segment)
         if self.posture is not None:
             self.posture[segment] = goal
         return EscapePath(keep, sampled, goal, elapsed)
+
+    def _pre_approach(self, segment: int, goals: list[Array], carrying: bool, bound: float) -> list[Array]:
+        """For each goal, the valid IK solution (seeded at the goal) of the waypoint moved back by
+        ``near_distance`` along the tool's approach axis (y)."""
+        W = self.waypoints[segment].copy()
+        W[:3, 3] -= self.settings.near_distance * W[:3, 1]
+        out = []
+        for g in goals:
+            q = self._ik.solve(W, g)
+            if q is not None and self.validity.valid(q, carrying, bound):
+                out.append(q)
+        return out
 
     def _plan(
         self, start: Array, goals: list[Array], segment: int, carrying: bool, bound: float

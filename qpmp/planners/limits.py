@@ -46,6 +46,7 @@ GUARD_HALVINGS = 6
 # a step closes a pair by at most ξ (d - d_s) to first order, so beyond the band the witness row
 # alone cannot bind, and the rows' ambiguity near parallel contact (millimetres) cannot matter.
 AXIS_ROW_BAND = 0.03
+OWN_ROW_SLOTS = 48  # rows of the own-body and self block (the nearest active pairs fill them)
 
 
 @dataclass(frozen=True)
@@ -296,31 +297,68 @@ class SelfCollisionRows:
 
 class SelfCollisionBlock(RowBlock):
     """Own-body and self rows (:class:`SelfCollisionRows`; the product's while it is carried), with
-    the guard of :func:`guard_step`. Rows are named ``"self (a, b)"`` or ``"body (a, b)"``."""
+    the guard of :func:`guard_step`.
+
+    The block has ``slots`` rows, not one per pair (Baxter has about 470 pairs, and OSQP's cost
+    grows with every row of its fixed layout): each step the nearest active pairs fill the slots,
+    named after their pair (``"self (a, b)"``, ``"body (a, b)"``; :meth:`row_names`). Pairs beyond
+    the slots are still held by the guard, which checks every pair.
+    """
 
     def __init__(
-        self, robot: Robot, settings: CollisionSettings | None = None, product: Product | None = None
+        self,
+        robot: Robot,
+        settings: CollisionSettings | None = None,
+        product: Product | None = None,
+        slots: int = OWN_ROW_SLOTS,
     ) -> None:
         self.collisions = SelfCollisionRows(robot, settings, product)
         self.product = product
-        self.names = list(self.collisions.pair_names)
-        self._filled = np.zeros(0, dtype=np.intp)
+        self.slots = min(slots, self.collisions.n_rows)
+        self.names = [f"own-body/self slot {k}" for k in range(self.slots)]
+        self._current = list(self.names)
+        self._filled = 0
 
     def carrying(self, request: StepRequest) -> bool:
         """Whether the product is held on this step's segment."""
         return bool(self.product is not None and self.product.carried(request.segment))
 
+    def _slot_rows(self, request: StepRequest) -> tuple[Array, Array, NDArray[np.intp]]:
+        """(C, lo, pairs) of the nearest active pairs, at most ``slots`` of them."""
+        rows = self.collisions
+        C, lo, active = rows.rows(request.q, self.carrying(request))
+        if active.size > self.slots:
+            d = rows.distances(request.q, self.carrying(request)).distance[active]
+            active = np.sort(active[np.argsort(d, kind="stable")[: self.slots]])
+        return C[active], lo[active], active
+
     def rows(self, request: StepRequest) -> tuple[Array, Array, Array]:
-        C, lo, _ = self.collisions.rows(request.q, self.carrying(request))
-        return C, lo, np.full(len(lo), np.inf)
+        C, lo, pairs = self._slot_rows(request)
+        A = np.zeros((self.slots, len(request.q)))
+        lower = np.full(self.slots, -np.inf)
+        A[: len(pairs)], lower[: len(pairs)] = C, lo
+        self._name(pairs)
+        return A, lower, np.full(self.slots, np.inf)
 
     def fill(self, request: StepRequest, A: Array, lower: Array, upper: Array) -> NDArray[np.intp]:
-        """In place, as :meth:`CollisionBlock.fill`."""
-        if self._filled.size:
-            A[self._filled] = 0.0
-            lower[self._filled] = -np.inf
-        _, _, self._filled = self.collisions.rows(request.q, self.carrying(request), out=(A, lower))
-        return self._filled
+        """In place: the slots in use, cleared beyond them (``upper`` stays ``+inf``)."""
+        C, lo, pairs = self._slot_rows(request)
+        m = len(pairs)
+        A[:m], lower[:m] = C, lo
+        if self._filled > m:
+            A[m : self._filled] = 0.0
+            lower[m : self._filled] = -np.inf
+        self._filled = m
+        self._name(pairs)
+        return np.arange(m, dtype=np.intp)
+
+    def _name(self, pairs: NDArray[np.intp]) -> None:
+        names = self.collisions.pair_names
+        self._current = [names[k] for k in pairs] + self.names[len(pairs) :]
+
+    def row_names(self) -> list[str]:
+        """The slots' names at the last step: the pair each one holds."""
+        return self._current
 
     def accept(self, request: StepRequest, dtheta: Array) -> Array:
         carrying, rows = self.carrying(request), self.collisions

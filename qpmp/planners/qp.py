@@ -99,7 +99,7 @@ class QpOptions:
         "ompl", '"ompl": a global OMPL escape when a segment stalls; "none": the local QP only'
     )
     escape_planner: str = option("RRTConnect", f"OMPL planner of the escape: one of {', '.join(PLANNERS)}")
-    escape_time: float = option(1.0, "s: time limit of one escape's search")
+    escape_time: float = option(3.0, "s: time limit of one escape's search")
     escape_seed: int = option(0, "seed of OMPL's RNG and of the IK seeds (plans stay bitwise repeatable)")
     escape_resolution: float = option(0.02, "rad: the escape checks motions at this joint-space resolution")
     carry_tilt: float = option(
