@@ -205,13 +205,28 @@ def extra_sections(out: Path) -> list[str]:
         parts += [
             "## Stress run",
             "",
-            f"`python experiments/stress.py --n {data['n']} --seed {data['seed']} --out {stress_file}`: "
+            f"`python experiments/stress.py --n {data['n']} --seed {data['seed']}"
+            + (f" --families {data['families']['n']}" if data.get("families") else "")
+            + f" --out {stress_file}`: "
             f"{data['n']} random tasks (1–3 reachable waypoints, 1–5 boxes near the path), options "
             f"`{data['options']}`. Penetration and clearance are MuJoCo's whole-arm measurements.",
             "",
             summary.markdown(stress.HEADER, stress.rows(data["results"])),
             "",
         ]
+        families = data.get("families")
+        if families:
+            parts += [
+                "### Structured scenes",
+                "",
+                f"`--families {families['n']}`: shelf, window, table and clutter tasks on both robots "
+                f"(qpmp.scene_families), {families['infeasible_share']:.0%} labelled infeasible (a waypoint "
+                "whose every IK solution is blocked); the QP with its escape, default options. Valid "
+                "success is counted over the feasible tasks.",
+                "",
+                summary.markdown(stress.FAMILY_HEADER, stress.family_rows(families["results"])),
+                "",
+            ]
     bench_file = out / "bench.md"
     if bench_file.is_file():
         parts += ["## Per-step cost", "", bench_file.read_text().strip(), ""]

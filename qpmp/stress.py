@@ -8,7 +8,10 @@ deepest), own-body and self penetrations, joint-limit and velocity violations, v
 the B-matrix rule, the local QP alone and the QP with its OMPL escape. The QP must show no
 penetration of any kind and no limit violation.
 
-    python experiments/stress.py [--n 1000] [--seed 7] [--out stress.json]
+    python experiments/stress.py [--n 1000] [--seed 7] [--families 200] [--out stress.json]
+
+``--families N`` adds N tasks of the structured families (shelf, window, table, clutter; 10 %
+labelled infeasible), planned with the QP and its escape, reported per robot and family.
 
 ``qpmp compare --out DIR`` embeds ``DIR/stress.json`` in its results.md when the file exists.
 """
@@ -27,6 +30,7 @@ from tqdm import tqdm
 import qpmp
 from qpmp import summary
 from qpmp.random_tasks import random_tasks
+from qpmp.scene_families import FAMILIES, family_tasks
 
 OPTIONS: dict[str, Any] = {"max_steps": 200, "dt": 0.02, "stall_time": 0.5, "tau": 0.05, "near_tau": 0.2}
 # label -> (method, options): the report's rule, the local QP alone, and the QP with its escape
@@ -123,24 +127,101 @@ def rows(results: dict[str, dict[str, Any]]) -> list[list[str]]:
     return out
 
 
+FAMILY_HEADER = [
+    "robot/family",
+    "tasks",
+    "feasible",
+    "valid success (feasible)",
+    "statuses (feasible)",
+    "infeasible → INFEASIBLE",
+    "infeasible max time (s)",
+    "penetrating",
+    "escaped",
+    "time p50/p90 (s)",
+]
+
+
+def run_families(n: int, seed: int, infeasible_share: float = 0.1) -> dict[str, dict[str, Any]]:
+    """The QP (with its escape, default options) on ``n`` tasks of the structured families
+    (:mod:`qpmp.scene_families`), both robots; aggregated per robot and family."""
+    raw: dict[str, list[tuple[Any, ...]]] = collections.defaultdict(list)
+    tasks = family_tasks(
+        ("elbow6", "baxter_left"), FAMILIES[1:], n, seed=seed, infeasible_share=infeasible_share
+    )
+    for g in tqdm(tasks, total=n, desc="families", unit="task", disable=None):
+        traj = qpmp.plan(g.task, method="qp")
+        report = qpmp.evaluate(traj, g.task)
+        bad = report.penetrating_rows + report.own_penetrating_rows + report.joint_limit_violations
+        raw[f"{g.task.robot.name}/{g.family}"].append(
+            (g.feasible, report.valid, traj.status.name, traj.compute_time, bad, report.escapes)
+        )
+    out = {}
+    for key, r in sorted(raw.items()):
+        feasible = [x for x in r if x[0]]
+        blocked = [x for x in r if not x[0]]
+        times = np.array([x[3] for x in r])
+        out[key] = {
+            "tasks": len(r),
+            "feasible": len(feasible),
+            "valid_success_rate_feasible": float(np.mean([x[1] for x in feasible])) if feasible else None,
+            "statuses_feasible": dict(collections.Counter(x[2] for x in feasible)),
+            "infeasible_ended_infeasible": sum(x[2] == "INFEASIBLE" for x in blocked),
+            "infeasible": len(blocked),
+            "infeasible_max_time_s": max((x[3] for x in blocked), default=None),
+            "plans_with_violations": sum(x[4] > 0 for x in r),
+            "plans_with_escapes": sum(x[5] > 0 for x in r),
+            "time_s_p50_p90": [float(np.percentile(times, p)) for p in (50, 90)],
+        }
+    return out
+
+
+def family_rows(results: dict[str, dict[str, Any]]) -> list[list[str]]:
+    """One table row (:data:`FAMILY_HEADER`) per robot and family."""
+    out = []
+    for key, r in results.items():
+        rate = r["valid_success_rate_feasible"]
+        worst = r["infeasible_max_time_s"]
+        out.append(
+            [
+                key,
+                str(r["tasks"]),
+                str(r["feasible"]),
+                "-" if rate is None else f"{rate:.1%}",
+                " ".join(f"{k}:{v}" for k, v in r["statuses_feasible"].items()),
+                f"{r['infeasible_ended_infeasible']}/{r['infeasible']}",
+                "-" if worst is None else f"{worst:.2f}",
+                str(r["plans_with_violations"]),
+                str(r["plans_with_escapes"]),
+                "/".join(f"{v:.2f}" for v in r["time_s_p50_p90"]),
+            ]
+        )
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=1000, help="number of tasks (alternating robots)")
     parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--families", type=int, default=0, help="also this many structured-family tasks")
     parser.add_argument("--out", type=Path, default=Path("stress.json"))
     args = parser.parse_args(argv)
-    results = run(args.n, args.seed)
-    print(f"{args.n} random tasks, seed {args.seed}, options {OPTIONS}\n")
-    print(summary.table(HEADER, rows(results)))
-    args.out.write_text(
-        json.dumps({"n": args.n, "seed": args.seed, "options": OPTIONS, "results": results}, indent=1)
-    )
+    results = run(args.n, args.seed) if args.n > 0 else {}
+    data: dict[str, Any] = {"n": args.n, "seed": args.seed, "options": OPTIONS, "results": results}
+    if results:
+        print(f"{args.n} random tasks, seed {args.seed}, options {OPTIONS}\n")
+        print(summary.table(HEADER, rows(results)))
+    if args.families > 0:
+        families = run_families(args.families, args.seed)
+        data["families"] = {"n": args.families, "infeasible_share": 0.1, "results": families}
+        print(f"\n{args.families} structured tasks (QP with escape, default options), seed {args.seed}\n")
+        print(summary.table(FAMILY_HEADER, family_rows(families)))
+    args.out.write_text(json.dumps(data, indent=1))
     print(f"\nwrote {args.out}")
     qp_bad = sum(
         r["penetrating_plans"] + r["own_penetrating_plans"] + r["plans_outside_joint_limits"]
         for k, r in results.items()
         if "/qp" in k
-    )
+    ) + sum(r["plans_with_violations"] for r in data.get("families", {}).get("results", {}).values())
     return 1 if qp_bad else 0
 
 
