@@ -149,9 +149,11 @@ HEADLINE_COLUMNS = (
     "task",
     "method",
     "status",
+    "valid",
     "steps (report's run)",
     "planning time s (report's run)",
     "whole-arm clearance",
+    "own body / self",
     "joint-limit violations / worst",
     "peak speed / limit",
 )
@@ -170,10 +172,15 @@ def headline_rows(data: dict[str, Any]) -> list[list[str]]:
             [
                 run["task"],
                 run["method"],
-                r["status"],
+                r["status"]
+                + (f" ({r['escapes']} escape{'s' if r['escapes'] != 1 else ''})" if r.get("escapes") else ""),
+                "yes" if r.get("valid") else "no",
                 steps,
                 time,
                 f"{r['clearance'] * 1000:+.0f} mm{safe}",
+                f"{r['body_clearance'] * 1000:+.0f} / {r['self_clearance'] * 1000:+.0f} mm"
+                if "body_clearance" in r
+                else "-",
                 f"{r['joint_limit_violations']} / {r['joint_limit_worst']:.2f} rad",
                 f"{r['speed_ratio']:.2f}×",
             ]

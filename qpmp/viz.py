@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -196,6 +197,19 @@ def animation(
 # ------------------------------------------------------------------------ time plots
 
 
+def _mark_escapes(ax: Any, traj: Trajectory, label: bool = False) -> None:
+    """Shade the time spans an escape planned (:attr:`Trajectory.escapes`)."""
+    for k, (first, last) in enumerate(traj.escapes):
+        ax.axvspan(
+            traj.t[max(first - 1, 0)],
+            traj.t[last],
+            color="gold",
+            alpha=0.25,
+            lw=0,
+            label="escape (OMPL)" if label and k == 0 else None,
+        )
+
+
 def plot_joints(traj: Trajectory, task: Task, path: str | Path) -> Path:
     """Joint angles and speeds against time, with the position and velocity limits."""
     robot = task.robot
@@ -213,6 +227,8 @@ def plot_joints(traj: Trajectory, task: Task, path: str | Path) -> Path:
         ax2.plot(traj.t[1:], speed[:, j], color="C1", lw=1.0)
         ax2.axhline(robot.velocity_limit[j], color="crimson", ls="--", lw=0.9)
         ax2.set_ylabel("|speed|\n(rad/s)", fontsize=8)
+        _mark_escapes(ax, traj)
+        _mark_escapes(ax2, traj)
         if j == 0:
             ax.set_title("joint angle, limits dashed", fontsize=9)
             ax2.set_title(f"joint speed at dt = {traj.dt:g} s, limit dashed", fontsize=9)
@@ -236,6 +252,10 @@ def plot_clearance(traj: Trajectory, task: Task, path: str | Path, d_safe: float
         if np.all(np.isnan(series)) or np.nanmin(series) > 0.5:
             continue
         ax.plot(traj.t, series, lw=1.1, label=name)
+    own = m.own_clearance.min(axis=1) if m.own_clearance.size else None
+    if own is not None and np.nanmin(own) < 0.5:
+        ax.plot(traj.t, own, lw=1.1, color="black", ls=":", label="own body / self (nearest pair)")
+    _mark_escapes(ax, traj, label=True)
     ax.axhline(0.0, color="black", lw=0.8)
     if d_safe is not None:
         ax.axhline(d_safe, color="crimson", ls="--", lw=1.0, label=f"d_s = {d_safe:g} m")
