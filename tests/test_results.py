@@ -54,9 +54,15 @@ def test_headline_rows_carry_the_reports_figures() -> None:
                     "joint_limit_violations": 0,
                     "joint_limit_worst": 0.0,
                     "speed_ratio": 30.8,
+                    "valid": False,
+                    "escapes": 0,
+                    "body_clearance": 0.44,
+                    "self_clearance": 0.256,
                 },
             }
         ]
     }
     (row,) = results.headline_rows(data)
-    assert row[3] == "920 (920)" and row[4] == "0.200 (0.543)" and row[5] == "+200 mm"
+    assert row[2] == "SUCCESS" and row[3] == "no"
+    assert row[4] == "920 (920)" and row[5] == "0.200 (0.543)" and row[6] == "+200 mm"
+    assert row[7] == "+440 / +256 mm"

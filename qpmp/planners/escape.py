@@ -7,9 +7,9 @@ waypoint, and hands it to the loop, which resumes the QP on the same segment:
 
 1. **Goals**: IK solutions of the waypoint that are within the limits less the limit margin and
    valid: all of them for the elbow arm (closed form, :mod:`qpmp.planners.analytic_ik`), else from
-   mink's IK (:class:`qpmp.planners.ik.IkSolver`) over the configured number of seeds. At the
-   first escape the goal sets of all later waypoints are computed too: a waypoint without one
-   ends the plan INFEASIBLE at once, naming it and its closest pair.
+   mink's IK (:class:`qpmp.planners.ik.IkSolver`) over the configured number of seeds. The loop
+   asks for every waypoint's goal set before the first step (:meth:`OmplEscape.check_waypoints`):
+   a waypoint without one ends the plan INFEASIBLE at once, naming it and its closest pair.
 2. **Validity** of a state is the whole collision model at the safety distance :math:`d_s`:
    obstacles (:mod:`qpmp.collision`), own body and self (:mod:`qpmp.self_collision`), the carried
    product; the tilt bound while carrying; and every user block's optional ``valid(q)``.
@@ -228,6 +228,12 @@ class OmplEscape:
         self._goals[key] = found
         return found
 
+    def check_waypoints(self) -> None:
+        """Goal sets of every waypoint, before the first step: a waypoint without a valid IK solution
+        ends the plan INFEASIBLE at once (raises :class:`StepFailed`), naming it and its closest
+        pair. The sets are cached for the escapes."""
+        self._check_later_waypoints(-1)
+
     def _check_later_waypoints(self, segment: int) -> None:
         """Goal sets of the waypoints after ``segment`` (cached), so that a blocked one ends the plan
         INFEASIBLE now, not after more stalls; a carried segment's tilt bound uses the previous
@@ -238,8 +244,8 @@ class OmplEscape:
             if self.carrying(k):
                 ends = (self.waypoints[k - 1][:3, :3], self.waypoints[k][:3, :3])
                 bound = max(tilt(R, up) for R in ends) + self.settings.carry_tilt
-            seeds = [self.posture[k]] if self.posture and self.posture[k] is not None else []
-            self.goals(k, [s for s in seeds if s is not None], bound)
+            target = self.posture[k] if self.posture else None
+            self.goals(k, [target] if target is not None else [], bound)
 
     def _valid_sample(self, rng: np.random.Generator, lower: Array, upper: Array, carrying: bool) -> Array:
         """A uniform sample within the limits, the first valid one of SAMPLE_TRIES (else the last)."""
@@ -282,10 +288,16 @@ class OmplEscape:
                 Status.INFEASIBLE, f"segment {segment}: no configuration of it is valid to escape from"
             )
         start = rows[keep - 1]
-        seeds = [start] + (
-            [self.posture[segment]] if self.posture and self.posture[segment] is not None else []
-        )
-        goals = self.goals(segment, seeds, bound)
+        target = self.posture[segment] if self.posture else None
+        goals = self.goals(segment, [target] if target is not None else [], bound)
+        nearest = self._ik.solve(self.waypoints[segment], start)  # the solution nearest the arm, first
+        if (
+            nearest is not None
+            and self.robot.within_limits(nearest, tol=-self.settings.limit_margin + 1e-9)
+            and all(np.abs(nearest - g).max() >= 1e-3 for g in goals)
+            and self.validity.valid(nearest, carrying, bound)
+        ):
+            goals = [nearest, *goals]
         self._check_later_waypoints(segment)
         attempt = self.used.get(segment, 0)
         self.used[segment] = attempt + 1

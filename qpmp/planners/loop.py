@@ -85,7 +85,8 @@ class StepRule(Protocol):
     """Turns one ScLERP target into a joint step.
 
     A rule may also expose ``binding: str``, the constraints that limited its last step (the loop
-    names them when a segment stalls), and ``escape``: an object with
+    names them when a segment stalls), and ``escape``: an object with ``check_waypoints()``, called
+    before the first step (raises :class:`StepFailed` for a waypoint it cannot reach), and
     ``escape(rows, segment, dt, reason) -> path`` (:class:`qpmp.planners.escape.OmplEscape`), which
     the loop calls instead of ending a segment STALLED or STEP_BUDGET; it returns how many of the
     segment's rows to keep and the configurations to append (``path.keep``, ``path.q``), or raises
@@ -236,7 +237,16 @@ def run(
         rows_phi.append(phi)
 
     pose = robot.fk(q)
-    for seg, W in enumerate(waypoints):
+    if escape is not None:  # every waypoint needs a valid IK solution: say so before the first step
+        t_escape = time.perf_counter()
+        try:
+            escape.check_waypoints()
+        except StepFailed as exc:
+            status, message = exc.status, str(exc)
+            d, phi = dq.pose_distance(pose, waypoints[0])
+            record(q, pose, 0, d, phi)
+        escape_time += time.perf_counter() - t_escape
+    for seg, W in enumerate(waypoints if status is Status.SUCCESS else []):
         B = dq.dq_from_matrix(W)
         best, since_best, q_best = np.inf, 0, q
         d, phi = dq.pose_distance(pose, W)
