@@ -57,7 +57,8 @@ from qpmp.self_collision import SelfCollisionChecker
 
 ou.setLogLevel(ou.LOG_WARN)
 
-PLANNERS = ("RRTConnect", "RRT", "BKPIECE1", "KPIECE1", "LBKPIECE1", "PRM")
+# PRM is left out: with a goal set its solve() did not return at its time limit (measured: > 120 s)
+PLANNERS = ("RRTConnect", "RRT", "BKPIECE1", "KPIECE1", "LBKPIECE1")
 GOALS = 8  # distinct IK goals kept per waypoint
 SPEED_FRACTION = 0.95  # sampled escape steps use at most this share of each velocity limit
 SAMPLE_TRIES = 20  # random configurations tried per IK seed for a valid one
