@@ -7,9 +7,11 @@ waypoint, and hands it to the loop, which resumes the QP on the same segment:
 
 1. **Goals**: IK solutions of the waypoint that are within the limits less the limit margin and
    valid: all of them for the elbow arm (closed form, :mod:`qpmp.planners.analytic_ik`), else from
-   mink's IK (:class:`qpmp.planners.ik.IkSolver`) over the configured number of seeds. The loop
-   asks for every waypoint's goal set before the first step (:meth:`OmplEscape.check_waypoints`):
-   a waypoint without one ends the plan INFEASIBLE at once, naming it and its closest pair.
+   mink's IK (:class:`qpmp.planners.ik.IkSolver`) over the configured number of seeds and the arm's
+   configuration. With the closed form the loop asks for every waypoint's goal set before the
+   first step (:meth:`OmplEscape.check_waypoints`): a waypoint without one ends the plan
+   INFEASIBLE at once, naming it and its closest pair; otherwise that happens at the first
+   escape of its segment.
 2. **Validity** of a state is the whole collision model at the safety distance :math:`d_s`:
    obstacles (:mod:`qpmp.collision`), own body and self (:mod:`qpmp.self_collision`), the carried
    product; the tilt bound while carrying; and every user block's optional ``valid(q)``.
@@ -18,7 +20,8 @@ waypoint, and hands it to the loop, which resumes the QP on the same segment:
 3. **Tilt bound**: while the product is carried, no state may tilt it (angle between its up axis,
    :meth:`qpmp.Product.up_axis`, and world z) by more than
    :math:`\max(\text{tilt at the segment's start}, \text{tilt at the waypoint}) + ` ``carry_tilt``.
-4. The planner (RRT-Connect by default) solves within ``escape_time``; the path is simplified
+4. The planner (RRT-Connect by default) solves within ``escape_time``, and if it finds no path
+   the fallback planner (LBKPIECE1 by default) gets as long again; the path is simplified
    (OMPL's vertex reduction, rope shortcutting and collapsing, all bounded by iteration counts, not
    time, so the result does not depend on the machine's speed), then sampled at ``dt`` with every
    joint within its velocity limit, and every sample is checked again (densely) before it is used.
@@ -75,6 +78,7 @@ class EscapeSettings:
     """What the escape needs of the QP options (see :class:`qpmp.planners.qp.QpOptions`)."""
 
     planner: str = "RRTConnect"
+    fallback: str | None = "LBKPIECE1"
     time_limit: float = 3.0
     seed: int = 0
     resolution: float = 0.02
@@ -230,15 +234,20 @@ class OmplEscape:
         return found
 
     def check_waypoints(self) -> None:
-        """Goal sets of every waypoint, before the first step: a waypoint without a valid IK solution
-        ends the plan INFEASIBLE at once (raises :class:`StepFailed`), naming it and its closest
-        pair. The sets are cached for the escapes."""
+        """Goal sets of every waypoint before the first step, where the IK is complete (closed
+        form): a waypoint without a valid solution ends the plan INFEASIBLE at once (raises
+        :class:`StepFailed`), naming it and its closest pair. The sets are cached for the escapes.
+        A seeded numerical IK proves nothing by missing a solution (on Baxter's shelf tasks 48 random
+        seeds found 16 solutions of a witnessed-feasible pose, none valid), so there the goal set
+        is searched at the first escape, seeded from the arm's configuration too."""
         self._check_later_waypoints(-1)
 
     def _check_later_waypoints(self, segment: int) -> None:
-        """Goal sets of the waypoints after ``segment`` (cached), so that a blocked one ends the plan
-        INFEASIBLE now, not after more stalls; a carried segment's tilt bound uses the previous
-        waypoint's tilt for its (not yet known) start."""
+        """Goal sets of the waypoints after ``segment`` (cached; closed-form IK only), so that a
+        blocked one ends the plan INFEASIBLE now, not after more stalls; a carried segment's tilt
+        bound uses the previous waypoint's tilt for its (not yet known) start."""
+        if self.robot.name not in ANALYTIC_IK:
+            return
         up = self.validity.up
         for k in range(segment + 1, len(self.waypoints)):
             bound = np.inf
@@ -290,15 +299,7 @@ class OmplEscape:
             )
         start = rows[keep - 1]
         target = self.posture[segment] if self.posture else None
-        goals = self.goals(segment, [target] if target is not None else [], bound)
-        nearest = self._ik.solve(self.waypoints[segment], start)  # the solution nearest the arm, first
-        if (
-            nearest is not None
-            and self.robot.within_limits(nearest, tol=-self.settings.limit_margin + 1e-9)
-            and all(np.abs(nearest - g).max() >= 1e-3 for g in goals)
-            and self.validity.valid(nearest, carrying, bound)
-        ):
-            goals = [nearest, *goals]
+        goals = self.goals(segment, [start] + ([target] if target is not None else []), bound)
         self._check_later_waypoints(segment)
         attempt = self.used.get(segment, 0)
         self.used[segment] = attempt + 1
@@ -364,13 +365,19 @@ class OmplEscape:
         for g in goals:
             goal_set.addState(_state(space, g))
         setup.setGoal(goal_set)
-        setup.setPlanner(getattr(og, s.planner)(info))
-        status = setup.solve(s.time_limit)
-        elapsed = float(setup.getLastPlanComputationTime())
-        if not setup.haveExactSolutionPath():
+        elapsed, tried = 0.0, []
+        for planner in (s.planner, *([s.fallback] if s.fallback and s.fallback != s.planner else [])):
+            setup.clear()
+            setup.setPlanner(getattr(og, planner)(info))
+            status = setup.solve(s.time_limit)
+            elapsed += float(setup.getLastPlanComputationTime())
+            tried.append(f"{planner} ({status})")
+            if setup.haveExactSolutionPath():
+                break
+        else:
             raise StepFailed(
                 Status.ESCAPE_TIMEOUT,
-                f"the {s.planner} escape found no path in {s.time_limit} s ({status})",
+                f"the escape found no path in {s.time_limit} s each with {' and '.join(tried)}",
             )
         path = setup.getSolutionPath()
         simplifier = og.PathSimplifier(info)  # iteration-bounded steps only: no timing in the result

@@ -99,7 +99,10 @@ class QpOptions:
         "ompl", '"ompl": a global OMPL escape when a segment stalls; "none": the local QP only'
     )
     escape_planner: str = option("RRTConnect", f"OMPL planner of the escape: one of {', '.join(PLANNERS)}")
-    escape_time: float = option(3.0, "s: time limit of one escape's search")
+    escape_fallback: str | None = option(
+        "LBKPIECE1", "OMPL planner tried as long again when the first finds no path; None: none"
+    )
+    escape_time: float = option(3.0, "s: time limit of one escape's search (per planner)")
     escape_seed: int = option(0, "seed of OMPL's RNG and of the IK seeds (plans stay bitwise repeatable)")
     escape_resolution: float = option(0.02, "rad: the escape checks motions at this joint-space resolution")
     carry_tilt: float = option(
@@ -137,6 +140,10 @@ class QpOptions:
             raise OptionError("escape", self.escape, 'must be "ompl" or "none"')
         if self.escape_planner not in PLANNERS:
             raise OptionError("escape_planner", self.escape_planner, f"choose one of {list(PLANNERS)}")
+        if self.escape_fallback is not None and self.escape_fallback not in PLANNERS:
+            raise OptionError(
+                "escape_fallback", self.escape_fallback, f"choose one of {list(PLANNERS)} or None"
+            )
         for name in ("escape_time", "escape_resolution"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0.0):
@@ -179,6 +186,7 @@ class QpOptions:
         """The escape's settings (``near_distance``: where it hands over to the QP)."""
         return EscapeSettings(
             planner=self.escape_planner,
+            fallback=self.escape_fallback,
             time_limit=float(self.escape_time),
             seed=int(self.escape_seed),
             resolution=float(self.escape_resolution),
