@@ -25,7 +25,8 @@ def test_families_are_reproducible_and_start_clear(family: str) -> None:
 
 def test_feasible_elbow_waypoints_have_a_valid_ik_and_blocked_ones_none() -> None:
     """Checked with the closed-form IK (every solution), independently of the generator's witness."""
-    tasks = list(itertools.islice(family_tasks(("elbow6",), FAMILIES[1:], 16, seed=5, infeasible_share=0.5), 16))
+    generated = family_tasks(("elbow6",), FAMILIES[1:], 16, seed=5, infeasible_share=0.5)
+    tasks = list(itertools.islice(generated, 16))
     assert {g.feasible for g in tasks} == {True, False}
     for g in tasks:
         robot = g.task.robot
