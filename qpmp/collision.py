@@ -121,6 +121,20 @@ def _sphere_box_gaps(centres: Array, radius: Array, box_centre: Array, box_half:
     return gaps
 
 
+def product_geom(robot: Robot, product: Product) -> CollisionGeom:
+    """The carried product as a box geom on the tool's body (``geom_id`` -1: not in the model)."""
+    body = int(robot.model.site_bodyid[robot.tool_site])
+    return CollisionGeom(
+        geom_id=-1,
+        name=PRODUCT_GEOM,
+        body_id=body,
+        link=robot.model.body(body).name,
+        shape="box",
+        size=tuple(v / 2.0 for v in product.size),
+        static=False,
+    )
+
+
 def box_face_normal(box: Box, point: ArrayLike) -> Array:
     """Outward unit normal of the face of ``box`` nearest to ``point``."""
     local = (np.asarray(point, dtype=float) - box.center) / box.half
@@ -152,20 +166,7 @@ class CollisionChecker:
         self.obstacles = tuple(obstacles)
         self.product = product
         robot_geoms = [g for g in robot.collision_geoms if not (moving_only and g.static)]
-        geoms = list(robot_geoms)
-        if product is not None:
-            body = int(robot.model.site_bodyid[robot.tool_site])
-            geoms.append(
-                CollisionGeom(
-                    geom_id=-1,
-                    name=PRODUCT_GEOM,
-                    body_id=body,
-                    link=robot.model.body(body).name,
-                    shape="box",
-                    size=tuple(v / 2.0 for v in product.size),
-                    static=False,
-                )
-            )
+        geoms = [*robot_geoms, *([product_geom(robot, product)] if product is not None else [])]
         self.geoms = tuple(geoms)
         self._n_robot = len(robot_geoms)
         self._geom_ids = np.array([g.geom_id for g in robot_geoms], dtype=np.intp)

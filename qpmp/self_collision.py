@@ -28,9 +28,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from qpmp._typing import Array
 from qpmp.allowed_collisions import adjacent, excluded_body_pairs
-from qpmp.collision import CollisionChecker, core_shapes
-from qpmp.robot import CollisionGeom, Robot
-from qpmp.scene import PRODUCT_GEOM, Box, Product
+from qpmp.collision import CollisionChecker, core_shapes, product_geom
+from qpmp.robot import Robot
+from qpmp.scene import Box, Product
 
 _TOUCH = 1e-9
 _EPS = 1e-12
@@ -107,20 +107,7 @@ class SelfCollisionChecker:
     def __init__(self, robot: Robot, product: Product | None = None) -> None:
         self.robot = robot
         self.product = product
-        geoms = list(robot.collision_geoms)
-        if product is not None:
-            body = int(robot.model.site_bodyid[robot.tool_site])
-            geoms.append(
-                CollisionGeom(
-                    geom_id=-1,
-                    name=PRODUCT_GEOM,
-                    body_id=body,
-                    link=robot.model.body(body).name,
-                    shape="box",
-                    size=tuple(v / 2.0 for v in product.size),
-                    static=False,
-                )
-            )
+        geoms = [*robot.collision_geoms, *([product_geom(robot, product)] if product is not None else [])]
         self.geoms = tuple(geoms)
         pairs = collision_pairs(robot, product)
         self.a = np.array([p[0] for p in pairs], dtype=np.intp)

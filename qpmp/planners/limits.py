@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Generic, TypeVar
 
 import mink
 import numpy as np
@@ -46,6 +47,7 @@ GUARD_HALVINGS = 6
 # a step closes a pair by at most ξ (d - d_s) to first order, so beyond the band the witness row
 # alone cannot bind, and the rows' ambiguity near parallel contact (millimetres) cannot matter.
 AXIS_ROW_BAND = 0.03
+D = TypeVar("D", Distances, PairDistances)
 OWN_ROW_SLOTS = 48  # rows of the own-body and self block (the nearest active pairs fill them)
 
 
@@ -86,6 +88,24 @@ class JointRows:
         return -self.velocity * dt, self.velocity * dt
 
 
+class LastDistances(Generic[D]):
+    """A checker's ``distances(q, max_distance, carrying)`` at the influence distance, with the last
+    result kept: the guard's check of the next configuration is the next step's rows."""
+
+    def __init__(self, measure: Callable[..., D], max_distance: float) -> None:
+        self.measure: Callable[..., D] = measure
+        self.max_distance = max_distance
+        self._last: tuple[bytes, bool, D] | None = None
+
+    def __call__(self, q: Array, carrying: bool) -> D:
+        key = np.asarray(q, dtype=float).tobytes()
+        if self._last is not None and self._last[0] == key and self._last[1] == carrying:
+            return self._last[2]
+        dist = self.measure(q, max_distance=self.max_distance, carrying=carrying)
+        self._last = (key, carrying, dist)
+        return dist
+
+
 class CollisionRows:
     """Rows ``C[k] Δθ ≥ lo[k]`` for every (moving geom, obstacle) pair: one for the FCL witness
     point, and for capsules AXIS_SAMPLES more; rows of far pairs get ``lo = -inf``."""
@@ -116,7 +136,7 @@ class CollisionRows:
                 self.names += [f"{label} axis point {end}" for end in range(1, AXIS_SAMPLES + 1)]
         self._witness_row = np.array(witness_row, dtype=np.intp)
         self._body = np.array([g.body_id for g in self.checker.geoms], dtype=np.intp)
-        self._cache: tuple[bytes, bool, Distances] | None = None
+        self._last = LastDistances(self.checker.distances, self.settings.d_influence)
 
     @property
     def n_rows(self) -> int:
@@ -125,12 +145,7 @@ class CollisionRows:
 
     def distances(self, q: Array, carrying: bool = False) -> Distances:
         """FCL distances at ``q`` (pairs beyond the influence distance not refined); the last is cached."""
-        key = np.asarray(q, dtype=float).tobytes()
-        if self._cache is not None and self._cache[0] == key and self._cache[1] == carrying:
-            return self._cache[2]
-        dist = self.checker.distances(q, max_distance=self.settings.d_influence, carrying=carrying)
-        self._cache = (key, carrying, dist)
-        return dist
+        return self._last(q, carrying)
 
     def rows(
         self, q: Array, carrying: bool = False, out: tuple[Array, Array] | None = None
@@ -259,7 +274,7 @@ class SelfCollisionRows:
         self._body_a = np.array([c.geoms[a].body_id for a in c.a], dtype=np.intp)
         self._body_b = np.array([c.geoms[b].body_id for b in c.b], dtype=np.intp)
         self._static_b = np.array([c.geoms[b].static for b in c.b], dtype=bool)
-        self._cache: tuple[bytes, bool, PairDistances] | None = None
+        self._last = LastDistances(self.checker.distances, self.settings.d_influence)
 
     @property
     def n_rows(self) -> int:
@@ -268,12 +283,7 @@ class SelfCollisionRows:
 
     def distances(self, q: Array, carrying: bool = False) -> PairDistances:
         """Pair distances at ``q`` (beyond the influence distance not refined); the last is cached."""
-        key = np.asarray(q, dtype=float).tobytes()
-        if self._cache is not None and self._cache[0] == key and self._cache[1] == carrying:
-            return self._cache[2]
-        dist = self.checker.distances(q, max_distance=self.settings.d_influence, carrying=carrying)
-        self._cache = (key, carrying, dist)
-        return dist
+        return self._last(q, carrying)
 
     def rows(
         self, q: Array, carrying: bool = False, out: tuple[Array, Array] | None = None
