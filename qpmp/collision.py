@@ -135,6 +135,14 @@ def product_geom(robot: Robot, product: Product) -> CollisionGeom:
     )
 
 
+def product_pose(robot: Robot, product: Product) -> tuple[Array, Array]:
+    """World position and rotation of the carried product's centre, from ``robot.data`` (call
+    ``robot.forward(q)`` first)."""
+    tool = robot.tool_site
+    R = robot.data.site_xmat[tool].reshape(3, 3)
+    return robot.data.site_xpos[tool] + R @ product.offset, R
+
+
 def box_face_normal(box: Box, point: ArrayLike) -> Array:
     """Outward unit normal of the face of ``box`` nearest to ``point``."""
     local = (np.asarray(point, dtype=float) - box.center) / box.half
@@ -301,10 +309,7 @@ class CollisionChecker:
         data.geom_xpos.take(self._geom_ids, axis=0, out=self._pos[: self._n_robot])
         data.geom_xmat.take(self._geom_ids, axis=0, out=self._mat[: self._n_robot])
         if self.product is not None:
-            tool = self.robot.tool_site
-            R = data.site_xmat[tool].reshape(3, 3)
-            self._pos[-1] = data.site_xpos[tool] + R @ self.product.offset
-            self._rot[-1] = R
+            self._pos[-1], self._rot[-1] = product_pose(self.robot, self.product)
         return self._pos, self._rot
 
     def distances(self, q: ArrayLike, max_distance: float = np.inf, carrying: bool = False) -> Distances:

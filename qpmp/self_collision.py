@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from qpmp._typing import Array
 from qpmp.allowed_collisions import adjacent, excluded_body_pairs
-from qpmp.collision import CollisionChecker, core_shapes, product_geom
+from qpmp.collision import CollisionChecker, core_shapes, product_geom, product_pose
 from qpmp.robot import Robot
 from qpmp.scene import Box, Product
 
@@ -180,10 +180,7 @@ class SelfCollisionChecker:
         self._pos[:n] = data.geom_xpos[self._geom_ids]
         self._rot[:n] = data.geom_xmat[self._geom_ids].reshape(-1, 3, 3)
         if self.product is not None:
-            tool = self.robot.tool_site
-            R = data.site_xmat[tool].reshape(3, 3)
-            self._pos[-1] = data.site_xpos[tool] + R @ self.product.offset
-            self._rot[-1] = R
+            self._pos[-1], self._rot[-1] = product_pose(self.robot, self.product)
         return self._pos, self._rot
 
     def distances(self, q: ArrayLike, max_distance: float = np.inf, carrying: bool = False) -> PairDistances:

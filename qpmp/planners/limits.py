@@ -214,9 +214,33 @@ class JointVelocityBlock(BoundBlock):
         return self._bounds
 
 
-class CollisionBlock(RowBlock):
+class PairBlock(RowBlock):
+    """What the obstacle and the own-body blocks share: rows of pairs (``collisions``, with
+    ``distances``, ``settings`` and ``pair_names``) that count the product while it is carried, and
+    the guard of :func:`guard_step` on every pair as the post-step check."""
+
+    collisions: CollisionRows | SelfCollisionRows
+    product: Product | None
+
+    def carrying(self, request: StepRequest) -> bool:
+        """Whether the product is held on this step's segment."""
+        return bool(self.product is not None and self.product.carried(request.segment))
+
+    def accept(self, request: StepRequest, dtheta: Array) -> Array:
+        """The guard (:func:`guard_step`) on every pair of the block."""
+        carrying, rows = self.carrying(request), self.collisions
+        return guard_step(
+            request,
+            dtheta,
+            lambda q: rows.distances(q, carrying).distance,
+            rows.settings.d_safe,
+            rows.pair_names,
+        )
+
+
+class CollisionBlock(PairBlock):
     """The FCL collision rows of :class:`CollisionRows` (the carried product's while it is carried),
-    with the guard of :meth:`accept`."""
+    with the guard of :meth:`PairBlock.accept`."""
 
     def __init__(
         self,
@@ -230,10 +254,6 @@ class CollisionBlock(RowBlock):
         self.names = [f"pair {name}" for name in self.collisions.names]
         self._filled = np.zeros(0, dtype=np.intp)  # rows written into the fill buffers last time
 
-    def carrying(self, request: StepRequest) -> bool:
-        """Whether the product is held on this step's segment."""
-        return bool(self.product is not None and self.product.carried(request.segment))
-
     def rows(self, request: StepRequest) -> tuple[Array, Array, Array]:
         C, lo, _ = self.collisions.rows(request.q, self.carrying(request))
         return C, lo, np.full(len(lo), np.inf)
@@ -246,17 +266,6 @@ class CollisionBlock(RowBlock):
             lower[self._filled] = -np.inf
         _, _, self._filled = self.collisions.rows(request.q, self.carrying(request), out=(A, lower))
         return self._filled
-
-    def accept(self, request: StepRequest, dtheta: Array) -> Array:
-        """The FCL guard (:func:`guard_step`) on the obstacle pairs."""
-        carrying, rows = self.carrying(request), self.collisions
-        return guard_step(
-            request,
-            dtheta,
-            lambda q: rows.distances(q, carrying).distance,
-            rows.settings.d_safe,
-            rows.pair_names,
-        )
 
 
 class SelfCollisionRows:
@@ -305,7 +314,7 @@ class SelfCollisionRows:
         return C, lo, active
 
 
-class SelfCollisionBlock(RowBlock):
+class SelfCollisionBlock(PairBlock):
     """Own-body and self rows (:class:`SelfCollisionRows`; the product's while it is carried), with
     the guard of :func:`guard_step`.
 
@@ -328,19 +337,21 @@ class SelfCollisionBlock(RowBlock):
         self.names = [f"own-body/self slot {k}" for k in range(self.slots)]
         self._current = list(self.names)
         self._filled = 0
-
-    def carrying(self, request: StepRequest) -> bool:
-        """Whether the product is held on this step's segment."""
-        return bool(self.product is not None and self.product.carried(request.segment))
+        n_pairs = self.collisions.n_rows
+        self._buffers = (np.zeros((n_pairs, robot.n)), np.full(n_pairs, -np.inf))
 
     def _slot_rows(self, request: StepRequest) -> tuple[Array, Array, NDArray[np.intp]]:
         """(C, lo, pairs) of the nearest active pairs, at most ``slots`` of them."""
-        rows = self.collisions
-        C, lo, active = rows.rows(request.q, self.carrying(request))
+        rows, carrying = self.collisions, self.carrying(request)
+        C, lo = self._buffers
+        _, _, active = rows.rows(request.q, carrying, out=(C, lo))
+        written = active
         if active.size > self.slots:
-            d = rows.distances(request.q, self.carrying(request)).distance[active]
+            d = rows.distances(request.q, carrying).distance[active]
             active = np.sort(active[np.argsort(d, kind="stable")[: self.slots]])
-        return C[active], lo[active], active
+        out = C[active], lo[active], active  # copies (fancy indexing)
+        C[written], lo[written] = 0.0, -np.inf  # the buffers stay clear for the next step
+        return out
 
     def rows(self, request: StepRequest) -> tuple[Array, Array, Array]:
         C, lo, pairs = self._slot_rows(request)
@@ -369,16 +380,6 @@ class SelfCollisionBlock(RowBlock):
     def row_names(self) -> list[str]:
         """The slots' names at the last step: the pair each one holds."""
         return self._current
-
-    def accept(self, request: StepRequest, dtheta: Array) -> Array:
-        carrying, rows = self.carrying(request), self.collisions
-        return guard_step(
-            request,
-            dtheta,
-            lambda q: rows.distances(q, carrying).distance,
-            rows.settings.d_safe,
-            rows.pair_names,
-        )
 
 
 def guard_step(
