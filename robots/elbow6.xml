@@ -9,7 +9,10 @@
   Tool frame (site "tool"): (0, l1+l2+T, l0), identity orientation at theta = 0; its y axis is the
   approach axis.
 
-  Collision geoms (group 3): capsules on the base column and on every moving link.
+  Collision geoms (group 3): capsules on the base column and on every moving link. The column is
+  two static bodies: its top (column_top, z 0.5-0.8 with the radius), which the upper arm touches
+  at its hinge in every configuration (an allowed collision), and the column below (world), which
+  the upper arm may not enter: the arm cannot point down through its own column.
   Radii: base column 0.10, shoulder housing 0.08, upper arm 0.06, forearm 0.05, wrist 0.045,
   tool flange 0.04 (its end cap ends at the tool point).
 
@@ -31,7 +34,10 @@
   </default>
 
   <worldbody>
-    <geom name="base_column" type="capsule" fromto="0 0 0 0 0 0.7" size="0.10" rgba="0.35 0.35 0.4 1"/>
+    <geom name="base_column" type="capsule" fromto="0 0 0 0 0 0.6" size="0.10" rgba="0.35 0.35 0.4 1"/>
+    <body name="column_top">
+      <geom name="column_top" type="capsule" fromto="0 0 0.6 0 0 0.7" size="0.10" rgba="0.35 0.35 0.4 1"/>
+    </body>
     <body name="link1" pos="0 0 0.8">
       <joint name="j1" axis="0 0 1" range="-2.96705972839 2.96705972839"/>
       <geom name="shoulder" type="capsule" fromto="-0.1 0 0 0.1 0 0" size="0.08" rgba="0.9 0.5 0.1 1"/>
@@ -60,14 +66,16 @@
   </worldbody>
   <contact>
     <!-- adjacent bodies -->
+    <exclude body1="world" body2="column_top"/>
     <exclude body1="world" body2="link1"/>
+    <exclude body1="column_top" body2="link1"/>
     <exclude body1="link1" body2="link2"/>
     <exclude body1="link2" body2="link3"/>
     <exclude body1="link3" body2="link4"/>
     <exclude body1="link4" body2="link5"/>
     <exclude body1="link5" body2="link6"/>
     <!-- in contact in all 1000 sampled configurations (seed 0) -->
-    <exclude body1="world" body2="link2"/>
+    <exclude body1="column_top" body2="link2"/>
     <exclude body1="link3" body2="link5"/>
     <exclude body1="link3" body2="link6"/>
     <exclude body1="link4" body2="link6"/>

@@ -89,7 +89,11 @@ def test_equal_damping_is_equal_regularisation(robot: qpmp.Robot, damping: float
     E (J_s Δθ - β J_2 Δγ)."""
     rng = np.random.default_rng(8)
     bmatrix = BMatrixStep(robot, BMatrixOptions(damping=damping))
-    qp = QpStep.for_scene(robot, [], QpOptions(damping=damping, w_rot=1.0, posture="none", limit_margin=0.0))
+    qp = QpStep.for_scene(
+        robot,
+        [],
+        QpOptions(damping=damping, w_rot=1.0, posture="none", limit_margin=0.0, self_collision=False),
+    )
     for _ in range(5):
         q = rng.uniform(robot.lower, robot.upper) * 0.5
         T = robot.fk(q)

@@ -128,8 +128,29 @@ def test_baxter_mjcf_is_generated_from_the_urdf() -> None:
 def test_elbow_has_capsules_on_every_moving_link_and_the_column(elbow: qpmp.Robot) -> None:
     links = {g.link for g in elbow.collision_geoms if not g.static}
     assert links == {f"link{i}" for i in range(1, 7)}
-    assert [g.name for g in elbow.collision_geoms if g.static] == ["base_column"]
+    assert [g.name for g in elbow.collision_geoms if g.static] == ["base_column", "column_top"]
     assert all(g.shape == "capsule" for g in elbow.collision_geoms)
+
+
+def test_elbow_upper_arm_cannot_point_down_through_its_column(elbow: qpmp.Robot) -> None:
+    """Only the column's top (which the upper arm touches at its hinge) is an allowed collision:
+    with the upper arm pointing down (θ2 = π/2 about -x) MuJoCo measures it inside the column
+    below, and the own-body checker counts that pair; level, it is clear."""
+    import mujoco
+
+    from qpmp.self_collision import SelfCollisionChecker
+
+    model, data = elbow.model, mujoco.MjData(elbow.model)
+    arm, column = model.geom("upper_arm").id, model.geom("base_column").id
+    checker = SelfCollisionChecker(elbow)
+    pair = checker.pair_names.index("(upper_arm, base_column)")
+    for q2, inside in ((np.pi / 2, True), (0.0, False)):
+        q = np.array([0.0, q2, 0.0, 0.0, 0.0, 0.0])
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        distance = mujoco.mj_geomDistance(model, data, arm, column, 1.0, None)
+        assert (distance < 0.0) == inside
+        assert (checker.distances(q).distance[pair] < 0.0) == inside
 
 
 # ----------------------------------------------------------------------- Jacobians
