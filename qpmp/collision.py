@@ -319,12 +319,54 @@ class CollisionChecker:
         The product's pairs are measured only when ``carrying``; otherwise they read ``inf``.
         """
         pos, rot = self._geom_poses(q)
+        return self._distances(pos, rot, max_distance, carrying)
+
+    def tool_rigid(self) -> NDArray[np.bool_]:
+        """For every geom: is it rigid with the tool (the tool body's weld group, or the product)?"""
+        model = self.robot.model
+        tool_weld = int(model.body_weldid[int(model.site_bodyid[self.robot.tool_site])])
+        rigid = [int(model.body_weldid[g.body_id]) == tool_weld for g in self.geoms[: self._n_robot]]
+        return np.array(rigid + [True] * (len(self.geoms) - self._n_robot), dtype=bool)
+
+    def tool_rigid_reach(self) -> float:
+        """Farthest any point of a geom rigid with the tool lies from the tool point, m (bounding
+        spheres)."""
+        pos, _ = self._geom_poses(np.zeros(self.robot.n))
+        tool = self.robot.fk(np.zeros(self.robot.n))[:3, 3]
+        rigid = self.tool_rigid()
+        return float(np.max(np.linalg.norm(pos[rigid] - tool, axis=1) + self._bounding_radius[rigid]))
+
+    def distances_at_tool_pose(
+        self, pose: Array, max_distance: float = np.inf, carrying: bool = False
+    ) -> Distances:
+        """Distances of the geoms rigid with the tool (:meth:`tool_rigid`) with the tool at ``pose``
+        (4×4); every other pair reads ``inf``. They hold for every configuration that puts the tool
+        there, so no IK is needed: where one is in collision, no IK solution of ``pose`` is free."""
+        pos, rot = self._geom_poses(np.zeros(self.robot.n))
+        tool = self.robot.fk(np.zeros(self.robot.n))
+        move = pose @ np.linalg.inv(tool)  # carries the tool frame at zero onto ``pose``
+        rigid = self.tool_rigid()
+        pos[rigid] = pos[rigid] @ move[:3, :3].T + move[:3, 3]
+        rot[rigid] = move[:3, :3] @ rot[rigid]
+        return self._distances(pos, rot, max_distance, carrying, ~rigid[self.geom_index])
+
+    def _distances(
+        self,
+        pos: Array,
+        rot: Array,
+        max_distance: float,
+        carrying: bool,
+        ignore: NDArray[np.bool_] | None = None,
+    ) -> Distances:
+        """:meth:`distances` for geoms at ``pos``, ``rot``; pairs flagged in ``ignore`` read ``inf``."""
         n_pairs = self.n_pairs
         cutoff = max(max_distance, 0.0)
         distance = self.lower_bounds(pos, rot, cutoff) if n_pairs else np.zeros(0)
         if self._product_pairs is not None and not carrying:
             distance[self._product_pairs] = np.inf
         distance[self._skip] = np.inf
+        if ignore is not None:
+            distance[ignore] = np.inf
         exact = distance < cutoff
         witness = np.empty((3, n_pairs, 3))
         witness.fill(np.nan)

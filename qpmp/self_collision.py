@@ -55,6 +55,20 @@ class PairDistances:
         return float(self.distance.min()) if self.distance.size else float("inf")
 
 
+def _crossing_normal(axis_a: Array, axis_b: Array, offset: Array) -> Array:
+    """Unit separating directions (P, 3) for capsule cores that meet: across both axes where they
+    are not parallel, else ``offset`` (centre of a less centre of b) off the shared axis, else any
+    direction across it. (FCL's EPA did not return on coaxial capsules.)"""
+    n = np.cross(axis_a, axis_b)
+    n *= np.sign(np.vecdot(n, offset))[:, None] + (np.vecdot(n, offset) == 0.0)[:, None]
+    lateral = offset - np.vecdot(offset, axis_a)[:, None] * axis_a
+    any_across = np.cross(axis_a, np.where(np.abs(axis_a[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]]))
+    for candidate in (lateral, any_across):
+        weak = np.linalg.norm(n, axis=1) < 1e-9
+        n[weak] = candidate[weak]
+    return n / np.linalg.norm(n, axis=1)[:, None]
+
+
 def collision_pairs(robot: Robot, product: Product | None = None) -> list[tuple[int, int]]:
     """Pairs ``(a, b)`` of indices into the robot's collision geoms (and ``len(collision_geoms)``
     for the product) that count: different bodies, ``a`` moving, not both static, not excluded,
@@ -215,7 +229,17 @@ class SelfCollisionChecker:
             normal[k] = n
             point_a[k] = pa[closed_form] - self._radius[a[closed_form], None] * n
             point_b[k] = pb[closed_form] + self._radius[b[closed_form], None] * n
-        for k in pairs[close & ~closed_form].tolist():
+        crossing = close & ~self._fcl_pairs[pairs] & ~closed_form  # capsule cores that meet
+        if crossing.any():
+            k = pairs[crossing]
+            n = _crossing_normal(
+                rot[a[crossing], :, 2], rot[b[crossing], :, 2], pos[a[crossing]] - pos[b[crossing]]
+            )
+            distance[k] = -(self._radius[a[crossing]] + self._radius[b[crossing]])
+            normal[k] = n
+            point_a[k] = pa[crossing] - self._radius[a[crossing], None] * n
+            point_b[k] = pb[crossing] + self._radius[b[crossing], None] * n
+        for k in pairs[close & self._fcl_pairs[pairs]].tolist():
             distance[k], point_a[k], point_b[k], normal[k] = self._fcl_pair(
                 int(self.a[k]), int(self.b[k]), pos, rot
             )

@@ -121,8 +121,32 @@ def test_a_waypoint_without_a_collision_free_ik_ends_infeasible_quickly() -> Non
     traj = qpmp.plan(task, method="qp")
     assert time.perf_counter() - t0 < 2.0 * 5  # the target is 2 s; CI machines are slower and shared
     assert traj.status is qpmp.Status.INFEASIBLE
-    assert "waypoint 0" in traj.message and "no collision-free IK solution" in traj.message
+    assert "waypoint 0 is blocked for every IK solution: flange" in traj.message
     assert "blocker" in traj.message
+
+
+@pytest.mark.parametrize("name", ["elbow6", "baxter_left"])
+def test_tool_rigid_distances_need_no_configuration(name: str) -> None:
+    """The geoms rigid with the tool, placed from the tool pose alone, are where the configuration
+    puts them: the same distances as at the configuration, and only those pairs."""
+    from qpmp.collision import CollisionChecker
+
+    robot = qpmp.Robot.load(name)
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        q = rng.uniform(robot.lower, robot.upper)
+        T = robot.fk(q)
+        boxes = [
+            qpmp.Box(T[:3, 3] + rng.normal(scale=0.1, size=3), (0.05, 0.06, 0.07), name=f"b{k}")
+            for k in range(3)
+        ]
+        checker = CollisionChecker(robot, boxes, moving_only=True)
+        rigid = checker.tool_rigid()[checker.geom_index]
+        assert rigid.any() and not rigid.all()
+        at_pose = checker.distances_at_tool_pose(T).distance
+        at_q = checker.distances(q).distance
+        np.testing.assert_allclose(at_pose[rigid], at_q[rigid], atol=1e-9)
+        assert np.all(np.isinf(at_pose[~rigid]))
 
 
 def test_an_unreachable_waypoint_ends_infeasible() -> None:

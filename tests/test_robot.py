@@ -135,7 +135,8 @@ def test_elbow_has_capsules_on_every_moving_link_and_the_column(elbow: qpmp.Robo
 def test_elbow_upper_arm_cannot_point_down_through_its_column(elbow: qpmp.Robot) -> None:
     """Only the column's top (which the upper arm touches at its hinge) is an allowed collision:
     with the upper arm pointing down (θ2 = π/2 about -x) MuJoCo measures it inside the column
-    below, and the own-body checker counts that pair; level, it is clear."""
+    below, and the own-body checker counts that pair (the two capsules are then coaxial, where FCL's
+    EPA did not return); level, it is clear."""
     import mujoco
 
     from qpmp.self_collision import SelfCollisionChecker

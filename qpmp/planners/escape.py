@@ -65,6 +65,7 @@ PLANNERS = ("RRTConnect", "RRT", "BKPIECE1", "KPIECE1", "LBKPIECE1")
 GOALS = 8  # distinct IK goals kept per waypoint
 SPEED_FRACTION = 0.95  # sampled escape steps use at most this share of each velocity limit
 SAMPLE_TRIES = 20  # random configurations tried per IK seed for a valid one
+RETRACE_STARTS = 8  # earlier rows of the plan offered to the planner as start states
 
 
 def tilt(rotation: Array, up: Array) -> float:
@@ -87,6 +88,8 @@ class EscapeSettings:
     limit_margin: float = 0.02
     near_distance: float = 0.1
     max_escapes: int = 2
+    tol_d: float = 0.01  # the loop's waypoint tolerances (Table 3.1)
+    tol_phi: float = 0.01
 
 
 class StateValidity:
@@ -239,8 +242,37 @@ class OmplEscape:
         :class:`StepFailed`), naming it and its closest pair. The sets are cached for the escapes.
         A seeded numerical IK proves nothing by missing a solution (on Baxter's shelf tasks 48 random
         seeds found 16 solutions of a witnessed-feasible pose, none valid), so there the goal set
-        is searched at the first escape, seeded from the arm's configuration too."""
+        is searched at the first escape, seeded from the arm's configuration too.
+
+        First, for every robot, the geoms rigid with the tool (and the product it carries there)
+        are placed at each waypoint pose, which fixes them whatever the IK solution
+        (:meth:`qpmp.collision.CollisionChecker.distances_at_tool_pose`): where one is closer to an
+        obstacle than the safety distance less what the waypoint's tolerance lets it move (``tol_d``
+        plus the tolerated rotation times its reach), no plan of the QP can reach the waypoint."""
+        self._check_tool_poses()
         self._check_later_waypoints(-1)
+
+    def _check_tool_poses(self) -> None:
+        checker = self.validity.obstacles
+        if not checker.n_pairs:
+            return
+        reach = checker.tool_rigid_reach()
+        angle = 4.0 * np.arcsin(min(1.0, self.settings.tol_phi / 2.0))  # φ = 2 sin(θ/4)
+        threshold = self.validity.d_safe - self.settings.tol_d - angle * reach
+        for k, W in enumerate(self.waypoints):
+            found = checker.distances_at_tool_pose(
+                W, max_distance=max(threshold, 0.0), carrying=self.carrying(k)
+            )
+            pair = int(np.argmin(found.distance))
+            if found.distance[pair] < threshold:
+                geom = checker.geoms[found.geom[pair]].name
+                obstacle = self.validity._obstacle_names[found.obstacle[pair]]
+                raise StepFailed(
+                    Status.INFEASIBLE,
+                    f"waypoint {k} is blocked for every IK solution: {geom}, rigid with the tool, is "
+                    f"{found.distance[pair]:.4f} m from {obstacle} at the waypoint pose (below the safety "
+                    f"distance {self.validity.d_safe} m by more than the waypoint's tolerance allows)",
+                )
 
     def _check_later_waypoints(self, segment: int) -> None:
         """Goal sets of the waypoints after ``segment`` (cached; closed-form IK only), so that a
@@ -276,10 +308,18 @@ class OmplEscape:
             "short of its safety distance"
         )
 
-    def escape(self, rows: Array, segment: int, dt: float, reason: StepFailed) -> EscapePath:
+    def escape(
+        self, rows: Array, segment: int, dt: float, reason: StepFailed, history: Array | None = None
+    ) -> EscapePath:
         """An escape from the end of ``rows`` (this segment's configurations so far) towards waypoint
         ``segment``, whose QP loop would end with ``reason``; raises :class:`StepFailed` when there
-        is none (``reason`` itself once the segment has used its escapes)."""
+        is none (``reason`` itself once the segment has used its escapes).
+
+        The planner starts from the last valid row and from up to ``RETRACE_STARTS`` valid rows
+        before it on the plan so far (``history``, the rows of earlier segments, then ``rows``): the
+        QP slides along its constraints at the safety distance, and the narrow passage it came
+        through is often the way out. A path from an earlier row is preceded by the plan's own rows
+        back to it, in reverse (they are valid and within the velocity limits)."""
         if self.used.get(segment, 0) >= self.settings.max_escapes:
             raise StepFailed(reason.status, f"{reason} (after {self.used[segment]} escapes)")
         if self.blocks_without_test:
@@ -298,6 +338,8 @@ class OmplEscape:
                 Status.INFEASIBLE, f"segment {segment}: no configuration of it is valid to escape from"
             )
         start = rows[keep - 1]
+        trail = rows[:keep] if history is None or not len(history) else np.vstack([history, rows[:keep]])
+        starts = self._retrace_starts(trail, carrying, bound)
         target = self.posture[segment] if self.posture else None
         goals = self.goals(segment, [start] + ([target] if target is not None else []), bound)
         self._check_later_waypoints(segment)
@@ -306,7 +348,8 @@ class OmplEscape:
         # First escape: to pre-approach configurations, the waypoint backed off along the tool's
         # approach axis, so the QP makes the last straight approach; later ones: to the goals.
         targets = (self._pre_approach(segment, goals, carrying, bound) if attempt == 0 else []) or goals
-        path, elapsed = self._plan(start, targets, segment, carrying, bound)
+        path, elapsed = self._plan([trail[k] for k in starts], targets, segment, carrying, bound)
+        origin = min(starts, key=lambda k: float(np.abs(trail[k] - path[0]).max()))
         sampled = self._sample(path, dt)
         for q in sampled:
             if not self.validity.valid(q, carrying, bound):
@@ -317,9 +360,20 @@ class OmplEscape:
         goal = min(goals, key=lambda g: float(np.abs(g - end).max()))
         if attempt == 0 and targets is goals:
             sampled = self._hand_over(sampled, segment)
+        sampled = np.vstack([trail[origin : len(trail) - 1][::-1], sampled])
         if self.posture is not None:
             self.posture[segment] = goal
         return EscapePath(keep, sampled, goal, elapsed)
+
+    def _retrace_starts(self, trail: Array, carrying: bool, bound: float) -> list[int]:
+        """Indices into ``trail`` of the escape's start states: its last row (valid), then up to
+        ``RETRACE_STARTS`` rows evenly spaced before it, latest first, within the run of rows
+        before it that are all valid (the retrace moves through every one of them)."""
+        last = first = len(trail) - 1
+        while first > 0 and self.validity.valid(trail[first - 1], carrying, bound):
+            first -= 1
+        earlier = np.linspace(first, last, RETRACE_STARTS + 1, endpoint=False).astype(int)
+        return [last] + [int(k) for k in np.unique(earlier)[::-1] if k < last]
 
     def _pre_approach(self, segment: int, goals: list[Array], carrying: bool, bound: float) -> list[Array]:
         """For each goal, the valid IK solution (seeded at the goal) of the waypoint moved back by
@@ -334,7 +388,7 @@ class OmplEscape:
         return out
 
     def _plan(
-        self, start: Array, goals: list[Array], segment: int, carrying: bool, bound: float
+        self, starts: list[Array], goals: list[Array], segment: int, carrying: bool, bound: float
     ) -> tuple[list[Array], float]:
         s, n = self.settings, self.robot.n
         # OMPL re-seeds its generator even after sampling has started (it logs an error saying it
@@ -360,7 +414,8 @@ class OmplEscape:
         setup.setStateValidityChecker(is_valid)
         info = setup.getSpaceInformation()
         info.setStateValidityCheckingResolution(s.resolution / space.getMaximumExtent())
-        setup.setStartState(_state(space, start))
+        for start in starts:
+            setup.addStartState(_state(space, start))
         goal_set = ob.GoalStates(info)
         for g in goals:
             goal_set.addState(_state(space, g))

@@ -87,10 +87,10 @@ class StepRule(Protocol):
     A rule may also expose ``binding: str``, the constraints that limited its last step (the loop
     names them when a segment stalls), and ``escape``: an object with ``check_waypoints()``, called
     before the first step (raises :class:`StepFailed` for a waypoint it cannot reach), and
-    ``escape(rows, segment, dt, reason) -> path`` (:class:`qpmp.planners.escape.OmplEscape`), which
-    the loop calls instead of ending a segment STALLED or STEP_BUDGET; it returns how many of the
-    segment's rows to keep and the configurations to append (``path.keep``, ``path.q``), or raises
-    :class:`StepFailed`.
+    ``escape(rows, segment, dt, reason, history) -> path`` (:class:`qpmp.planners.escape.OmplEscape`),
+    which the loop calls instead of ending a segment STALLED or STEP_BUDGET with the segment's rows
+    and the rows before them; it returns how many of the segment's rows to keep and the
+    configurations to append (``path.keep``, ``path.q``), or raises :class:`StepFailed`.
     """
 
     def step(self, request: StepRequest) -> Array:
@@ -283,7 +283,9 @@ def run(
                     break
                 t_escape = time.perf_counter()
                 try:
-                    path = escape.escape(np.array(rows_q[first:]), seg, options.dt, failure)
+                    path = escape.escape(
+                        np.array(rows_q[first:]), seg, options.dt, failure, np.array(rows_q[:first])
+                    )
                 except StepFailed as exc:
                     status, message = exc.status, f"segment {seg}: {exc}"
                     break

@@ -182,9 +182,14 @@ class QpOptions:
         out["constraints"] = [block.label for block in self.constraints]
         return out
 
-    def escape_settings(self, near_distance: float) -> EscapeSettings:
-        """The escape's settings (``near_distance``: where it hands over to the QP)."""
+    def escape_settings(
+        self, near_distance: float, tol_d: float = 0.01, tol_phi: float = 0.01
+    ) -> EscapeSettings:
+        """The escape's settings (``near_distance``: where it hands over to the QP; the loop's
+        waypoint tolerances)."""
         return EscapeSettings(
+            tol_d=tol_d,
+            tol_phi=tol_phi,
             planner=self.escape_planner,
             fallback=self.escape_fallback,
             time_limit=float(self.escape_time),
