@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for name in REPORTED:
         task = qpmp.Task.load(name)
-        runs = [qpmp.plan(task, method="bmatrix") for _ in range(max(1, args.repeat))]
+        runs = [qpmp.plan(task, method="bmatrix", via_steps=0) for _ in range(max(1, args.repeat))]
         traj = runs[-1]
         report = evaluate(traj, task)
         rows.append(row(report, statistics.median(r.compute_time for r in runs)))

@@ -30,6 +30,7 @@ from qpmp.methods import METHODS, Method, register
 from qpmp.planners import Schedule, SingularityError, Status, StepFailed, StepRequest
 from qpmp.planners.blocks import BoundBlock, RowBlock
 from qpmp.planning import plan
+from qpmp.retime import RetimeError, retime
 from qpmp.robot import CollisionGeom, Robot
 from qpmp.scene import Box, Product, scene_model, workbench
 from qpmp.task import Task
@@ -55,6 +56,7 @@ __all__ = [
     "Product",
     "QpmpError",
     "Report",
+    "RetimeError",
     "Robot",
     "RobotNotFoundError",
     "RowBlock",
@@ -71,6 +73,7 @@ __all__ = [
     "evaluate",
     "plan",
     "register",
+    "retime",
     "scene_model",
     "workbench",
 ]

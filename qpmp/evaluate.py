@@ -267,10 +267,9 @@ def evaluate(traj: Trajectory, task: Task) -> Report:
     worst_joint = int(np.argmax(excess.max(axis=0)))
     joint_names = [model.joint(j).name for j in range(robot.n)]
 
-    dt = traj.dt
     vmax = np.asarray(model.numeric("velocity_limit").data)
     steps = np.diff(q, axis=0)
-    speed = np.abs(steps) / dt if len(steps) else np.zeros((0, robot.n))
+    speed = np.abs(steps) / np.diff(traj.t)[:, None] if len(steps) else np.zeros((0, robot.n))
     peak = speed.max(axis=0) if len(speed) else np.zeros(robot.n)
 
     norms = np.linalg.norm(steps, axis=1)
@@ -343,7 +342,7 @@ def evaluate(traj: Trajectory, task: Task) -> Report:
         peak_speed={n: float(peak[j]) for j, n in enumerate(joint_names)},
         speed_ratio=float(np.max(peak / vmax)),
         velocity_violations=int(np.sum(speed > vmax * (1.0 + SPEED_RTOL))),
-        dt=dt,
+        dt=traj.dt,
         median_step=median,
         self_clearance=self_clear,
         self_clearance_pair=self_pair,

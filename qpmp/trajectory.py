@@ -30,7 +30,9 @@ class Trajectory:
     reaches waypoint k already belongs to segment k + 1. Per-row records ``d``, ``phi`` (distance
     to that waypoint) and ``tau``, ``beta`` (of the step leaving the row, NaN on the last row and
     on the rows an escape planned). ``escapes`` lists the (first, last) rows of every escape
-    (:mod:`qpmp.planners.escape`).
+    (:mod:`qpmp.planners.escape`). A retimed trajectory (:func:`qpmp.retime`) has a non-uniform
+    ``t`` and the joint velocities ``qd`` and accelerations ``qdd`` (m+1, n) at its rows; a plan
+    has neither (None).
     """
 
     q: Array
@@ -51,6 +53,8 @@ class Trajectory:
     task_data: dict[str, Any] | None = None  # the task as Task.to_dict(), so files are self-contained
     escapes: list[tuple[int, int]] = field(default_factory=list)  # (first, last) rows of each escape
     escape_time: float = 0.0  # seconds of compute_time spent planning escapes
+    qd: Array | None = None  # rad/s at each row (retimed trajectories)
+    qdd: Array | None = None  # rad/s^2 at each row (retimed trajectories)
 
     @classmethod
     def from_loop(
@@ -147,8 +151,18 @@ class Trajectory:
 
     @property
     def dt(self) -> float:
-        """Time step of the uniform time axis."""
+        """Time step of a plan's uniform time axis (the first step of a retimed one's)."""
         return float(self.t[1] - self.t[0]) if len(self.t) > 1 else float(self.options.get("dt", 0.0))
+
+    @property
+    def retimed(self) -> bool:
+        """Whether this trajectory carries a time law (``qd``, ``qdd``) from :func:`qpmp.retime`."""
+        return self.qd is not None
+
+    @property
+    def duration(self) -> float:
+        """Seconds from the first row to the last."""
+        return float(self.t[-1] - self.t[0]) if len(self.t) else 0.0
 
     def segment_ends(self) -> list[int]:
         """Row index that ends each attempted segment (reaches its waypoint, or where the plan stopped)."""
@@ -161,6 +175,7 @@ class Trajectory:
     # ------------------------------------------------------------------ files
 
     _ARRAYS = ("q", "poses", "t", "segment", "d", "phi", "tau", "beta")
+    _RATES = ("qd", "qdd")  # only in retimed trajectories
 
     def save(self, path: str | Path) -> Path:
         """Write an ``.npz`` file that :meth:`load` reads back exactly."""
@@ -178,9 +193,10 @@ class Trajectory:
             "escape_time": self.escape_time,
         }
         with p.open("wb") as fh:
-            np.savez_compressed(
-                fh, meta=np.array(json.dumps(meta)), **{k: getattr(self, k) for k in self._ARRAYS}
-            )
+            arrays = {
+                k: getattr(self, k) for k in (*self._ARRAYS, *self._RATES) if getattr(self, k) is not None
+            }
+            np.savez_compressed(fh, meta=np.array(json.dumps(meta)), **arrays)
         return p
 
     @classmethod
@@ -192,6 +208,7 @@ class Trajectory:
         try:
             with np.load(p, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in cls._ARRAYS}
+                qd, qdd = (data[k] if k in data.files else None for k in cls._RATES)
                 meta = json.loads(str(data["meta"]))
         except (OSError, ValueError, KeyError) as exc:
             raise TaskFileError("path", str(p), f"not a qpmp trajectory file: {exc}") from exc
@@ -206,12 +223,15 @@ class Trajectory:
             task_data=meta.get("task_data"),
             escapes=[(int(a), int(b)) for a, b in meta.get("escapes", [])],
             escape_time=float(meta.get("escape_time", 0.0)),
+            qd=qd,
+            qdd=qdd,
             **arrays,
         )
 
     def to_csv(self, path: str | Path, joint_names: list[str] | None = None) -> Path:
-        """One row per configuration: t, segment, joints, tool position and quaternion, d, φ, and
-        whether an escape planned the row."""
+        """One row per configuration: t, segment, joints, tool position and quaternion, d, φ,
+        whether an escape planned the row, and for a retimed trajectory the joint velocities and
+        accelerations (``<joint>_qd``, ``<joint>_qdd``)."""
         from qpmp.dualquat import quat_from_matrix
 
         p = Path(path)
@@ -219,8 +239,10 @@ class Trajectory:
         quats = quat_from_matrix(self.poses[:, :3, :3])
         with p.open("w", newline="") as fh:
             writer = csv.writer(fh)
+            rates = [(suffix, a) for suffix, a in (("_qd", self.qd), ("_qdd", self.qdd)) if a is not None]
             writer.writerow(
                 ["t", "segment", *names, "x", "y", "z", "qw", "qx", "qy", "qz", "d", "phi", "escape"]
+                + [name + suffix for suffix, _ in rates for name in names]
             )
             escape = self.escape_rows
             for i in range(len(self.q)):
@@ -230,12 +252,13 @@ class Trajectory:
                     + [repr(float(v)) for v in self.poses[i, :3, 3]]
                     + [repr(float(v)) for v in quats[i]]
                     + [repr(float(self.d[i])), repr(float(self.phi[i])), int(escape[i])]
+                    + [repr(float(v)) for _, a in rates for v in a[i]]
                 )
         return p
 
     def to_dict(self) -> dict[str, Any]:
         """Everything as JSON-ready lists."""
-        out: dict[str, Any] = {k: _jsonable(getattr(self, k)) for k in self._ARRAYS}
+        out: dict[str, Any] = {k: _jsonable(getattr(self, k)) for k in (*self._ARRAYS, *self._RATES)}
         out.update(
             status=self.status.value,
             message=self.message,
@@ -260,7 +283,8 @@ class Trajectory:
     def __repr__(self) -> str:
         return (
             f"Trajectory({self.task!r}, method={self.method!r}, status={self.status.name}, "
-            f"steps={self.steps}, compute_time={self.compute_time:.3f}s)"
+            f"steps={self.steps}, compute_time={self.compute_time:.3f}s"
+            + (f", retimed to {self.duration:.3f}s)" if self.retimed else ")")
         )
 
 

@@ -8,7 +8,10 @@
   covered by static boxes, one per horizontal slab (the slab's exact bounding box, rounded
   out to 0.1 mm). Sites: left_hand (the URDF frame) and tool = left_hand rotated +90 deg
   about its x axis. The <contact> excludes are the allowed-collision list
-  (qpmp/allowed_collisions.py).
+  (qpmp/allowed_collisions.py). The URDF has no acceleration limits: the custom numeric
+  acceleration_limit (rad/s^2, the retiming's default) is twice the velocity limit (full
+  speed in 0.5 s), the elbow model's rule; Rethink's MoveIt configuration uses 1.0 with
+  velocities capped at 1.0 rad/s.
   Do not edit by hand: rerun the generator.
 -->
 <mujoco model="baxter_left">
@@ -16,6 +19,7 @@
   <option gravity="0 0 0"/>
   <custom>
     <numeric name="velocity_limit" data="1.5 1.5 1.5 1.5 4.0 4.0 4.0"/>
+    <numeric name="acceleration_limit" data="3.0 3.0 3.0 3.0 8.0 8.0 8.0"/>
   </custom>
   <default>
     <joint type="hinge" damping="0.7" armature="0.01"/>

@@ -19,6 +19,8 @@
   Limits (the report gives none; values of an industrial arm of ~1.5 m reach, UR10/KUKA KR-class):
     position: j1, j4, j6 +-170 deg; j2 +-135 deg; j3 +-150 deg; j5 +-120 deg.
     velocity (custom numeric "velocity_limit", rad/s): 2.0 for j1-j3, 3.0 for j4-j6.
+    acceleration (custom numeric "acceleration_limit", rad/s^2; the retiming's default): twice
+    the velocity limit, full speed in 0.5 s: 4.0 for j1-j3, 6.0 for j4-j6.
 -->
 <mujoco model="elbow6">
   <compiler angle="radian" autolimits="true"/>
@@ -26,6 +28,7 @@
 
   <custom>
     <numeric name="velocity_limit" data="2.0 2.0 2.0 3.0 3.0 3.0"/>
+    <numeric name="acceleration_limit" data="4.0 4.0 4.0 6.0 6.0 6.0"/>
   </custom>
 
   <default>

@@ -119,7 +119,9 @@ def test_a_plan_whose_primary_solver_fails_finishes_on_the_fallback() -> None:
     )
     from qpmp.planners import run
 
-    result = run(task.robot, task.start, task.waypoints, rule, LoopOptions())
+    assert task.product is not None
+    stops = (task.product.pick, task.product.place)
+    result = run(task.robot, task.start, task.waypoints, rule, LoopOptions(), stops=stops)
     assert result.status is qpmp.Status.SUCCESS, result.message
     assert primary.calls > 10  # rows bound, OSQP was asked and failed each time
     assert len(result.q) == reference_plan.steps + 1

@@ -20,7 +20,7 @@ def runs() -> dict[str, tuple[qpmp.Task, qpmp.Trajectory, qpmp.Report]]:
     out = {}
     for name in REPORTED_STEPS:
         task = qpmp.Task.load(name)
-        traj = qpmp.plan(task, method="bmatrix")
+        traj = qpmp.plan(task, method="bmatrix", via_steps=0)  # the report's method, plain switch
         out[name] = (task, traj, qpmp.evaluate(traj, task))
     return out
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import enum
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field, fields
 from typing import Any, Protocol
 
@@ -31,6 +31,7 @@ from qpmp import dualquat as dq
 from qpmp._options import option
 from qpmp._typing import Array
 from qpmp.errors import OptionError, QpmpError
+from qpmp.planners.via import ViaPass
 from qpmp.robot import Robot
 
 
@@ -64,6 +65,7 @@ class StepRequest:
     beta: float
     segment: int  # index of the waypoint being approached
     dt: float = 0.01  # seconds per step (velocity limits: |Δθ| ≤ v_max dt)
+    blend: float = 1.0  # weight of this step's posture pull against the last step's (a via pass)
 
     @classmethod
     def toward(
@@ -151,6 +153,10 @@ class LoopOptions:
     stall_rtol: float = option(1e-3, "progress: relative drop of d + φ below the best so far ...")
     stall_motion: float = option(0.05, "rad: ... or any joint moving this far (reconfiguring)")
     dt: float = option(0.01, "s per step: the time axis and the velocity limits")
+    via_steps: int = option(
+        10, "steps that carry the last step across a via point (0: the report's plain switch)"
+    )
+    via_growth: float = option(1.2, "per-step growth cap of the step size after a via point")
 
     def __post_init__(self) -> None:
         for name in ("tol_d", "tol_phi", "dt", "stall_rtol", "stall_time", "stall_motion"):
@@ -160,6 +166,15 @@ class LoopOptions:
         value = self.max_steps
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise OptionError("max_steps", value, "must be a positive integer")
+        value = self.via_steps
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+            raise OptionError("via_steps", value, "must be a non-negative integer")
+        if not (
+            isinstance(self.via_growth, (int, float))
+            and np.isfinite(self.via_growth)
+            and self.via_growth > 1.0
+        ):
+            raise OptionError("via_growth", self.via_growth, "must be a number above 1")
 
     @property
     def stall_window(self) -> int:
@@ -213,8 +228,13 @@ def run(
     rule: StepRule,
     options: LoopOptions,
     on_step: Callable[[int], None] | None = None,
+    stops: Collection[int] = (),
 ) -> LoopResult:
-    """Run algorithm M from ``start`` through ``waypoints`` with ``rule`` (and its ``escape``, if any)."""
+    """Run algorithm M from ``start`` through ``waypoints`` with ``rule`` (and its ``escape``, if any).
+
+    The switch after every waypoint not in ``stops`` (where the robot comes to rest: the pick and
+    place waypoints) is a via point's, blended over ``options.via_steps`` steps
+    (:class:`qpmp.planners.via.ViaPass`)."""
     t0 = time.perf_counter()
     escape = getattr(rule, "escape", None)
     q = np.array(start, dtype=float)
@@ -246,8 +266,12 @@ def run(
             d, phi = dq.pose_distance(pose, waypoints[0])
             record(q, pose, 0, d, phi)
         escape_time += time.perf_counter() - t_escape
+    last_request: StepRequest | None = None
     for seg, W in enumerate(waypoints if status is Status.SUCCESS else []):
         B = dq.dq_from_matrix(W)
+        via = None
+        if seg > 0 and seg - 1 not in stops and options.via_steps > 0 and last_request is not None:
+            via = ViaPass(last_request, options.via_steps, options.via_growth)
         best, since_best, q_best = np.inf, 0, q
         d, phi = dq.pose_distance(pose, W)
         if seg == 0:
@@ -306,11 +330,15 @@ def run(
                 q = rows_q[-1].copy()
                 pose = rows_pose[-1]
                 best, since_best, q_best, steps = np.inf, 0, q, 0
+                via = None
                 if on_step is not None:
                     on_step(len(rows_q) - 1)
                 continue
             tau, beta = options.schedule(d)
             request = StepRequest.toward(q, pose, B, tau, beta, seg, options.dt)
+            if via is not None:
+                request = via.shape(request)
+            last_request = request
             try:
                 dtheta = rule.step(request)
             except StepFailed as exc:

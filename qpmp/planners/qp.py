@@ -272,9 +272,11 @@ class TaskObjective:
         mujoco.mju_mulMatTMat(self.H, self._task, self._task)  # numpy's matmul costs 3x on 6×7
         mujoco.mju_mulMatTVec(self.g, self._task, self._rhs)
         target = self.posture[request.segment] if self.posture else None
-        self._pull = None
+        last_pull, self._pull = self._pull, None
         if target is not None and opts.posture_weight > 0.0:
             self._pull = request.tau * (target - request.q)
+            if request.blend < 1.0 and last_pull is not None:  # a via pass: continue the last pull
+                self._pull = request.blend * self._pull + (1.0 - request.blend) * last_pull
             self.g += opts.posture_weight * self._pull
             self.H += self._diagonal_posture
         else:

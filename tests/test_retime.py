@@ -1,0 +1,138 @@
+"""Retiming (qpmp.retime): the limits hold on the saved samples, the path is the planned one."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.interpolate import CubicHermiteSpline
+
+import qpmp
+from qpmp.retime import finite_difference_rates
+
+TASKS = ["report_elbow", "report_baxter", "report_elbow_direct"]
+
+
+@pytest.fixture(scope="module", params=[(t, m) for t in TASKS for m in ("qp", "bmatrix")], ids=str)
+def retimed(request: pytest.FixtureRequest) -> tuple[qpmp.Task, qpmp.Trajectory, qpmp.Trajectory]:
+    name, method = request.param
+    task = qpmp.Task.load(name)
+    traj = qpmp.plan(task, method=method)
+    return task, traj, qpmp.retime(traj, task)
+
+
+def test_saved_samples_keep_every_velocity_and_acceleration_limit(
+    retimed: tuple[qpmp.Task, qpmp.Trajectory, qpmp.Trajectory], tmp_path: Path
+) -> None:
+    """Recomputed by finite differences from the times and joints of the saved file."""
+    task, _, timed = retimed
+    loaded = qpmp.Trajectory.load(timed.save(tmp_path / "timed.npz"))
+    assert np.all(np.diff(loaded.t) > 0.0)
+    v, a = finite_difference_rates(loaded.t, loaded.q)
+    robot = task.robot
+    assert np.all(np.abs(v) <= robot.velocity_limit * (1.0 + 1e-9))
+    assert np.all(np.abs(a) <= robot.acceleration_limit * (1.0 + 1e-9))
+    # the limits are used, not just respected: somewhere a joint is at its acceleration limit
+    assert np.max(np.abs(a) / robot.acceleration_limit) > 0.99
+
+
+def test_stored_rates_agree_with_the_samples(
+    retimed: tuple[qpmp.Task, qpmp.Trajectory, qpmp.Trajectory],
+) -> None:
+    """qd at the rows against the finite-difference velocity between them (midpoint average)."""
+    task, _, timed = retimed
+    assert timed.qd is not None and timed.qdd is not None
+    v, _ = finite_difference_rates(timed.t, timed.q)
+    mid = 0.5 * (timed.qd[1:] + timed.qd[:-1])
+    moving = np.any(timed.qd[1:] != 0.0, axis=1) | np.any(timed.qd[:-1] != 0.0, axis=1)
+    error = np.max(np.abs(mid - v)[moving] / task.robot.velocity_limit, axis=1)  # not rest-to-rest steps
+    assert np.percentile(error, 99) < 0.02 and error.max() < 0.1
+
+
+def test_the_path_is_the_planned_one(retimed: tuple[qpmp.Task, qpmp.Trajectory, qpmp.Trajectory]) -> None:
+    """Every retimed configuration is a planned one, in order; between samples the motion
+    (interpolated from positions and velocities) stays on the planned polyline."""
+    _, traj, timed = retimed
+    k = 0
+    for q in timed.q:
+        while not np.array_equal(traj.q[k], q):
+            k += 1  # raises IndexError if q is not a later planned configuration
+    spline = CubicHermiteSpline(timed.t, timed.q, timed.qd)
+    dense = spline(np.linspace(timed.t[0], timed.t[-1], 20 * len(timed.t)))
+    a, b = traj.q[:-1], traj.q[1:]
+    ab = b - a
+    length2 = np.maximum(np.vecdot(ab, ab), 1e-300)
+    worst = 0.0
+    for q in dense[::7]:
+        s = np.clip(np.vecdot(q - a, ab) / length2, 0.0, 1.0)
+        worst = max(worst, float(np.min(np.linalg.norm(a + s[:, None] * ab - q, axis=1))))
+    assert worst < 2.5e-3  # rad: a few mm at the tool; planned steps are up to ~0.08 rad
+
+
+def test_retimed_plans_are_shorter_at_rest_at_pick_and_place_and_pass_via_points(
+    retimed: tuple[qpmp.Task, qpmp.Trajectory, qpmp.Trajectory],
+) -> None:
+    task, traj, timed = retimed
+    assert timed.duration < traj.duration
+    assert timed.qd is not None
+    ends = timed.segment_ends()
+    product = task.product
+    assert product is not None
+    stops = {0, len(timed.q) - 1, ends[product.pick], ends[product.place]}
+    for row in stops:
+        assert np.all(timed.qd[row] == 0.0)
+    vias = [ends[k] for k in range(len(ends) - 1) if k not in (product.pick, product.place)]
+    for row in vias:
+        assert np.abs(timed.qd[row]).max() > 1e-3  # passed without stopping
+    report, planned = qpmp.evaluate(timed, task), qpmp.evaluate(traj, task)
+    assert report.velocity_violations == 0
+    assert report.clearance == pytest.approx(planned.clearance)  # the same geometry
+    assert report.joint_limit_worst == pytest.approx(planned.joint_limit_worst)
+
+
+def test_retimed_files_round_trip(
+    retimed: tuple[qpmp.Task, qpmp.Trajectory, qpmp.Trajectory], tmp_path: Path
+) -> None:
+    _, _, timed = retimed
+    loaded = qpmp.Trajectory.load(timed.save(tmp_path / "t.npz"))
+    for name in ("t", "q", "qd", "qdd"):
+        np.testing.assert_array_equal(getattr(loaded, name), getattr(timed, name))
+    assert loaded.retimed and loaded.options["retimed"] == timed.options["retimed"]
+    with timed.to_csv(tmp_path / "t.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == len(timed.q)
+    joint = "q0"  # to_csv names joints q0, q1, ... by default
+    assert float(rows[5][f"{joint}_qd"]) == timed.qd[5, 0]
+    assert float(rows[5][f"{joint}_qdd"]) == timed.qdd[5, 0]
+    assert float(rows[5]["t"]) == timed.t[5]
+    data = timed.to_dict()
+    assert len(data["qd"]) == len(timed.q) and len(data["qdd"][0]) == timed.q.shape[1]
+
+
+def test_lower_limits_give_a_longer_motion() -> None:
+    task = qpmp.Task.load("report_elbow")
+    traj = qpmp.plan(task, method="qp")
+    fast = qpmp.retime(traj, task)
+    slow = qpmp.retime(traj, task, acceleration_limit=task.robot.acceleration_limit / 4)
+    assert slow.duration > fast.duration
+    _, a = finite_difference_rates(slow.t, slow.q)
+    assert np.all(np.abs(a) <= task.robot.acceleration_limit / 4 * (1.0 + 1e-9))
+
+
+def test_bad_input_is_refused_naming_the_field() -> None:
+    elbow = qpmp.Task.load("report_elbow")
+    baxter = qpmp.Task.load("report_baxter")
+    traj = qpmp.plan(elbow, method="bmatrix", max_steps=20)
+    with pytest.raises(qpmp.OptionError, match="traj"):
+        qpmp.retime(traj, baxter)
+    with pytest.raises(qpmp.OptionError, match="acceleration_limit"):
+        qpmp.retime(traj, elbow, acceleration_limit=-1.0)
+    with pytest.raises(qpmp.OptionError, match="velocity_limit"):
+        qpmp.retime(traj, elbow, velocity_limit=[1.0, 2.0])
+    still = qpmp.Trajectory.from_joint_path(elbow.robot, np.repeat(elbow.start[None], 5, axis=0))
+    with pytest.raises(qpmp.OptionError, match="does not move"):
+        qpmp.retime(still, elbow)
+    with pytest.raises(qpmp.OptionError, match="task"):
+        qpmp.retime(traj, "report_elbow")  # type: ignore[arg-type]
