@@ -11,7 +11,8 @@ Kinematics in the project's conventions (docs/conventions.md):
 An MJCF file is accepted when every joint is a limited hinge, it has a site named ``tool``,
 a custom numeric ``velocity_limit`` with one positive entry per joint, and collision geoms in
 geom group 3 (spheres, capsules and boxes). An optional custom numeric ``acceleration_limit``
-(rad/s², one per joint) gives the retiming's default limits (:func:`qpmp.retime`).
+(rad/s², one per joint) gives the retiming's default limits (:func:`qpmp.retime`), an optional
+``effort_limit`` (N m) the joint torques of the physics execution (:func:`qpmp.execute`).
 """
 
 from __future__ import annotations
@@ -80,16 +81,14 @@ class Robot:
         self.lower = np.array(model.jnt_range[:, 0], dtype=float)
         self.upper = np.array(model.jnt_range[:, 1], dtype=float)
         self.velocity_limit = np.array(model.numeric("velocity_limit").data, dtype=float)
-        has_accel = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, "acceleration_limit") >= 0
-        self.acceleration_limit: Array | None = (
-            np.array(model.numeric("acceleration_limit").data, dtype=float) if has_accel else None
-        )
+        self.acceleration_limit = _optional_numeric(model, "acceleration_limit")
+        self.effort_limit = _optional_numeric(model, "effort_limit")
         self.tool_site = model.site(TOOL_SITE).id
         self.collision_geoms = tuple(self._collision_geoms())
         self._q = b""  # bytes of the configuration ``data`` holds (none yet)
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
-        for arr in (self.lower, self.upper, self.velocity_limit, self.acceleration_limit):
+        for arr in (self.lower, self.upper, self.velocity_limit, self.acceleration_limit, self.effort_limit):
             if arr is not None:
                 arr.setflags(write=False)
 
@@ -127,7 +126,7 @@ class Robot:
             raise ModelError("robot", where, f"no site named {TOOL_SITE!r} (the tool frame)")
         if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, "velocity_limit") < 0:
             raise ModelError("robot", where, "no custom numeric 'velocity_limit'")
-        for name in ("velocity_limit", "acceleration_limit"):
+        for name in ("velocity_limit", "acceleration_limit", "effort_limit"):
             if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, name) < 0:
                 continue
             values = np.asarray(m.numeric(name).data)
@@ -237,3 +236,10 @@ class Robot:
 
     def __repr__(self) -> str:
         return f"Robot({self.name!r}, n={self.n})"
+
+
+def _optional_numeric(model: mujoco.MjModel, name: str) -> Array | None:
+    """The model's custom numeric ``name`` (one value per joint), or None if it has none."""
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, name) < 0:
+        return None
+    return np.array(model.numeric(name).data, dtype=float)

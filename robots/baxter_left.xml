@@ -11,7 +11,9 @@
   (qpmp/allowed_collisions.py). The URDF has no acceleration limits: the custom numeric
   acceleration_limit (rad/s^2, the retiming's default) is twice the velocity limit (full
   speed in 0.5 s), the elbow model's rule; Rethink's MoveIt configuration uses 1.0 with
-  velocities capped at 1.0 rad/s.
+  velocities capped at 1.0 rad/s. Masses and inertias (<inertial>) and the joint efforts
+  (custom numeric effort_limit, N m) are the URDF's; links left out of the chain (cameras,
+  range sensor, gripper mounts without collision geometry) carry no mass here.
   Do not edit by hand: rerun the generator.
 -->
 <mujoco model="baxter_left">
@@ -20,6 +22,7 @@
   <custom>
     <numeric name="velocity_limit" data="1.5 1.5 1.5 1.5 4.0 4.0 4.0"/>
     <numeric name="acceleration_limit" data="3.0 3.0 3.0 3.0 8.0 8.0 8.0"/>
+    <numeric name="effort_limit" data="50.0 100.0 50.0 50.0 15.0 15.0 15.0"/>
   </custom>
   <default>
     <joint type="hinge" damping="0.7" armature="0.01"/>
@@ -73,28 +76,37 @@
       <geom name="pedestal_3" type="box" pos="0 0 -0.35275" size="0.1622 0.1606 0.29125" rgba="0.25 0.25 0.28 1"/>
     </body>
     <body name="left_arm_mount" pos="0.024645 0.219645 0.118588" quat="0.923879181092213 0 0 0.3826842807646818">
+      <inertial pos="0 0 0" mass="0.0001" fullinertia="1e-08 1e-08 1e-08 0 0 0"/>
       <body name="left_upper_shoulder" pos="0.055695 0 0.011038" quat="1.0 0 0 0">
         <joint name="left_s0" axis="0 0 1.0" range="-1.70167993878 1.70167993878"/>
+        <inertial pos="0.01783 0.00086 0.19127" mass="5.70044" fullinertia="0.04709102262 0.03766976455 0.03595988478 0.00012787556 0.00614870039 0.00078086899"/>
         <geom name="left_upper_shoulder" type="capsule" fromto="0 0 0 0 0 0.2722" size="0.06"/>
         <body name="left_lower_shoulder" pos="0.069 0 0.27035" quat="0.7071067811882787 -0.7071067811848163 0 0">
           <joint name="left_s1" axis="0 0 1.0" range="-2.147 1.047"/>
+          <inertial pos="0.06845 0.00269 -0.00529" mass="3.22698" fullinertia="0.01175209419 0.0278859752 0.02078749298 -0.00030096398 0.00207675762 -0.00018821993"/>
           <geom name="left_lower_shoulder" type="capsule" fromto="0 0 -0.06 0 0 0.06" size="0.06"/>
           <body name="left_upper_elbow" pos="0.102 0 0" quat="0.5000000000024483 0.5 0.49999999999755174 0.5">
             <joint name="left_e0" axis="0 0 1.0" range="-3.05417993878 3.05417993878"/>
+            <inertial pos="-0.00276 0.00132 0.18086" mass="4.31272" fullinertia="0.02661733557 0.02844355207 0.01248008322 0.00029270634 0.00392189887 0.0010838933"/>
             <geom name="left_upper_elbow" type="capsule" fromto="0 0 -0.107 0 0 0" size="0.06"/>
             <body name="left_lower_elbow" pos="0.069 0 0.26242" quat="0.5000000000024483 -0.5 -0.5 -0.49999999999755174">
               <joint name="left_e1" axis="0 0 1.0" range="-0.05 2.618"/>
+              <inertial pos="0.02611 0.00159 -0.01117" mass="2.07206" fullinertia="0.00711582686 0.01318227876 0.00926852064 0.00036036173 0.0007459496 -0.00019663418"/>
               <geom name="left_lower_elbow" type="capsule" fromto="0 0 -0.05 0 0 0.05" size="0.06"/>
               <body name="left_upper_forearm" pos="0.10359 0 0" quat="0.5000000000024483 0.5 0.49999999999755174 0.5">
                 <joint name="left_w0" axis="0 0 1.0" range="-3.059 3.059"/>
+                <inertial pos="-0.00168 0.0046 0.13952" mass="2.24665" fullinertia="0.01667742825 0.01675457264 0.0037463115 0.00018403705 0.00018657629 -0.00064732352"/>
                 <geom name="left_upper_forearm" type="capsule" fromto="0 0 -0.088 0 0 0" size="0.06"/>
                 <body name="left_lower_forearm" pos="0.01 0 0.2707" quat="0.5000000000024483 -0.5 -0.5 -0.49999999999755174">
                   <joint name="left_w1" axis="0 0 1.0" range="-1.57079632679 2.094"/>
+                  <inertial pos="0.06041 0.00697 0.006" mass="1.60979" fullinertia="0.00387607152 0.00700537914 0.0055275524 -0.00044384784 -0.00021115038 0.00015348067"/>
                   <geom name="left_lower_forearm" type="capsule" fromto="0 0 -0.05 0 0 0.05" size="0.06"/>
                   <body name="left_wrist" pos="0.115975 0 0" quat="0.5000000000024483 0.5 0.49999999999755174 0.5">
                     <joint name="left_w2" axis="0 0 1.0" range="-3.059 3.059"/>
+                    <inertial pos="0.00198 0.00125 0.01855" mass="0.35093" fullinertia="0.00025289155 0.0002688601 0.0003074118 5.75311e-06 -1.59345e-06 -5.19818e-06"/>
                     <geom name="left_wrist" type="capsule" fromto="0 0 -0.0825 0 0 0.0825" size="0.06"/>
                     <body name="left_hand" pos="0 0 0.11355" quat="1.0 0 0 0">
+                      <inertial pos="0.01093 0.00042 -0.01532" mass="0.19125" fullinertia="0.00017588 0.00021166377 0.00023745397 1.47073e-06 2.43633e-05 1.72689e-06"/>
                       <geom name="left_hand" type="capsule" fromto="0 0 -0.0464 0 0 0" size="0.04"/>
                       <site name="left_hand" size="0.01"/>
                       <site name="tool" quat="0.7071067811865476 0.7071067811865475 0 0" size="0.01"/>
@@ -103,11 +115,13 @@
                 </body>
               </body>
               <body name="left_upper_forearm_visual" pos="0.088 0 0" quat="0.5000000000024483 0.5 0.49999999999755174 0.5">
+                <inertial pos="0 0 0" mass="0.0001" fullinertia="1e-08 1e-08 1e-08 0 0 0"/>
                 <geom name="left_upper_forearm_visual" type="capsule" fromto="0 0 0 0 0 0.272" size="0.06"/>
               </body>
             </body>
           </body>
           <body name="left_upper_elbow_visual" pos="0.107 0 0" quat="0.5000000000024483 0.5 0.49999999999755174 0.5">
+            <inertial pos="0 0 0" mass="0.0001" fullinertia="1e-08 1e-08 1e-08 0 0 0"/>
             <geom name="left_upper_elbow_visual" type="capsule" fromto="0 0 0 0 0 0.273" size="0.06"/>
           </body>
         </body>

@@ -21,6 +21,11 @@
     velocity (custom numeric "velocity_limit", rad/s): 2.0 for j1-j3, 3.0 for j4-j6.
     acceleration (custom numeric "acceleration_limit", rad/s^2; the retiming's default): twice
     the velocity limit, full speed in 0.5 s: 4.0 for j1-j3, 6.0 for j4-j6.
+    effort (custom numeric "effort_limit", N m; for physics execution): a UR10's rated joint
+    torques, 330 for j1-j2, 150 for j3, 56 for j4-j6.
+  Masses and inertias: MuJoCo's, from the collision capsules at 500 kg/m^3 (an average density of
+  a hollow aluminium arm): shoulder housing 3.1 kg, upper arm 5.0 kg, forearm 2.2 kg, wrist and
+  flange 1.6 kg.
 -->
 <mujoco model="elbow6">
   <compiler angle="radian" autolimits="true"/>
@@ -29,6 +34,7 @@
   <custom>
     <numeric name="velocity_limit" data="2.0 2.0 2.0 3.0 3.0 3.0"/>
     <numeric name="acceleration_limit" data="4.0 4.0 4.0 6.0 6.0 6.0"/>
+    <numeric name="effort_limit" data="330 330 150 56 56 56"/>
   </custom>
 
   <default>

@@ -100,6 +100,29 @@ def read_urdf(path: Path) -> tuple[dict[str, Joint], dict[str, list[ET.Element]]
     return joints, collisions
 
 
+def read_inertials(path: Path) -> dict[str, str]:
+    """Each link's URDF <inertial> as a MuJoCo <inertial> element: pos, mass, and fullinertia
+    (ixx iyy izz ixy ixz iyz) turned from the URDF's inertial frame into the link frame."""
+    out = {}
+    for link in ET.parse(path).getroot().findall("link"):
+        inertial = link.find("inertial")
+        if inertial is None:
+            continue
+        origin, mass, inertia = inertial.find("origin"), inertial.find("mass"), inertial.find("inertia")
+        assert mass is not None and inertia is not None
+        xyz = _floats(origin.attrib.get("xyz") if origin is not None else None)
+        R = _rpy_matrix(_floats(origin.attrib.get("rpy") if origin is not None else None))
+        i = {k: float(v) for k, v in inertia.attrib.items()}
+        tensor = np.array(
+            [[i["ixx"], i["ixy"], i["ixz"]], [i["ixy"], i["iyy"], i["iyz"]], [i["ixz"], i["iyz"], i["izz"]]]
+        )
+        t = R @ tensor @ R.T
+        full = [t[0, 0], t[1, 1], t[2, 2], t[0, 1], t[0, 2], t[1, 2]]
+        value = _num(float(mass.attrib["value"]))
+        out[link.attrib["name"]] = f'<inertial pos="{_vec(xyz)}" mass="{value}" fullinertia="{_vec(full)}"/>'
+    return out
+
+
 def _capsules(link: str, collisions: list[ET.Element], indent: str) -> list[str]:
     lines = []
     for k, col in enumerate(collisions):
@@ -120,6 +143,7 @@ def _capsules(link: str, collisions: list[ET.Element], indent: str) -> list[str]
 
 def build(urdf: Path) -> str:
     joints, collisions = read_urdf(urdf)
+    inertials = read_inertials(urdf)
     children: dict[str, list[Joint]] = {}
     for j in joints.values():
         children.setdefault(j.parent, []).append(j)
@@ -132,6 +156,7 @@ def build(urdf: Path) -> str:
         return j.child in chain or (j.kind == "fixed" and j.parent in chain and bool(collisions.get(j.child)))
 
     velocity = [_limit(by_name[n], "velocity") for n in ARM_JOINTS]
+    effort = [_limit(by_name[n], "effort") for n in ARM_JOINTS]
     acceleration = [v / ACCELERATION_SECONDS for v in velocity]
     out = [
         "<!--",
@@ -147,7 +172,9 @@ def build(urdf: Path) -> str:
         "  (qpmp/allowed_collisions.py). The URDF has no acceleration limits: the custom numeric",
         "  acceleration_limit (rad/s^2, the retiming's default) is twice the velocity limit (full",
         "  speed in 0.5 s), the elbow model's rule; Rethink's MoveIt configuration uses 1.0 with",
-        "  velocities capped at 1.0 rad/s.",
+        "  velocities capped at 1.0 rad/s. Masses and inertias (<inertial>) and the joint efforts",
+        "  (custom numeric effort_limit, N m) are the URDF's; links left out of the chain (cameras,",
+        "  range sensor, gripper mounts without collision geometry) carry no mass here.",
         "  Do not edit by hand: rerun the generator.",
         "-->",
         '<mujoco model="baxter_left">',
@@ -156,6 +183,7 @@ def build(urdf: Path) -> str:
         "  <custom>",
         f'    <numeric name="velocity_limit" data="{_vec(velocity)}"/>',
         f'    <numeric name="acceleration_limit" data="{_vec(acceleration)}"/>',
+        f'    <numeric name="effort_limit" data="{_vec(effort)}"/>',
         "  </custom>",
         "  <default>",
         '    <joint type="hinge" damping="0.7" armature="0.01"/>',
@@ -187,6 +215,8 @@ def build(urdf: Path) -> str:
                 )
             elif j.kind != "fixed":
                 raise ValueError(f"{j.name}: unsupported joint type {j.kind}")
+            if j.child in inertials:
+                out.append(f"{indent}  {inertials[j.child]}")
             out.extend(_capsules(j.child, collisions.get(j.child, []), indent + "  "))
             if j.child == "left_hand":
                 qt = quat_from_matrix(rotation("x", np.pi / 2))

@@ -1,0 +1,383 @@
+r"""Physics execution of a retimed plan in MuJoCo: the arm under torque control carries the product
+from the pick production line to the place line.
+
+The scene (:func:`execution_spec`) is the robot's MJCF with gravity, the task's obstacles (the
+workbench) as colliding boxes, the product as a free box (mass ``PRODUCT_MASS``, friction
+``FRICTION``) resting on a horizontal **pick line** under its pick pose, and a **place line** under
+its place pose, whose surface is the product face that rested on the pick line, turned to the place
+orientation (45° inclined on the report's Baxter task, horizontal on the elbow's). Each arm joint
+gets a motor limited to its ``effort_limit``.
+
+The controller is computed torque on the retimed reference (cubic Hermite through ``q``, ``qd``):
+:math:`\tau = M(q)\,(\ddot q_r + K_p e + K_d \dot e) + b(q, \dot q)`, clipped to the efforts
+(:math:`b`: MuJoCo's Coriolis, gravity and joint damping). The gripper is a weld equality between
+the tool's body and the product, switched on at the pick waypoint's time only if the product then
+lies within ``GRIP_TOLERANCE`` of where the tool holds it, and off at the place waypoint's time.
+After the trajectory the simulation runs on until the product is at rest, then one more second to
+see that it stays there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+from scipy.interpolate import CubicHermiteSpline
+
+from qpmp._typing import Array
+from qpmp.errors import ModelError, OptionError
+from qpmp.scene import obstacle_names
+from qpmp.task import Task
+from qpmp.trajectory import Trajectory
+
+PRODUCT_MASS = 0.2  # kg
+FRICTION = 1.2  # sliding friction of the product and the lines (above tan 45°)
+LINE_SIZE = (0.12, 0.12, 0.02)  # m, full extents of the production lines' slabs under the product
+LINE_GAP = 0.001  # m between a line's surface and the product resting above it at the start
+GRIP_TOLERANCE = (0.015, np.radians(5.0))  # m, rad: the product must be this close to be gripped
+PLACE_TOLERANCE = (0.01, np.radians(3.0))  # m, rad: placed within this of the place pose
+GAIN = 60.0  # rad/s: natural frequency of the computed-torque loop (critically damped)
+TIMESTEP = 0.001  # s
+SETTLE_TIME = 5.0  # s at most after the trajectory, waiting for the product to come to rest
+REST_SPEED = 1e-3  # m/s (and 10x in rad/s): the product is at rest below this
+HOLD_TIME = 1.0  # s the product must then stay put
+ARM_GROUP, SCENE_BITS, ARM_BITS = 3, 1, 2
+
+
+@dataclass
+class Execution:
+    """What happened when a retimed plan ran in MuJoCo physics."""
+
+    task: str
+    method: str
+    t: Array  # s, every control step
+    q: Array  # executed joints
+    q_ref: Array  # the reference at those times
+    tracking_error_max: float  # m, tool position against the reference's
+    tracking_error_rms: float
+    torque_ratio_max: float  # peak |commanded torque| / effort limit, before clipping
+    clipped_steps: int  # control steps where some joint's torque was clipped
+    contacts: dict[str, float] = field(default_factory=dict)  # "arm geom / scene geom" -> first time
+    picked: bool = False
+    pick_error: tuple[float, float] = (np.inf, np.inf)  # m, rad: product against the tool at pick
+    product_position_error: float = np.inf  # m, final product centre against the place pose
+    product_angle_error: float = np.inf  # rad
+    product_drift: float = np.inf  # m the product moved in the last HOLD_TIME
+    on_place_line: bool = False
+    line_incline: float = 0.0  # rad, the place line against horizontal
+    placed: bool = False
+    message: str = ""
+
+
+def _product_pose(task: Task, k: int) -> tuple[Array, Array]:
+    """Centre and rotation of the held product with the tool at waypoint ``k``."""
+    assert task.product is not None
+    W = task.waypoints[k]
+    return W[:3, 3] + W[:3, :3] @ task.product.offset, W[:3, :3].copy()
+
+
+def _quat(R: Array) -> Array:
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R).reshape(9))
+    return q
+
+
+def execution_spec(task: Task) -> tuple[mujoco.MjSpec, float]:
+    """The physics scene of ``task`` (see the module docstring) and the place line's incline."""
+    robot, product = task.robot, task.product
+    if product is None:
+        raise OptionError("task.product", None, "execution carries a product: the task has none")
+    if robot.path is None:
+        raise ModelError("robot", robot.name, "execution needs a robot loaded from an MJCF file")
+    if robot.effort_limit is None:
+        raise ModelError("robot", robot.name, "no custom numeric effort_limit (joint torques) in the model")
+    spec = mujoco.MjSpec.from_file(str(robot.path))
+    spec.option.gravity = [0.0, 0.0, -9.81]
+    spec.option.timestep = TIMESTEP
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    moving = {robot.model.body(b).name for b in range(robot.model.nbody) if robot.model.body_weldid[b] != 0}
+    for geom in spec.geoms:
+        if geom.group == ARM_GROUP and geom.parent.name in moving:
+            geom.contype, geom.conaffinity = ARM_BITS, SCENE_BITS
+    for name, box in zip(obstacle_names(task.obstacles), task.obstacles, strict=True):
+        spec.worldbody.add_geom(
+            name=name,
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            pos=box.center.tolist(),
+            size=box.half.tolist(),
+            contype=SCENE_BITS,
+            conaffinity=SCENE_BITS | ARM_BITS,
+            rgba=[0.55, 0.45, 0.3, 1.0],
+        )
+    half = np.array(product.size) / 2.0
+    axes = product_frame(task)  # the physical box's axes in the tool frame
+    incline = 0.0
+    for name, k in (("pick_line", product.pick), ("place_line", product.place)):
+        centre, R_tool = _product_pose(task, k)
+        R = R_tool @ axes
+        normal = R[:, 2]  # the line's surface normal, out of the line: the box's up face
+        depth = float(np.abs(R.T @ normal) @ half)  # product centre above its lowest face
+        surface = centre - (depth + LINE_GAP) * normal
+        frame = _frame_with_z(normal)
+        spec.worldbody.add_geom(
+            name=name,
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            pos=(surface - frame[:, 2] * LINE_SIZE[2] / 2.0).tolist(),
+            quat=_quat(frame).tolist(),
+            size=(np.array(LINE_SIZE) / 2.0).tolist(),
+            contype=SCENE_BITS,
+            conaffinity=SCENE_BITS | ARM_BITS,
+            friction=[FRICTION, 0.005, 0.0001],
+            rgba=[0.3, 0.3, 0.3, 1.0],
+        )
+        if name == "place_line":
+            incline = float(np.arccos(np.clip(normal[2], -1.0, 1.0)))
+    centre, R_tool = _product_pose(task, product.pick)
+    body = spec.worldbody.add_body(name="product", pos=centre.tolist(), quat=_quat(R_tool @ axes).tolist())
+    body.add_freejoint(name="product")
+    body.add_geom(
+        name="product",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=half.tolist(),
+        mass=PRODUCT_MASS,
+        contype=SCENE_BITS,
+        conaffinity=SCENE_BITS | ARM_BITS,
+        friction=[FRICTION, 0.005, 0.0001],
+        rgba=[0.2, 0.5, 0.9, 1.0],
+    )
+    hand = robot.model.body(int(robot.model.site_bodyid[robot.tool_site])).name
+    spec.add_equality(
+        type=mujoco.mjtEq.mjEQ_WELD,
+        objtype=mujoco.mjtObj.mjOBJ_BODY,
+        name1=hand,
+        name2="product",
+        active=False,
+    )
+    parent = hand
+    for _ in range(3):  # the gripper: the hand and the links next to it may touch what they hold
+        spec.add_exclude(bodyname1=parent, bodyname2="product")
+        owner = spec.body(parent).parent
+        if owner is None or owner.name in ("", "world"):
+            break
+        parent = owner.name
+    for j, limit in zip(robot.joint_names, robot.effort_limit, strict=True):
+        spec.add_actuator(
+            name=j,
+            target=j,
+            trntype=mujoco.mjtTrn.mjTRN_JOINT,
+            ctrllimited=True,
+            ctrlrange=[-float(limit), float(limit)],
+        )
+    return spec, incline
+
+
+def product_frame(task: Task) -> Array:
+    """The physical product box's axes in the tool frame: z along the product's up axis
+    (:meth:`qpmp.Product.up_axis`, world z at the pick waypoint, so that it rests flat on the
+    horizontal pick line), x the tool's x made perpendicular to it. It is the tool frame itself
+    when the tool's z is vertical at the pick waypoint."""
+    assert task.product is not None
+    up = task.product.up_axis(task.waypoints)
+    x = np.array([1.0, 0.0, 0.0]) - up[0] * up
+    if np.linalg.norm(x) < 1e-6:
+        x = np.array([0.0, 1.0, 0.0]) - up[1] * up
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(up, x), up])
+
+
+def _frame_with_z(z: Array) -> Array:
+    """A rotation whose third column is the unit vector ``z``."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def _check(traj: Trajectory, task: Task) -> None:
+    if not isinstance(traj, Trajectory):
+        raise OptionError("traj", traj, "expected a qpmp.Trajectory")
+    if not isinstance(task, Task):
+        raise OptionError("task", task, "expected a qpmp.Task")
+    if traj.robot != task.robot.name:
+        raise OptionError(
+            "traj", traj.robot, f"a trajectory of robot {traj.robot!r}, the task is for {task.robot.name!r}"
+        )
+    if task.product is None:
+        raise OptionError("task.product", None, "execution carries a product: the task has none")
+    if len(traj.t) < 2 or not np.all(np.diff(traj.t) > 0.0):
+        raise OptionError("traj.t", "non-increasing", "the times must increase strictly")
+    if traj.qd is None:
+        raise OptionError("traj", "a plan at fixed dt", "execute a retimed trajectory (qpmp.retime)")
+    ends = traj.segment_ends()
+    if len(ends) < len(task.waypoints) or traj.status.name != "SUCCESS":
+        raise OptionError("traj", traj.status.name, "the plan does not reach every waypoint")
+
+
+def execute(traj: Trajectory, task: Task, gain: float = GAIN) -> Execution:
+    """Run the retimed ``traj`` of ``task`` in MuJoCo physics (see the module docstring)."""
+    _check(traj, task)
+    assert task.product is not None and traj.qd is not None
+    robot, product = task.robot, task.product
+    spec, incline = execution_spec(task)
+    box = product_frame(task)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    n = robot.n
+    effort = np.asarray(robot.effort_limit)
+    reference = CubicHermiteSpline(traj.t - traj.t[0], traj.q, traj.qd)
+    velocity, acceleration = reference.derivative(1), reference.derivative(2)
+    ends = traj.segment_ends()
+    t_pick, t_place = traj.t[ends[product.pick]] - traj.t[0], traj.t[ends[product.place]] - traj.t[0]
+    duration = traj.t[-1] - traj.t[0]
+    tool = robot.model.site("tool").id
+    hand = int(model.site_bodyid[tool])
+    product_body = model.body("product").id
+    weld = 0
+    arm_geoms = {g for g in range(model.ngeom) if model.geom_contype[g] == ARM_BITS}
+    names = {g: model.geom(g).name or f"geom{g}" for g in range(model.ngeom)}
+    lines = {model.geom("pick_line").id, model.geom("place_line").id}
+    product_geom = model.geom("product").id
+    data.qpos[:n] = traj.q[0]
+    mujoco.mj_forward(model, data)
+    kp, kd = gain * gain, 2.0 * gain
+    M = np.zeros((model.nv, model.nv))
+    ts, qs, refs, errors = [], [], [], []
+    ratio, clipped = 0.0, 0
+    run = Execution(task.name, traj.method, np.zeros(0), np.zeros((0, n)), np.zeros((0, n)), 0.0, 0.0, 0.0, 0)
+    run.line_incline = incline
+    picked = released = False
+    at_rest_since, rest_start = None, None
+    t = 0.0
+    steps = int(np.ceil((duration + SETTLE_TIME + HOLD_TIME) / TIMESTEP))
+    for _ in range(steps):
+        s = min(t, duration)
+        q_ref, qd_ref = reference(s), velocity(s) if t < duration else np.zeros(n)
+        qdd_ref = acceleration(s) if t < duration else np.zeros(n)
+        mujoco.mj_fullM(model, data, M)
+        e, ed = q_ref - data.qpos[:n], qd_ref - data.qvel[:n]
+        torque = (
+            M[:n, :n] @ (qdd_ref + kp * e + kd * ed)
+            + data.qfrc_bias[:n]
+            + model.dof_damping[:n] * data.qvel[:n]
+        )
+        ratio = max(ratio, float(np.max(np.abs(torque) / effort)))
+        clipped += int(np.any(np.abs(torque) > effort))
+        data.ctrl[:n] = np.clip(torque, -effort, effort)
+        if not picked and t >= t_pick:
+            picked = True
+            run.pick_error = _grip_error(data, tool, product_body, product.offset, box)
+            if run.pick_error[0] <= GRIP_TOLERANCE[0] and run.pick_error[1] <= GRIP_TOLERANCE[1]:
+                _weld_seat(model, data, weld, hand, tool, product.offset, box)
+                run.picked = True
+        if run.picked and not released and t >= t_place:
+            released = True
+            data.eq_active[weld] = 0
+        mujoco.mj_step(model, data)
+        t += TIMESTEP
+        for c in data.contact[: data.ncon]:
+            pair = {int(c.geom1), int(c.geom2)}
+            arm = pair & arm_geoms
+            other = pair - arm_geoms
+            if arm and other and not other <= {product_geom}:
+                key = f"{names[next(iter(arm))]} / {names[next(iter(other))]}"
+            elif product_geom in pair and not (pair - {product_geom}) <= lines and not (pair & arm_geoms):
+                key = f"product / {names[next(iter(pair - {product_geom}))]}"
+            else:
+                continue
+            run.contacts.setdefault(key, round(t, 4))
+        if t <= duration + TIMESTEP / 2:
+            ts.append(t)
+            qs.append(data.qpos[:n].copy())
+            refs.append(reference(min(t, duration)))
+            errors.append(float(np.linalg.norm(data.site_xpos[tool] - _tool_point(robot, refs[-1]))))
+        elif released or not run.picked:
+            speed = np.linalg.norm(data.qvel[n : n + 3]) + 0.1 * np.linalg.norm(data.qvel[n + 3 : n + 6])
+            if at_rest_since is None and speed < REST_SPEED:
+                at_rest_since, rest_start = t, data.xpos[product_body].copy()
+            elif at_rest_since is not None and speed >= REST_SPEED * 10:
+                at_rest_since = None
+            if at_rest_since is not None and t - at_rest_since >= HOLD_TIME:
+                break
+    run.t, run.q, run.q_ref = np.array(ts), np.array(qs), np.array(refs)
+    run.tracking_error_max = float(max(errors)) if errors else 0.0
+    run.tracking_error_rms = float(np.sqrt(np.mean(np.square(errors)))) if errors else 0.0
+    run.torque_ratio_max, run.clipped_steps = ratio, clipped
+    centre, R_tool = _product_pose(task, product.place)
+    run.product_position_error = float(np.linalg.norm(data.xpos[product_body] - centre))
+    run.product_angle_error = _angle(R_tool @ box, data.xmat[product_body].reshape(3, 3))
+    run.product_drift = (
+        float(np.linalg.norm(data.xpos[product_body] - rest_start)) if rest_start is not None else np.inf
+    )
+    place_line = model.geom("place_line").id
+    run.on_place_line = any(
+        {int(c.geom1), int(c.geom2)} == {product_geom, place_line} for c in data.contact[: data.ncon]
+    )
+    run.placed = bool(
+        run.picked
+        and run.on_place_line
+        and run.product_position_error <= PLACE_TOLERANCE[0]
+        and run.product_angle_error <= PLACE_TOLERANCE[1]
+        and run.product_drift <= 1e-3
+    )
+    run.message = _message(run)
+    return run
+
+
+def _tool_point(robot: object, q: Array) -> Array:
+    from qpmp.robot import Robot
+
+    assert isinstance(robot, Robot)
+    return robot.fk(q)[:3, 3]
+
+
+def _grip_error(
+    data: mujoco.MjData, tool: int, product: int, offset: Array, box: Array
+) -> tuple[float, float]:
+    """Distance and angle of the product from where the tool would hold it."""
+    R_tool = data.site_xmat[tool].reshape(3, 3)
+    held = data.site_xpos[tool] + R_tool @ offset
+    return float(np.linalg.norm(data.xpos[product] - held)), _angle(
+        R_tool @ box, data.xmat[product].reshape(3, 3)
+    )
+
+
+def _angle(Ra: Array, Rb: Array) -> float:
+    """Rotation angle between two orientations."""
+    return float(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def _weld_seat(
+    model: mujoco.MjModel, data: mujoco.MjData, weld: int, hand: int, tool: int, offset: Array, box: Array
+) -> None:
+    """Switch the gripper's weld on with the product in its seat: the held pose (centre at the
+    tool's ``offset``, axes ``box`` in the tool frame), as a gripper centres what it closes on."""
+    R_hand = data.xmat[hand].reshape(3, 3)
+    R_tool = data.site_xmat[tool].reshape(3, 3)
+    seat_pos = data.site_xpos[tool] + R_tool @ offset
+    model.eq_data[weld, 0:3] = 0.0
+    model.eq_data[weld, 3:6] = R_hand.T @ (seat_pos - data.xpos[hand])
+    model.eq_data[weld, 6:10] = _quat(R_hand.T @ R_tool @ box)
+    data.eq_active[weld] = 1
+
+
+def _message(run: Execution) -> str:
+    parts = [
+        f"tracking max {run.tracking_error_max * 1000:.1f} mm (RMS {run.tracking_error_rms * 1000:.1f})",
+        f"peak torque {run.torque_ratio_max:.2f} of the limit"
+        + (f", clipped on {run.clipped_steps} steps" if run.clipped_steps else ""),
+    ]
+    if not run.picked:
+        error, angle = run.pick_error
+        parts.append(
+            f"not picked: the product was {error * 1000:.1f} mm, {np.degrees(angle):.1f}° off the tool"
+        )
+    else:
+        parts.append(
+            f"product {run.product_position_error * 1000:.1f} mm, "
+            f"{np.degrees(run.product_angle_error):.2f}° from the place pose"
+            + ("" if run.on_place_line else ", not on the place line")
+        )
+    if run.contacts:
+        parts.append("contacts: " + ", ".join(f"{k} at {v:.2f} s" for k, v in run.contacts.items()))
+    return ("placed: " if run.placed else "not placed: ") + "; ".join(parts)

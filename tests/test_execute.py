@@ -1,0 +1,60 @@
+"""Physics execution (qpmp.execute): the elbow report task placed by torque control in MuJoCo."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import qpmp
+from qpmp.execute import execute
+
+
+@pytest.fixture(scope="module")
+def elbow() -> tuple[qpmp.Task, qpmp.Trajectory]:
+    task = qpmp.Task.load("report_elbow")
+    return task, qpmp.retime(qpmp.plan(task, method="qp"), task)
+
+
+def test_the_elbow_task_places_the_product(elbow: tuple[qpmp.Task, qpmp.Trajectory]) -> None:
+    task, timed = elbow
+    run = execute(timed, task)
+    assert run.picked and run.placed, run.message
+    assert run.tracking_error_max <= 0.005
+    assert run.torque_ratio_max <= 1.0 and run.clipped_steps == 0
+    assert not run.contacts, run.contacts  # neither arm nor product touched the workbench
+    assert run.product_position_error <= 0.01 and run.product_angle_error <= np.radians(3.0)
+    assert run.product_drift <= 1e-3 and run.on_place_line
+    assert run.line_incline == pytest.approx(0.0, abs=1e-6)  # the elbow's place line is horizontal
+    # the executed path is physics, not a replay: it differs from the reference, a little
+    assert 0.0 < np.abs(run.q - run.q_ref).max() < 0.05
+
+
+def test_the_gripper_closes_only_on_a_product_within_tolerance(
+    elbow: tuple[qpmp.Task, qpmp.Trajectory],
+) -> None:
+    """The product lies 3 cm from where the plan picks it: not gripped, not placed, and said so."""
+    task, timed = elbow
+    assert task.product is not None
+    moved = [W.copy() for W in task.waypoints]
+    moved[task.product.pick][:3, 3] += [0.03, 0.0, 0.0]
+    shifted = qpmp.Task(task.robot, task.start, moved, task.obstacles, name="shifted", product=task.product)
+    run = execute(timed, shifted)
+    assert not run.picked and not run.placed
+    assert "not picked" in run.message and run.pick_error[0] > 0.02
+
+
+def test_bad_input_is_refused_naming_the_field(elbow: tuple[qpmp.Task, qpmp.Trajectory]) -> None:
+    task, timed = elbow
+    baxter = qpmp.Task.load("report_baxter")
+    with pytest.raises(qpmp.OptionError, match="traj"):
+        execute(timed, baxter)
+    bare = qpmp.Task(task.robot, task.start, task.waypoints, task.obstacles, name="bare")
+    with pytest.raises(qpmp.OptionError, match=r"task\.product"):
+        execute(timed, bare)
+    backwards = dataclasses.replace(timed, t=timed.t[::-1].copy())
+    with pytest.raises(qpmp.OptionError, match=r"traj\.t"):
+        execute(backwards, task)
+    with pytest.raises(qpmp.OptionError, match="retime"):
+        execute(qpmp.plan(task, method="qp"), task)
