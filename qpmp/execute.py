@@ -33,7 +33,8 @@ from qpmp.trajectory import Trajectory
 
 PRODUCT_MASS = 0.2  # kg
 FRICTION = 1.2  # sliding friction of the product and the lines (above tan 45°)
-LINE_SIZE = (0.12, 0.12, 0.02)  # m, full extents of the production lines' slabs under the product
+LINE_MARGIN = 0.01  # m: a line slab spans the product's footprint and this much more on every side
+LINE_DEPTH = 0.02  # m, thickness of a line slab
 LINE_GAP = 0.001  # m between a line's surface and the product resting above it at the start
 GRIP_TOLERANCE = (0.015, np.radians(5.0))  # m, rad: the product must be this close to be gripped
 PLACE_TOLERANCE = (0.01, np.radians(3.0))  # m, rad: placed within this of the place pose
@@ -116,16 +117,14 @@ def execution_spec(task: Task) -> tuple[mujoco.MjSpec, float]:
     for name, k in (("pick_line", product.pick), ("place_line", product.place)):
         centre, R_tool = _product_pose(task, k)
         R = R_tool @ axes
-        normal = R[:, 2]  # the line's surface normal, out of the line: the box's up face
-        depth = float(np.abs(R.T @ normal) @ half)  # product centre above its lowest face
-        surface = centre - (depth + LINE_GAP) * normal
-        frame = _frame_with_z(normal)
+        normal = R[:, 2]  # the line's surface normal, out of the line: the box's up axis
+        surface = centre - (half[2] + LINE_GAP) * normal  # under the box's bottom face
         spec.worldbody.add_geom(
             name=name,
             type=mujoco.mjtGeom.mjGEOM_BOX,
-            pos=(surface - frame[:, 2] * LINE_SIZE[2] / 2.0).tolist(),
-            quat=_quat(frame).tolist(),
-            size=(np.array(LINE_SIZE) / 2.0).tolist(),
+            pos=(surface - normal * LINE_DEPTH / 2.0).tolist(),
+            quat=_quat(R).tolist(),
+            size=[half[0] + LINE_MARGIN, half[1] + LINE_MARGIN, LINE_DEPTH / 2.0],
             contype=SCENE_BITS,
             conaffinity=SCENE_BITS | ARM_BITS,
             friction=[FRICTION, 0.005, 0.0001],
@@ -184,14 +183,6 @@ def product_frame(task: Task) -> Array:
         x = np.array([0.0, 1.0, 0.0]) - up[1] * up
     x /= np.linalg.norm(x)
     return np.column_stack([x, np.cross(up, x), up])
-
-
-def _frame_with_z(z: Array) -> Array:
-    """A rotation whose third column is the unit vector ``z``."""
-    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(helper, z)
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z])
 
 
 def _check(traj: Trajectory, task: Task) -> None:
