@@ -32,6 +32,7 @@ def test_saved_samples_keep_every_velocity_and_acceleration_limit(
     assert np.all(np.diff(loaded.t) > 0.0)
     v, a = finite_difference_rates(loaded.t, loaded.q)
     robot = task.robot
+    assert robot.acceleration_limit is not None
     assert np.all(np.abs(v) <= robot.velocity_limit * (1.0 + 1e-9))
     assert np.all(np.abs(a) <= robot.acceleration_limit * (1.0 + 1e-9))
     # the limits are used, not just respected: somewhere a joint is at its acceleration limit
@@ -99,6 +100,7 @@ def test_retimed_files_round_trip(
     loaded = qpmp.Trajectory.load(timed.save(tmp_path / "t.npz"))
     for name in ("t", "q", "qd", "qdd"):
         np.testing.assert_array_equal(getattr(loaded, name), getattr(timed, name))
+    assert timed.qd is not None and timed.qdd is not None
     assert loaded.retimed and loaded.options["retimed"] == timed.options["retimed"]
     with timed.to_csv(tmp_path / "t.csv").open() as fh:
         rows = list(csv.DictReader(fh))
@@ -114,11 +116,13 @@ def test_retimed_files_round_trip(
 def test_lower_limits_give_a_longer_motion() -> None:
     task = qpmp.Task.load("report_elbow")
     traj = qpmp.plan(task, method="qp")
+    limit = task.robot.acceleration_limit
+    assert limit is not None
     fast = qpmp.retime(traj, task)
-    slow = qpmp.retime(traj, task, acceleration_limit=task.robot.acceleration_limit / 4)
+    slow = qpmp.retime(traj, task, acceleration_limit=limit / 4)
     assert slow.duration > fast.duration
     _, a = finite_difference_rates(slow.t, slow.q)
-    assert np.all(np.abs(a) <= task.robot.acceleration_limit / 4 * (1.0 + 1e-9))
+    assert np.all(np.abs(a) <= limit / 4 * (1.0 + 1e-9))
 
 
 def test_bad_input_is_refused_naming_the_field() -> None:
