@@ -26,6 +26,7 @@ from qpmp.errors import (
     TaskFileError,
 )
 from qpmp.evaluate import Report, evaluate
+from qpmp.execute import Execution, execute
 from qpmp.methods import METHODS, Method, register
 from qpmp.planners import Schedule, SingularityError, Status, StepFailed, StepRequest
 from qpmp.planners.blocks import BoundBlock, RowBlock
@@ -46,6 +47,7 @@ __all__ = [
     "CollisionGeom",
     "ConstraintError",
     "Distances",
+    "Execution",
     "InputError",
     "JointError",
     "Method",
@@ -71,6 +73,7 @@ __all__ = [
     "__version__",
     "dualquat",
     "evaluate",
+    "execute",
     "plan",
     "register",
     "retime",

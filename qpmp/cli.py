@@ -1,7 +1,7 @@
-"""The ``qpmp`` command: compare the two methods, plan one task, render or view a trajectory.
+"""The ``qpmp`` command: compare the two methods, plan one task, render, view or execute a trajectory.
 
-Exit codes: 0 success, 1 a plan did not succeed, 2 bad input (the typed error's message, no
-traceback).
+Exit codes: 0 success, 1 a plan did not succeed (``execute``: the product was not placed), 2 bad
+input (the typed error's message, no traceback).
 """
 
 from __future__ import annotations
@@ -49,6 +49,11 @@ examples:
     "view": """
 examples:
   qpmp view runs/elbow/report_elbow_qp.npz     # needs a display
+""",
+    "execute": """
+examples:
+  qpmp plan report_elbow --method qp --out runs
+  qpmp execute runs/report_elbow_qp.npz          # retimes a plan first; exit 0 when placed, 1 when not
 """,
     "bench": """
 examples:
@@ -131,6 +136,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--size", default="320x240")
     p.set_defaults(run=_render)
 
+    p = command(
+        "execute", "Run a saved plan in MuJoCo physics (retimed first if it is not) and report the placement."
+    )
+    p.add_argument("trajectory", type=Path, help="a .npz file written by qpmp plan (or a retimed one)")
+    p.add_argument("--task", default=None, help="the task (default: the one saved in the file)")
+    p.add_argument(
+        "--out", type=Path, default=None, help="where to write the JSON (default: next to the file)"
+    )
+    p.set_defaults(run=_execute)
+
     p = command("view", "Play a saved trajectory in the MuJoCo viewer (needs a display).")
     p.add_argument("trajectory", type=Path)
     p.set_defaults(run=_view)
@@ -194,6 +209,22 @@ def _render(args: argparse.Namespace) -> int:
     )
     print("\n".join(f"wrote {p}" for p in paths))
     return 0
+
+
+def _execute(args: argparse.Namespace) -> int:
+    traj = Trajectory.load(args.trajectory)
+    task = Task.load(args.task) if args.task else _trajectory_task(traj)
+    if not traj.retimed:
+        traj = qpmp.retime(traj, task)
+        print(f"retimed the plan: {traj.duration:.2f} s")
+    run = qpmp.execute(traj, task)
+    out: Path = args.out or args.trajectory.parent
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"{args.trajectory.stem}_execution.json"
+    path.write_text(json.dumps(run.as_dict(), indent=1))
+    print(run.message)
+    print(f"wrote {path}")
+    return 0 if run.placed else 1
 
 
 def _view(args: argparse.Namespace) -> int:

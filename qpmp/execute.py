@@ -70,6 +70,34 @@ class Execution:
     placed: bool = False
     message: str = ""
 
+    def as_dict(self) -> dict[str, object]:
+        """The measured figures (not the sampled paths) as JSON-ready values (None for an
+        infinite one: a quantity that was never measured)."""
+        return {
+            k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in self._fields().items()
+        }
+
+    def _fields(self) -> dict[str, object]:
+        return {
+            "task": self.task,
+            "method": self.method,
+            "duration": float(self.t[-1]) if len(self.t) else 0.0,
+            "tracking_error_max": self.tracking_error_max,
+            "tracking_error_rms": self.tracking_error_rms,
+            "torque_ratio_max": self.torque_ratio_max,
+            "clipped_steps": self.clipped_steps,
+            "contacts": dict(self.contacts),
+            "picked": self.picked,
+            "pick_error": [float(v) if np.isfinite(v) else None for v in self.pick_error],
+            "product_position_error": self.product_position_error,
+            "product_angle_error": self.product_angle_error,
+            "product_drift": self.product_drift,
+            "on_place_line": self.on_place_line,
+            "line_incline": self.line_incline,
+            "placed": self.placed,
+            "message": self.message,
+        }
+
 
 def _product_pose(task: Task, k: int) -> tuple[Array, Array]:
     """Centre and rotation of the held product with the tool at waypoint ``k``."""

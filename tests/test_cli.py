@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -121,6 +122,38 @@ def test_render_a_saved_trajectory(tmp_path: Path) -> None:
     assert not_blank(tmp_path / "figures" / "report_elbow_bmatrix.gif")
 
 
+def test_execute_exits_0_when_placed_1_when_not_2_on_bad_input(tmp_path: Path) -> None:
+    assert qpmp("plan", "report_elbow", "--method", "qp", "--out", str(tmp_path)).returncode == 0
+    plan = tmp_path / "report_elbow_qp.npz"
+    placed = qpmp("execute", str(plan))
+    assert placed.returncode == 0, placed.stdout + placed.stderr
+    assert "retimed the plan" in placed.stdout and placed.stdout.count("placed: ") == 1
+    report = json.loads((tmp_path / "report_elbow_qp_execution.json").read_text())
+    assert report["placed"] is True and report["tracking_error_max"] <= 0.005
+    # the product lies 3 cm off where this plan picks it: not gripped, not placed
+    from qpmp import Task, Trajectory
+
+    saved = Trajectory.load(plan).task_data
+    assert saved is not None
+    task = Task.from_dict(saved)
+    moved = [W.copy() for W in task.waypoints]
+    moved[0][:3, 3] += [0.03, 0.0, 0.0]
+    Task(task.robot, task.start, moved, task.obstacles, name="shifted", product=task.product).save(
+        tmp_path / "shifted.toml"
+    )
+    missed = qpmp("execute", str(plan), "--task", str(tmp_path / "shifted.toml"))
+    assert missed.returncode == 1 and "not picked" in missed.stdout
+    Task(task.robot, task.start, task.waypoints, task.obstacles, name="bare").save(tmp_path / "bare.toml")
+    for args, message in (
+        (["--task", "report_baxter"], "traj"),  # a trajectory of another robot
+        (["--task", str(tmp_path / "bare.toml")], "task.product"),  # nothing to carry
+        (["--task", "no_such_task"], "no such task file"),
+    ):
+        bad = qpmp("execute", str(plan), *args)
+        assert bad.returncode == 2, bad.stdout + bad.stderr
+        assert message in bad.stderr and "Traceback" not in bad.stderr
+
+
 def test_view_without_a_display_says_so(tmp_path: Path) -> None:
     assert qpmp("plan", "report_elbow", "--method", "bmatrix", "--out", str(tmp_path)).returncode == 0
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
@@ -129,7 +162,7 @@ def test_view_without_a_display_says_so(tmp_path: Path) -> None:
     assert "no display" in result.stderr and "qpmp render" in result.stderr
 
 
-@pytest.mark.parametrize("command", ["compare", "plan", "render", "view"])
+@pytest.mark.parametrize("command", ["compare", "plan", "render", "view", "execute"])
 def test_help_has_examples(command: str) -> None:
     result = qpmp(command, "--help")
     assert result.returncode == 0
