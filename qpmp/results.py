@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from tqdm import tqdm
 
 import qpmp
@@ -24,8 +25,10 @@ from qpmp import stress, summary, viz
 from qpmp._gl import can_render
 from qpmp.errors import TaskFileError
 from qpmp.evaluate import Report, evaluate
+from qpmp.execute import Execution, execute
 from qpmp.planning import plan
 from qpmp.reference import REPORTED
+from qpmp.retime import finite_difference_rates, retime
 from qpmp.task import Task
 from qpmp.trajectory import Trajectory
 
@@ -36,23 +39,95 @@ HEADLINE_END = "<!-- /headline -->"
 
 @dataclass
 class Run:
-    """One task planned with one method: the last plan, its evaluation, the median planning time."""
+    """One task planned with one method: the last plan, its evaluation, the median planning time;
+    for a plan that succeeded, its retimed trajectory and (with a product) its physics execution."""
 
     task: Task
     traj: Trajectory
     report: Report
     median_time: float
+    timed: Trajectory | None = None
+    execution: Execution | None = None
 
 
 def run_all(tasks: Sequence[Task], methods: Sequence[str], repeat: int = 1) -> list[Run]:
-    """Plan every task with every method ``repeat`` times; evaluate the last plan of each."""
+    """Plan every task with every method ``repeat`` times; evaluate the last plan of each, retime
+    it and execute it in physics when it succeeded."""
     runs = []
     pairs = [(task, method) for task in tasks for method in methods]
     for task, method in tqdm(pairs, desc="planning", unit="plan", disable=None):
         repeats = [plan(task, method=method) for _ in range(max(1, repeat))]
         median = statistics.median(t.compute_time for t in repeats)
-        runs.append(Run(task, repeats[-1], evaluate(repeats[-1], task), median))
+        run = Run(task, repeats[-1], evaluate(repeats[-1], task), median)
+        if run.traj.status is qpmp.Status.SUCCESS:
+            run.timed = retime(run.traj, task)
+            if task.product is not None:
+                run.execution = execute(run.timed, task)
+        runs.append(run)
     return runs
+
+
+MOTION_COLUMNS = (
+    "task",
+    "method",
+    "planned / retimed duration",
+    "peak q̈ / limit",
+    "executed: placed",
+    "tool tracking max / RMS",
+    "peak torque / limit",
+    "product from place pose",
+    "contacts",
+)
+
+
+def motion(run: Run) -> dict[str, Any] | None:
+    """The retimed motion and its execution, JSON-ready (None for a plan that did not succeed)."""
+    if run.timed is None:
+        return None
+    robot = run.task.robot
+    _, acceleration = finite_difference_rates(run.timed.t, run.timed.q)
+    assert robot.acceleration_limit is not None
+    out: dict[str, Any] = {
+        "planned_duration": run.traj.duration,
+        "retimed_duration": run.timed.duration,
+        "peak_acceleration_ratio": float(np.max(np.abs(acceleration) / robot.acceleration_limit)),
+    }
+    if run.execution is not None:
+        out["execution"] = run.execution.as_dict()
+    return out
+
+
+def motion_rows(data: dict[str, Any]) -> list[list[str]]:
+    """One :data:`MOTION_COLUMNS` row per run of a ``results.json`` that was retimed."""
+    rows = []
+    for run in data["runs"]:
+        m = run.get("motion")
+        if not m:
+            continue
+        e = m.get("execution")
+        row = [
+            run["task"],
+            run["method"],
+            f"{m['planned_duration']:.2f} / {m['retimed_duration']:.2f} s",
+            f"{m['peak_acceleration_ratio']:.2f}",
+        ]
+        if e is None:
+            row += ["-"] * 5
+        else:
+            error = e["product_position_error"]
+            angle = e["product_angle_error"]
+            row += [
+                "yes" if e["placed"] else ("no (not picked)" if not e["picked"] else "no"),
+                f"{e['tracking_error_max'] * 1000:.1f} / {e['tracking_error_rms'] * 1000:.1f} mm",
+                f"{e['torque_ratio_max']:.2f}"
+                + (f" (clipped on {e['clipped_steps']} 1-ms steps)" if e["clipped_steps"] else ""),
+                f"{error * 1000:.0f} mm, {np.degrees(angle):.1f}°"
+                if e["picked"] and error is not None
+                else "-",
+                ", ".join(e["contacts"]) or "none",
+            ]
+        rows.append(row)
+    return rows
 
 
 def trajectory_figures(
@@ -139,6 +214,7 @@ def results_json(runs: Sequence[Run], repeat: int) -> dict[str, Any]:
                 "median_time": r.median_time,
                 "d_safe": r.traj.options.get("d_safe"),
                 "report": r.report.as_dict(),
+                "motion": motion(r),
             }
             for r in runs
         ],
@@ -263,6 +339,16 @@ def results_markdown(
         "## Evaluation",
         "",
         summary.markdown(summary.COLUMNS, [summary.row(r.report) for r in runs]),
+        "",
+        "## Executable motion",
+        "",
+        "Every plan that succeeded, retimed (`qpmp.retime`: toppra within the models' velocity and "
+        "acceleration limits, at rest at pick, place and the ends; peak acceleration by finite "
+        "differences of the samples) and run in MuJoCo physics (`qpmp.execute`: computed-torque "
+        "control within the effort limits, the product on production lines, a weld gripper). "
+        "docs/method.md explains both and why Baxter's execution does not place the product yet.",
+        "",
+        summary.markdown(MOTION_COLUMNS, motion_rows(data)),
         "",
         *extra_sections(out),
     ]

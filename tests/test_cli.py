@@ -69,6 +69,20 @@ def test_compare_prints_one_table_and_writes_everything(compared: tuple) -> None
     assert (out / "figures" / "report_elbow_switch_steps.png").is_file()
 
 
+def test_compare_retimes_and_executes_every_successful_plan(compared: tuple) -> None:
+    _, out = compared
+    runs = json.loads((out / "results.json").read_text())["runs"]
+    for run in runs:
+        motion = run["motion"]
+        assert motion["retimed_duration"] < motion["planned_duration"]
+        assert motion["peak_acceleration_ratio"] <= 1.0 + 1e-9
+        assert "execution" in motion  # both tasks carry a product
+    elbow_qp = next(r for r in runs if r["task"] == "report_elbow" and r["method"] == "qp")
+    assert elbow_qp["motion"]["execution"]["placed"] is True
+    md = (out / "results.md").read_text()
+    assert "## Executable motion" in md and "| report_elbow | qp |" in md
+
+
 @pytest.mark.parametrize("task", ["report_elbow", "report_baxter"])
 def test_plan_each_report_task(task: str, tmp_path: Path) -> None:
     result = qpmp(
