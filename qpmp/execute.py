@@ -60,6 +60,7 @@ class Execution:
     torque_ratio_max: float  # peak |commanded torque| / effort limit, before clipping
     clipped_steps: int  # control steps where some joint's torque was clipped
     contacts: dict[str, float] = field(default_factory=dict)  # "arm geom / scene geom" -> first time
+    reference_beyond_limits: dict[str, float] = field(default_factory=dict)  # joint -> rad past its range
     picked: bool = False
     pick_error: tuple[float, float] = (np.inf, np.inf)  # m, rad: product against the tool at pick
     product_position_error: float = np.inf  # m, final product centre against the place pose
@@ -87,6 +88,7 @@ class Execution:
             "torque_ratio_max": self.torque_ratio_max,
             "clipped_steps": self.clipped_steps,
             "contacts": dict(self.contacts),
+            "reference_beyond_limits": dict(self.reference_beyond_limits),
             "picked": self.picked,
             "pick_error": [float(v) if np.isfinite(v) else None for v in self.pick_error],
             "product_position_error": self.product_position_error,
@@ -319,6 +321,12 @@ def execute(traj: Trajectory, task: Task, gain: float = GAIN) -> Execution:
             if at_rest_since is not None and t - at_rest_since >= HOLD_TIME:
                 break
     run.t, run.q, run.q_ref = np.array(ts), np.array(qs), np.array(refs)
+    beyond = np.maximum(robot.lower - run.q_ref, 0.0) + np.maximum(run.q_ref - robot.upper, 0.0)
+    run.reference_beyond_limits = {
+        name: float(beyond[:, j].max())
+        for j, name in enumerate(robot.joint_names)
+        if beyond[:, j].max() > 0.0
+    }
     run.tracking_error_max = float(max(errors)) if errors else 0.0
     run.tracking_error_rms = float(np.sqrt(np.mean(np.square(errors)))) if errors else 0.0
     run.torque_ratio_max, run.clipped_steps = ratio, clipped
@@ -396,6 +404,11 @@ def _message(run: Execution) -> str:
             f"product {run.product_position_error * 1000:.1f} mm, "
             f"{np.degrees(run.product_angle_error):.2f}° from the place pose"
             + ("" if run.on_place_line else ", not on the place line")
+        )
+    if run.reference_beyond_limits:
+        parts.append(
+            "the plan leaves the joint ranges, which the physics holds: "
+            + ", ".join(f"{k} by {v:.2f} rad" for k, v in run.reference_beyond_limits.items())
         )
     if run.contacts:
         parts.append("contacts: " + ", ".join(f"{k} at {v:.2f} s" for k, v in run.contacts.items()))

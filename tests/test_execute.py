@@ -58,3 +58,17 @@ def test_bad_input_is_refused_naming_the_field(elbow: tuple[qpmp.Task, qpmp.Traj
         execute(backwards, task)
     with pytest.raises(qpmp.OptionError, match="retime"):
         execute(qpmp.plan(task, method="qp"), task)
+
+
+def test_a_plan_beyond_the_joint_limits_is_run_and_reported_as_it_happens() -> None:
+    """The report's B-matrix plan of Baxter leaves the joint ranges: the physics holds them, the
+    arm falls behind, the torques clip, and the execution says all of it."""
+    task = qpmp.Task.load("report_baxter")
+    planned = qpmp.plan(task, method="bmatrix")
+    assert qpmp.evaluate(planned, task).joint_limit_violations > 0
+    run = execute(qpmp.retime(planned, task), task)
+    assert not run.placed
+    assert run.reference_beyond_limits and "leaves the joint ranges" in run.message
+    assert run.clipped_steps > 0 and "clipped" in run.message
+    robot = task.robot
+    assert np.all(run.q >= robot.lower - 0.02) and np.all(run.q <= robot.upper + 0.02)  # soft limits
