@@ -43,6 +43,7 @@ TIMESTEP = 0.001  # s
 SETTLE_TIME = 5.0  # s at most after the trajectory, waiting for the product to come to rest
 REST_SPEED = 1e-3  # m/s (and 10x in rad/s): the product is at rest below this
 HOLD_TIME = 1.0  # s the product must then stay put
+FRAME_STEP = 0.02  # s between the recorded scene states (for pictures)
 ARM_GROUP, SCENE_BITS, ARM_BITS = 3, 1, 2
 
 
@@ -61,6 +62,8 @@ class Execution:
     clipped_steps: int  # control steps where some joint's torque was clipped
     contacts: dict[str, float] = field(default_factory=dict)  # "arm geom / scene geom" -> first time
     reference_beyond_limits: dict[str, float] = field(default_factory=dict)  # joint -> rad past its range
+    frames_t: Array = field(default_factory=lambda: np.zeros(0))  # s, every FRAME_STEP (to the end)
+    frames_qpos: Array = field(default_factory=lambda: np.zeros((0, 0)))  # the scene's qpos then
     picked: bool = False
     pick_error: tuple[float, float] = (np.inf, np.inf)  # m, rad: product against the tool at pick
     product_position_error: float = np.inf  # m, final product centre against the place pose
@@ -264,6 +267,8 @@ def execute(traj: Trajectory, task: Task, gain: float = GAIN) -> Execution:
     kp, kd = gain * gain, 2.0 * gain
     M = np.zeros((model.nv, model.nv))
     ts, qs, refs, errors = [], [], [], []
+    frame_t: list[float] = []
+    frame_qpos: list[Array] = []
     ratio, clipped = 0.0, 0
     run = Execution(task.name, traj.method, np.zeros(0), np.zeros((0, n)), np.zeros((0, n)), 0.0, 0.0, 0.0, 0)
     run.line_incline = incline
@@ -296,6 +301,9 @@ def execute(traj: Trajectory, task: Task, gain: float = GAIN) -> Execution:
             data.eq_active[weld] = 0
         mujoco.mj_step(model, data)
         t += TIMESTEP
+        if len(frame_t) * FRAME_STEP <= t:
+            frame_t.append(t)
+            frame_qpos.append(data.qpos.copy())
         for c in data.contact[: data.ncon]:
             pair = {int(c.geom1), int(c.geom2)}
             arm = pair & arm_geoms
@@ -321,6 +329,7 @@ def execute(traj: Trajectory, task: Task, gain: float = GAIN) -> Execution:
             if at_rest_since is not None and t - at_rest_since >= HOLD_TIME:
                 break
     run.t, run.q, run.q_ref = np.array(ts), np.array(qs), np.array(refs)
+    run.frames_t, run.frames_qpos = np.array(frame_t), np.array(frame_qpos)
     beyond = np.maximum(robot.lower - run.q_ref, 0.0) + np.maximum(run.q_ref - robot.upper, 0.0)
     run.reference_beyond_limits = {
         name: float(beyond[:, j].max())

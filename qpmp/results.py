@@ -167,6 +167,9 @@ def compare(
         mine = [r for r in runs if r.task is task]
         for r in mine:
             trajectory_figures(r.traj, task, figures, f"{task.name}_{r.traj.method}", render, frames, *size)
+            if render and r.execution is not None and can_render():
+                stem = f"{task.name}_{r.traj.method}_executed.gif"
+                viz.execution_animation(r.execution, task, figures / stem, frames, *size)
         if len(mine) > 1:
             viz.plot_switch_steps(
                 {r.traj.method: r.traj for r in mine}, figures / f"{task.name}_switch_steps.png"
@@ -364,6 +367,12 @@ def results_markdown(
             parts += [f"![path]({stem}_path.png)"]
             if rendered:
                 parts += [f"![key moments]({stem}_key_moments.png)", f"![animation]({stem}.gif)"]
+                if r.execution is not None:
+                    parts += [
+                        f"executed in physics: {r.execution.message}",
+                        "",
+                        f"![executed]({stem}_executed.gif)",
+                    ]
             parts += [f"![joints]({stem}_joints.png)", f"![clearance]({stem}_clearance.png)", ""]
         if sum(r.task is task for r in runs) > 1:
             parts += [f"![switch steps]({figures}/{task.name}_switch_steps.png)", ""]

@@ -22,6 +22,7 @@ from PIL import Image
 
 from qpmp._typing import Array
 from qpmp.evaluate import DIST_MAX, carried_rows, measure
+from qpmp.execute import Execution, execution_spec
 from qpmp.scene import PRODUCT_GEOM, Box, scene_spec
 from qpmp.task import Task
 from qpmp.trajectory import Trajectory
@@ -110,8 +111,14 @@ class SceneRenderer:
     shutdown otherwise). The camera looks at the middle of the waypoints and obstacles.
     """
 
-    def __init__(self, task: Task, width: int = 320, height: int = 240) -> None:
-        spec, _ = scene_spec(task.robot, task.obstacles, task.product)
+    def __init__(
+        self, task: Task, width: int = 320, height: int = 240, spec: mujoco.MjSpec | None = None
+    ) -> None:
+        """``spec``: another scene of the task to show (the physics execution's), whose ``qpos``
+        :meth:`frame` then sets in full; by default the planning scene with the held product."""
+        own = spec is None
+        if spec is None:
+            spec, _ = scene_spec(task.robot, task.obstacles, task.product)
         spec.worldbody.add_geom(
             type=mujoco.mjtGeom.mjGEOM_PLANE,
             size=[3.0, 3.0, 0.05],
@@ -138,11 +145,11 @@ class SceneRenderer:
         self.camera.distance = max(1.5, 1.6 * float(np.linalg.norm(hi - lo)))
         self.camera.azimuth = -135.0  # from +x, +y: in front of Baxter, beside the elbow
         self.camera.elevation = -25.0
-        self._product = self.model.geom(PRODUCT_GEOM).id if task.product is not None else -1
+        self._product = self.model.geom(PRODUCT_GEOM).id if own and task.product is not None else -1
 
     def frame(self, q: Array, carrying: bool = False) -> NDArray[np.uint8]:
-        """RGB image (height, width, 3) of the robot at ``q``."""
-        self.data.qpos[:] = q
+        """RGB image (height, width, 3) of the robot at ``q`` (or of the whole scene at its qpos)."""
+        self.data.qpos[: len(q)] = q
         mujoco.mj_forward(self.model, self.data)
         if self._product >= 0:
             self.model.geom_rgba[self._product, 3] = 1.0 if carrying else 0.0
@@ -187,11 +194,28 @@ def animation(
     carrying = carried_rows(traj, task)
     with SceneRenderer(task, width, height) as scene:
         images = [Image.fromarray(scene.frame(traj.q[r], bool(carrying[r]))) for r in rows]
-    duration = max(40, int(1000 * float(traj.t[-1]) / max(1, len(rows) - 1)))
+    return _save_gif(images, float(traj.t[-1]), path)
+
+
+def _save_gif(images: list[Image.Image], seconds: float, path: str | Path) -> Path:
+    """``images`` as a looping GIF lasting ``seconds`` (at least 40 ms a frame)."""
+    duration = max(40, int(1000 * seconds / max(1, len(images) - 1)))
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     images[0].save(out, save_all=True, append_images=images[1:], duration=duration, loop=0)
     return out
+
+
+def execution_animation(
+    run: Execution, task: Task, path: str | Path, frames: int = 40, width: int = 320, height: int = 240
+) -> Path:
+    """An animated GIF of a physics execution (:func:`qpmp.execute`): the arm, the product and the
+    production lines as the simulation had them, until the product came to rest."""
+    rows = np.unique(np.linspace(0, len(run.frames_t) - 1, max(2, frames)).round().astype(int))
+    spec, _ = execution_spec(task)
+    with SceneRenderer(task, width, height, spec) as scene:
+        images = [Image.fromarray(scene.frame(run.frames_qpos[r])) for r in rows]
+    return _save_gif(images, float(run.frames_t[-1]), path)
 
 
 # ------------------------------------------------------------------------ time plots

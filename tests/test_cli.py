@@ -61,7 +61,7 @@ def test_compare_prints_one_table_and_writes_everything(compared: tuple) -> None
     figures = sorted((out / "figures").iterdir())
     pngs = [p for p in figures if p.suffix == ".png"]
     gifs = [p for p in figures if p.suffix == ".gif"]
-    assert len(gifs) == 4 and len(pngs) == 4 * 4 + 2
+    assert len(gifs) == 4 + 4 and len(pngs) == 4 * 4 + 2  # planned and executed animations
     for path in pngs + gifs:
         assert not_blank(path), path.name
     for kind in ("path", "joints", "clearance", "key_moments"):
@@ -81,6 +81,8 @@ def test_compare_retimes_and_executes_every_successful_plan(compared: tuple) -> 
     assert elbow_qp["motion"]["execution"]["placed"] is True
     md = (out / "results.md").read_text()
     assert "## Executable motion" in md and "| report_elbow | qp |" in md
+    assert "![executed](figures/report_elbow_qp_executed.gif)" in md
+    assert not_blank(out / "figures" / "report_elbow_qp_executed.gif")
 
 
 @pytest.mark.parametrize("task", ["report_elbow", "report_baxter"])
