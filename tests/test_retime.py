@@ -140,3 +140,12 @@ def test_bad_input_is_refused_naming_the_field() -> None:
         qpmp.retime(still, elbow)
     with pytest.raises(qpmp.OptionError, match="task"):
         qpmp.retime(traj, "report_elbow")  # type: ignore[arg-type]
+
+
+def test_retiming_is_deterministic() -> None:
+    task = qpmp.Task.load("report_elbow_direct")  # a plan with an escape
+    traj = qpmp.plan(task, method="qp")
+    assert traj.escapes
+    a, b = qpmp.retime(traj, task), qpmp.retime(traj, task)
+    for name in ("t", "q", "qd", "qdd"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
