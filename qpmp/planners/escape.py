@@ -24,7 +24,9 @@ waypoint, and hands it to the loop, which resumes the QP on the same segment:
    the fallback planner (LBKPIECE1 by default) gets as long again; the path is simplified
    (OMPL's vertex reduction, rope shortcutting and collapsing, all bounded by iteration counts, not
    time, so the result does not depend on the machine's speed), then sampled at ``dt`` with every
-   joint within its velocity limit, and every sample is checked again (densely) before it is used.
+   joint within its velocity limit, and every sample is checked again (densely) before it is used;
+   a path that fails is planned again with motions checked four times as densely (and the plan
+   ends ESCAPE_TIMEOUT if that one fails too).
 5. **Hand-over**: the first escape of a segment plans to pre-approach configurations (the
    waypoint moved back by ``near_distance`` along the tool's approach axis, IK seeded at each
    goal), or, where none is valid, to the goals with the sampled path cut where the tool first
@@ -66,6 +68,7 @@ GOALS = 8  # distinct IK goals kept per waypoint
 SPEED_FRACTION = 0.95  # sampled escape steps use at most this share of each velocity limit
 SAMPLE_TRIES = 20  # random configurations tried per IK seed for a valid one
 RETRACE_STARTS = 8  # earlier rows of the plan offered to the planner as start states
+RECHECK_REFINE = 4  # a path failing the dense re-check is planned again this much finer
 
 
 def tilt(rotation: Array, up: Array) -> float:
@@ -139,7 +142,12 @@ class StateValidity:
             return False
         if carrying and tilt_bound < np.pi and tilt(self.robot.fk(q)[:3, :3], self.up) > tilt_bound:
             return False
-        if self.slack(q, carrying)[0] < 0.0:
+        # slack(q) < 0, cheapest test first: the obstacles (~20 us), then the own body (~230 us)
+        obstacles = self.obstacles.distances(q, max_distance=self.d_safe + 1e-3, carrying=carrying)
+        if obstacles.distance.size and obstacles.distance.min() < self.d_safe:
+            return False
+        own = self.own.distances(q, max_distance=self.d_self + 1e-3, carrying=carrying)
+        if own.distance.size and own.distance.min() < self.d_self:
             return False
         return all(block.valid(q) for block in self.blocks)  # type: ignore[attr-defined]
 
@@ -348,14 +356,22 @@ class OmplEscape:
         # First escape: to pre-approach configurations, the waypoint backed off along the tool's
         # approach axis, so the QP makes the last straight approach; later ones: to the goals.
         targets = (self._pre_approach(segment, goals, carrying, bound) if attempt == 0 else []) or goals
-        path, elapsed = self._plan([trail[k] for k in starts], targets, segment, carrying, bound)
+        # A path can pass OMPL's motion checks yet have a sample, between two checked states,
+        # that is not valid: plan again with motions checked RECHECK_REFINE times as densely.
+        for resolution in (self.settings.resolution, self.settings.resolution / RECHECK_REFINE):
+            path, elapsed = self._plan(
+                [trail[k] for k in starts], targets, segment, carrying, bound, resolution
+            )
+            sampled = self._sample(path, dt)
+            if all(self.validity.valid(q, carrying, bound) for q in sampled):
+                break
+        else:
+            raise StepFailed(
+                Status.ESCAPE_TIMEOUT,
+                f"segment {segment}: the escape paths fail their dense re-check (motions checked every "
+                f"{self.settings.resolution} and {self.settings.resolution / RECHECK_REFINE} rad)",
+            )
         origin = min(starts, key=lambda k: float(np.abs(trail[k] - path[0]).max()))
-        sampled = self._sample(path, dt)
-        for q in sampled:
-            if not self.validity.valid(q, carrying, bound):
-                raise StepFailed(
-                    Status.INFEASIBLE, f"segment {segment}: the escape path fails its dense re-check"
-                )
         end = path[-1]
         goal = min(goals, key=lambda g: float(np.abs(g - end).max()))
         if attempt == 0 and targets is goals:
@@ -388,7 +404,13 @@ class OmplEscape:
         return out
 
     def _plan(
-        self, starts: list[Array], goals: list[Array], segment: int, carrying: bool, bound: float
+        self,
+        starts: list[Array],
+        goals: list[Array],
+        segment: int,
+        carrying: bool,
+        bound: float,
+        resolution: float,
     ) -> tuple[list[Array], float]:
         s, n = self.settings, self.robot.n
         # OMPL re-seeds its generator even after sampling has started (it logs an error saying it
@@ -413,7 +435,7 @@ class OmplEscape:
 
         setup.setStateValidityChecker(is_valid)
         info = setup.getSpaceInformation()
-        info.setStateValidityCheckingResolution(s.resolution / space.getMaximumExtent())
+        info.setStateValidityCheckingResolution(resolution / space.getMaximumExtent())
         for start in starts:
             setup.addStartState(_state(space, start))
         goal_set = ob.GoalStates(info)
