@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from tqdm import tqdm
 
 import qpmp
@@ -246,11 +247,11 @@ def _view(args: argparse.Namespace) -> int:
     data = mujoco.MjData(model)
     with mujoco.viewer.launch_passive(model, data) as viewer:
         while viewer.is_running():
-            for q in traj.q:
+            for q, step in zip(traj.q, np.diff(traj.t, append=traj.t[-1]), strict=True):
                 data.qpos[:] = q
                 mujoco.mj_forward(model, data)
                 viewer.sync()
-                time.sleep(traj.dt)
+                time.sleep(float(step))
                 if not viewer.is_running():
                     break
     return 0

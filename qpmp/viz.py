@@ -238,7 +238,7 @@ def plot_joints(traj: Trajectory, task: Task, path: str | Path) -> Path:
     """Joint angles and speeds against time, with the position and velocity limits."""
     robot = task.robot
     n = robot.n
-    speed = np.abs(np.diff(traj.q, axis=0)) / traj.dt if traj.steps else np.zeros((0, n))
+    speed = np.abs(np.diff(traj.q, axis=0)) / np.diff(traj.t)[:, None] if traj.steps else np.zeros((0, n))
     fig = Figure(figsize=(10, 1.6 * n + 0.8), dpi=100)
     FigureCanvasAgg(fig)
     for j, name in enumerate(robot.joint_names):
@@ -255,7 +255,8 @@ def plot_joints(traj: Trajectory, task: Task, path: str | Path) -> Path:
         _mark_escapes(ax2, traj)
         if j == 0:
             ax.set_title("joint angle, limits dashed", fontsize=9)
-            ax2.set_title(f"joint speed at dt = {traj.dt:g} s, limit dashed", fontsize=9)
+            timing = "retimed" if traj.retimed else f"at dt = {traj.dt:g} s"
+            ax2.set_title(f"joint speed ({timing}), limit dashed", fontsize=9)
         if j == n - 1:
             ax.set_xlabel("t (s)")
             ax2.set_xlabel("t (s)")
