@@ -51,14 +51,14 @@ from ompl import util as ou
 
 from qpmp import dualquat as dq
 from qpmp._typing import Array
-from qpmp.collision import CollisionChecker
+from qpmp.collision import CollisionChecker, Distances
 from qpmp.planners.analytic_ik import ANALYTIC_IK
 from qpmp.planners.blocks import RowBlock
 from qpmp.planners.ik import IkSolver
 from qpmp.planners.loop import Status, StepFailed
 from qpmp.robot import Robot
 from qpmp.scene import Box, Product, obstacle_names
-from qpmp.self_collision import SelfCollisionChecker
+from qpmp.self_collision import PairDistances, SelfCollisionChecker
 
 ou.setLogLevel(ou.LOG_WARN)
 
@@ -116,20 +116,28 @@ class StateValidity:
         self.obstacles = CollisionChecker(robot, obstacles, product, moving_only=True)
         self.own = SelfCollisionChecker(robot, product)
         self.blocks = [b for b in blocks if callable(getattr(b, "valid", None))]
-        self._obstacle_names = obstacle_names(obstacles)
+        self.obstacle_names = obstacle_names(obstacles)
         self.up = np.array([0.0, 0.0, 1.0])  # the product's up axis in the tool frame (set per task)
+
+    def _obstacle_distances(self, q: Array, carrying: bool) -> Distances:
+        """Obstacle pairs, refined up to ``d_safe`` plus 1 mm."""
+        return self.obstacles.distances(q, max_distance=self.d_safe + 1e-3, carrying=carrying)
+
+    def _own_distances(self, q: Array, carrying: bool) -> PairDistances:
+        """Own-body and self pairs, refined up to ``d_self`` plus 1 mm."""
+        return self.own.distances(q, max_distance=self.d_self + 1e-3, carrying=carrying)
 
     def slack(self, q: Array, carrying: bool) -> tuple[float, str, float]:
         """The smallest ``d - d_safe`` (obstacle pairs) or ``d - d_self`` (own pairs), the pair's
         name and its distance; pairs farther than their threshold plus 1 mm are not refined."""
         best, name, distance = np.inf, "", np.inf
-        obs = self.obstacles.distances(q, max_distance=self.d_safe + 1e-3, carrying=carrying)
+        obs = self._obstacle_distances(q, carrying)
         if obs.distance.size:
             k = int(np.argmin(obs.distance))
             g = self.obstacles.geoms[obs.geom[k]].name
             distance = float(obs.distance[k])
-            best, name = distance - self.d_safe, f"({g}, {self._obstacle_names[obs.obstacle[k]]})"
-        own = self.own.distances(q, max_distance=self.d_self + 1e-3, carrying=carrying)
+            best, name = distance - self.d_safe, f"({g}, {self.obstacle_names[obs.obstacle[k]]})"
+        own = self._own_distances(q, carrying)
         if own.distance.size and own.distance.min() - self.d_self < best:
             k = int(np.argmin(own.distance))
             distance = float(own.distance[k])
@@ -143,11 +151,9 @@ class StateValidity:
         if carrying and tilt_bound < np.pi and tilt(self.robot.fk(q)[:3, :3], self.up) > tilt_bound:
             return False
         # slack(q) < 0, cheapest test first: the obstacles (~20 us), then the own body (~230 us)
-        obstacles = self.obstacles.distances(q, max_distance=self.d_safe + 1e-3, carrying=carrying)
-        if obstacles.distance.size and obstacles.distance.min() < self.d_safe:
+        if self._obstacle_distances(q, carrying).min_distance() < self.d_safe:
             return False
-        own = self.own.distances(q, max_distance=self.d_self + 1e-3, carrying=carrying)
-        if own.distance.size and own.distance.min() < self.d_self:
+        if self._own_distances(q, carrying).min_distance() < self.d_self:
             return False
         return all(block.valid(q) for block in self.blocks)  # type: ignore[attr-defined]
 
@@ -274,7 +280,7 @@ class OmplEscape:
             pair = int(np.argmin(found.distance))
             if found.distance[pair] < threshold:
                 geom = checker.geoms[found.geom[pair]].name
-                obstacle = self.validity._obstacle_names[found.obstacle[pair]]
+                obstacle = self.validity.obstacle_names[found.obstacle[pair]]
                 raise StepFailed(
                     Status.INFEASIBLE,
                     f"waypoint {k} is blocked for every IK solution: {geom}, rigid with the tool, is "
