@@ -355,6 +355,14 @@ def skew(v: ArrayLike) -> Array:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
+def rotation_angle(Ra: ArrayLike, Rb: ArrayLike) -> float:
+    """Rotation angle of :math:`R_a^T R_b` (rad), accurate near 0 and π."""
+    R = np.asarray(Ra, dtype=float).T @ np.asarray(Rb, dtype=float)
+    s = 0.5 * np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    c = 0.5 * (np.trace(R) - 1.0)
+    return float(np.arctan2(s, c))
+
+
 def rotation(axis: str, angle: float) -> Array:
     """Elementary rotation matrix about ``"x"``, ``"y"`` or ``"z"`` by ``angle`` radians."""
     c, s = np.cos(angle), np.sin(angle)

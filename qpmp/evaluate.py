@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from qpmp import dualquat as dq
 from qpmp._typing import Array
 from qpmp.scene import PRODUCT_GEOM, scene_model
 from qpmp.task import Task
@@ -96,14 +97,6 @@ class Report:
         for key in ("clearance_pair", "self_clearance_pair", "body_clearance_pair"):
             out[key] = list(getattr(self, key))
         return out
-
-
-def _angle(Ra: Array, Rb: Array) -> float:
-    """Rotation angle of Raᵀ Rb, accurate near 0 and π."""
-    R = Ra.T @ Rb
-    s = 0.5 * np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    c = 0.5 * (np.trace(R) - 1.0)
-    return float(np.arctan2(s, c))
 
 
 def _phi(Ra: Array, Rb: Array) -> float:
@@ -235,14 +228,14 @@ def evaluate(traj: Trajectory, task: Task) -> Report:
                 row,
                 err,
                 phi,
-                _angle(rotations[row], W[:3, :3]),
+                dq.rotation_angle(rotations[row], W[:3, :3]),
                 err < tol_d and phi < tol_phi,
             )
         )
 
     R0 = rotations[0]
     holds = all(np.abs(W[:3, :3] - R0).max() < HOLD_TOL for W in task.waypoints)
-    drift = max(_angle(R0, R) for R in rotations) if holds else None
+    drift = max(dq.rotation_angle(R0, R) for R in rotations) if holds else None
 
     if task.obstacles:
         lo = np.min([b.lower for b in task.obstacles], axis=0)

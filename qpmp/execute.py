@@ -5,8 +5,9 @@ The scene (:func:`execution_spec`) is the robot's MJCF with gravity, the task's 
 workbench) as colliding boxes, the product as a free box (mass ``PRODUCT_MASS``, friction
 ``FRICTION``) resting on a horizontal **pick line** under its pick pose, and a **place line** under
 its place pose, whose surface is the product face that rested on the pick line, turned to the place
-orientation (45° inclined on the report's Baxter task, horizontal on the elbow's). Each arm joint
-gets a motor limited to its ``effort_limit``.
+orientation (horizontal on the elbow's report task; 81° on the report's Baxter task, whose pick
+orientation is the start's, see docs/method.md). Each arm joint gets a motor limited to its
+``effort_limit``.
 
 The controller is computed torque on the retimed reference (cubic Hermite through ``q``, ``qd``):
 :math:`\tau = M(q)\,(\ddot q_r + K_p e + K_d \dot e) + b(q, \dot q)`, clipped to the efforts
@@ -25,9 +26,12 @@ import mujoco
 import numpy as np
 from scipy.interpolate import CubicHermiteSpline
 
+from qpmp import dualquat as dq
 from qpmp._typing import Array
 from qpmp.errors import ModelError, OptionError
-from qpmp.scene import obstacle_names
+from qpmp.planners.loop import Status
+from qpmp.retime import check_pair
+from qpmp.scene import obstacle_names, scene_spec
 from qpmp.task import Task
 from qpmp.trajectory import Trajectory
 
@@ -111,22 +115,17 @@ def _product_pose(task: Task, k: int) -> tuple[Array, Array]:
     return W[:3, 3] + W[:3, :3] @ task.product.offset, W[:3, :3].copy()
 
 
-def _quat(R: Array) -> Array:
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R).reshape(9))
-    return q
-
-
 def execution_spec(task: Task) -> tuple[mujoco.MjSpec, float]:
     """The physics scene of ``task`` (see the module docstring) and the place line's incline."""
     robot, product = task.robot, task.product
     if product is None:
         raise OptionError("task.product", None, "execution carries a product: the task has none")
-    if robot.path is None:
-        raise ModelError("robot", robot.name, "execution needs a robot loaded from an MJCF file")
     if robot.effort_limit is None:
         raise ModelError("robot", robot.name, "no custom numeric effort_limit (joint torques) in the model")
-    spec = mujoco.MjSpec.from_file(str(robot.path))
+    spec, obstacles = scene_spec(robot, task.obstacles)
+    for name, label in zip(obstacles, obstacle_names(task.obstacles), strict=True):
+        geom = spec.geom(name)  # the workbench, named as in the task, collides with arm and product
+        geom.name, geom.contype, geom.conaffinity = label, SCENE_BITS, SCENE_BITS | ARM_BITS
     spec.option.gravity = [0.0, 0.0, -9.81]
     spec.option.timestep = TIMESTEP
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
@@ -134,16 +133,6 @@ def execution_spec(task: Task) -> tuple[mujoco.MjSpec, float]:
     for geom in spec.geoms:
         if geom.group == ARM_GROUP and geom.parent.name in moving:
             geom.contype, geom.conaffinity = ARM_BITS, SCENE_BITS
-    for name, box in zip(obstacle_names(task.obstacles), task.obstacles, strict=True):
-        spec.worldbody.add_geom(
-            name=name,
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            pos=box.center.tolist(),
-            size=box.half.tolist(),
-            contype=SCENE_BITS,
-            conaffinity=SCENE_BITS | ARM_BITS,
-            rgba=[0.55, 0.45, 0.3, 1.0],
-        )
     half = np.array(product.size) / 2.0
     axes = product_frame(task)  # the physical box's axes in the tool frame
     incline = 0.0
@@ -156,7 +145,7 @@ def execution_spec(task: Task) -> tuple[mujoco.MjSpec, float]:
             name=name,
             type=mujoco.mjtGeom.mjGEOM_BOX,
             pos=(surface - normal * LINE_DEPTH / 2.0).tolist(),
-            quat=_quat(R).tolist(),
+            quat=dq.quat_from_matrix(R).tolist(),
             size=[half[0] + LINE_MARGIN, half[1] + LINE_MARGIN, LINE_DEPTH / 2.0],
             contype=SCENE_BITS,
             conaffinity=SCENE_BITS | ARM_BITS,
@@ -166,7 +155,9 @@ def execution_spec(task: Task) -> tuple[mujoco.MjSpec, float]:
         if name == "place_line":
             incline = float(np.arccos(np.clip(normal[2], -1.0, 1.0)))
     centre, R_tool = _product_pose(task, product.pick)
-    body = spec.worldbody.add_body(name="product", pos=centre.tolist(), quat=_quat(R_tool @ axes).tolist())
+    body = spec.worldbody.add_body(
+        name="product", pos=centre.tolist(), quat=dq.quat_from_matrix(R_tool @ axes).tolist()
+    )
     body.add_freejoint(name="product")
     body.add_geom(
         name="product",
@@ -219,14 +210,7 @@ def product_frame(task: Task) -> Array:
 
 
 def _check(traj: Trajectory, task: Task) -> None:
-    if not isinstance(traj, Trajectory):
-        raise OptionError("traj", traj, "expected a qpmp.Trajectory")
-    if not isinstance(task, Task):
-        raise OptionError("task", task, "expected a qpmp.Task")
-    if traj.robot != task.robot.name:
-        raise OptionError(
-            "traj", traj.robot, f"a trajectory of robot {traj.robot!r}, the task is for {task.robot.name!r}"
-        )
+    check_pair(traj, task)
     if task.product is None:
         raise OptionError("task.product", None, "execution carries a product: the task has none")
     if len(traj.t) < 2 or not np.all(np.diff(traj.t) > 0.0):
@@ -234,7 +218,7 @@ def _check(traj: Trajectory, task: Task) -> None:
     if traj.qd is None:
         raise OptionError("traj", "a plan at fixed dt", "execute a retimed trajectory (qpmp.retime)")
     ends = traj.segment_ends()
-    if len(ends) < len(task.waypoints) or traj.status.name != "SUCCESS":
+    if len(ends) < len(task.waypoints) or traj.status is not Status.SUCCESS:
         raise OptionError("traj", traj.status.name, "the plan does not reach every waypoint")
 
 
@@ -319,7 +303,7 @@ def execute(traj: Trajectory, task: Task, gain: float = GAIN) -> Execution:
             ts.append(t)
             qs.append(data.qpos[:n].copy())
             refs.append(reference(min(t, duration)))
-            errors.append(float(np.linalg.norm(data.site_xpos[tool] - _tool_point(robot, refs[-1]))))
+            errors.append(float(np.linalg.norm(data.site_xpos[tool] - robot.fk(refs[-1])[:3, 3])))
         elif released or not run.picked:
             speed = np.linalg.norm(data.qvel[n : n + 3]) + 0.1 * np.linalg.norm(data.qvel[n + 3 : n + 6])
             if at_rest_since is None and speed < REST_SPEED:
@@ -341,7 +325,7 @@ def execute(traj: Trajectory, task: Task, gain: float = GAIN) -> Execution:
     run.torque_ratio_max, run.clipped_steps = ratio, clipped
     centre, R_tool = _product_pose(task, product.place)
     run.product_position_error = float(np.linalg.norm(data.xpos[product_body] - centre))
-    run.product_angle_error = _angle(R_tool @ box, data.xmat[product_body].reshape(3, 3))
+    run.product_angle_error = dq.rotation_angle(R_tool @ box, data.xmat[product_body].reshape(3, 3))
     run.product_drift = (
         float(np.linalg.norm(data.xpos[product_body] - rest_start)) if rest_start is not None else np.inf
     )
@@ -360,27 +344,15 @@ def execute(traj: Trajectory, task: Task, gain: float = GAIN) -> Execution:
     return run
 
 
-def _tool_point(robot: object, q: Array) -> Array:
-    from qpmp.robot import Robot
-
-    assert isinstance(robot, Robot)
-    return robot.fk(q)[:3, 3]
-
-
 def _grip_error(
     data: mujoco.MjData, tool: int, product: int, offset: Array, box: Array
 ) -> tuple[float, float]:
     """Distance and angle of the product from where the tool would hold it."""
     R_tool = data.site_xmat[tool].reshape(3, 3)
     held = data.site_xpos[tool] + R_tool @ offset
-    return float(np.linalg.norm(data.xpos[product] - held)), _angle(
+    return float(np.linalg.norm(data.xpos[product] - held)), dq.rotation_angle(
         R_tool @ box, data.xmat[product].reshape(3, 3)
     )
-
-
-def _angle(Ra: Array, Rb: Array) -> float:
-    """Rotation angle between two orientations."""
-    return float(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1.0) / 2.0, -1.0, 1.0)))
 
 
 def _weld_seat(
@@ -393,7 +365,7 @@ def _weld_seat(
     seat_pos = data.site_xpos[tool] + R_tool @ offset
     model.eq_data[weld, 0:3] = 0.0
     model.eq_data[weld, 3:6] = R_hand.T @ (seat_pos - data.xpos[hand])
-    model.eq_data[weld, 6:10] = _quat(R_hand.T @ R_tool @ box)
+    model.eq_data[weld, 6:10] = dq.quat_from_matrix(R_hand.T @ R_tool @ box)
     data.eq_active[weld] = 1
 
 

@@ -173,6 +173,18 @@ def _limit(value: ArrayLike | None, default: Array | None, n: int, name: str) ->
     return np.array(limit, dtype=float)
 
 
+def check_pair(traj: Trajectory, task: Task) -> None:
+    """Refuse anything but a trajectory and a task of the same robot (:class:`OptionError`)."""
+    if not isinstance(traj, Trajectory):
+        raise OptionError("traj", traj, "expected a qpmp.Trajectory")
+    if not isinstance(task, Task):
+        raise OptionError("task", task, "expected a qpmp.Task")
+    if traj.robot != task.robot.name:
+        raise OptionError(
+            "traj", traj.robot, f"a trajectory of robot {traj.robot!r}, the task is for {task.robot.name!r}"
+        )
+
+
 def stop_rows(traj: Trajectory, task: Task) -> list[int]:
     """Rows where the retimed robot is at rest: the first and last, and the rows reaching the pick
     and place waypoints of the task's product."""
@@ -192,15 +204,8 @@ def retime(
     """The planned path of ``traj`` at the fastest times within the joint velocity and
     acceleration limits (the robot model's by default), at rest at its ends and at the task's
     pick and place waypoints. See the module docstring for the method."""
-    if not isinstance(traj, Trajectory):
-        raise OptionError("traj", traj, "expected a qpmp.Trajectory")
-    if not isinstance(task, Task):
-        raise OptionError("task", task, "expected a qpmp.Task")
+    check_pair(traj, task)
     robot = task.robot
-    if traj.robot != robot.name:
-        raise OptionError(
-            "traj", traj.robot, f"a trajectory of robot {traj.robot!r}, the task is for {robot.name!r}"
-        )
     if traj.q.ndim != 2 or traj.q.shape[1] != robot.n or len(traj.q) < 2:
         raise OptionError("traj", traj.q.shape, f"needs at least two configurations of {robot.n} joints")
     vmax = _limit(velocity_limit, robot.velocity_limit, robot.n, "velocity_limit")
@@ -263,7 +268,7 @@ def retime(
             "retimed": {
                 "velocity_limit": vmax.tolist(),
                 "acceleration_limit": amax.tolist(),
-                "planned_duration": float(traj.t[-1] - traj.t[0]),
+                "planned_duration": traj.duration,
                 "stops": [int(k) for k in stops],
             },
         },

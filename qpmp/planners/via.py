@@ -19,9 +19,8 @@ continuous through the via point. The size cap stays on after the blend until th
 is the smaller, and :math:`\tau` is shortened with it. A rule's posture pull blends the same way
 (:attr:`StepRequest.blend` = :math:`w_j`: the QP's pull is :math:`w_j` of the new one plus
 :math:`1 - w_j` of its last), or a redundant arm's first step would turn to the new posture target
-at once. The
-target pose of a blended step is :math:`\gamma(A) + \Delta\gamma` (position, and the quaternion
-renormalised).
+at once. The target pose of a blended step is :math:`\gamma(A) + \Delta\gamma` (position, and
+the quaternion renormalised).
 """
 
 from __future__ import annotations
@@ -75,7 +74,7 @@ class ViaPass:
 def _with_increment(request: StepRequest, delta_gamma: Array, tau: float, blend: float) -> StepRequest:
     r"""``request`` with the increment ``delta_gamma``, its target pose
     :math:`\gamma(A) + \Delta\gamma`, ``tau`` and the weight ``blend`` of the new segment's
-    posture target (:attr:`StepRequest.blend`)."""
+    posture pull against the last step's (:attr:`StepRequest.blend`)."""
     g = request.gamma + delta_gamma
     Q = g[3:] / np.linalg.norm(g[3:])
     target = dq.pose(dq.quat_to_matrix(Q), g[:3])
