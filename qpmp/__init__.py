@@ -34,6 +34,7 @@ from qpmp.planning import plan
 from qpmp.retime import RetimeError, retime
 from qpmp.robot import CollisionGeom, Robot
 from qpmp.scene import Box, Product, scene_model, workbench
+from qpmp.sweeps import SweepSpec, sweep
 from qpmp.task import Task
 from qpmp.trajectory import Trajectory
 
@@ -67,6 +68,7 @@ __all__ = [
     "Status",
     "StepFailed",
     "StepRequest",
+    "SweepSpec",
     "Task",
     "TaskFileError",
     "Trajectory",
@@ -78,5 +80,6 @@ __all__ = [
     "register",
     "retime",
     "scene_model",
+    "sweep",
     "workbench",
 ]

@@ -16,6 +16,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
 import numpy as np
 from tqdm import tqdm
 
@@ -27,6 +32,8 @@ from qpmp.evaluate import evaluate
 from qpmp.methods import METHODS
 from qpmp.planners.loop import LoopOptions, Schedule
 from qpmp.planning import plan
+from qpmp.scene_families import FAMILIES
+from qpmp.sweeps import PRESETS, SweepSpec, as_spec, sweep
 from qpmp.task import Task
 from qpmp.trajectory import Trajectory
 
@@ -55,6 +62,14 @@ examples:
 examples:
   qpmp plan report_elbow --method qp --out runs
   qpmp execute runs/report_elbow_qp.npz          # retimes a plan first; exit 0 when placed, 1 when not
+""",
+    "sweep": """
+examples:
+  qpmp sweep --preset stress --out runs/stress            # the stress run, on every core
+  qpmp sweep --preset stress --n 20 --workers 2 --out runs/small
+  qpmp sweep --families open clutter --methods qp bmatrix --grid tau=0.05,0.1 --n 50 --out runs/tau
+  qpmp sweep --spec my_sweep.toml --ray auto --out runs/big   # on a Ray cluster (pip install 'qpmp[ray]')
+  qpmp sweep --resume --out runs/big                      # continue a killed sweep
 """,
     "bench": """
 examples:
@@ -150,6 +165,37 @@ def _parser() -> argparse.ArgumentParser:
     p = command("view", "Play a saved trajectory in the MuJoCo viewer (needs a display).")
     p.add_argument("trajectory", type=Path)
     p.set_defaults(run=_view)
+
+    p = command(
+        "sweep",
+        "Plan and evaluate many generated tasks (families x robots x methods x option values x seeds); "
+        "write rows.parquet, a summary and plots.",
+    )
+    p.add_argument("--preset", default=None, help=f"a named sweep: {', '.join(sorted(PRESETS))}")
+    p.add_argument("--spec", type=Path, default=None, help="a sweep spec file (TOML or JSON)")
+    p.add_argument("--robots", nargs="+", default=None, help="robots (default: both shipped ones)")
+    p.add_argument("--families", nargs="+", default=None, help=f"scene families: {', '.join(FAMILIES)}")
+    p.add_argument("--methods", nargs="+", default=None, help="methods (each at its default options)")
+    p.add_argument(
+        "--grid",
+        nargs="+",
+        default=[],
+        metavar="option=v1,v2",
+        help="swept planner options (Cartesian product)",
+    )
+    p.add_argument("--seeds", nargs="+", type=int, default=None, help="sweep seeds (default 0)")
+    p.add_argument("--n", type=int, default=None, help="tasks per robot x family x seed")
+    p.add_argument("--infeasible-share", type=float, default=None, help="share labelled infeasible")
+    p.add_argument("--time-limit", type=float, default=None, help="seconds per plan (default 120)")
+    p.add_argument("--workers", type=int, default=None, help="local processes (default: every core)")
+    p.add_argument("--ray", default=None, metavar="auto|local|ADDRESS", help="run on Ray instead")
+    p.add_argument(
+        "--resume", action="store_true", help="continue the sweep in --out, skipping finished tasks"
+    )
+    p.add_argument("--out", type=Path, default=Path("qpmp-sweep"), help="output folder (default: qpmp-sweep)")
+    p.add_argument("--no-plots", action="store_true", help="skip the plots")
+    p.add_argument("options", nargs="*", metavar="option=value", help="fixed planner options for every plan")
+    p.set_defaults(run=_sweep)
 
     p = command(
         "bench", "Per-step cost of the step rules side by side, against mink.solve_ik and obstacle count."
@@ -274,6 +320,68 @@ def _size(text: str) -> tuple[int, int]:
     if not (16 <= width <= 4096 and 16 <= height <= 4096):
         raise OptionError("--size", text, "width and height must be between 16 and 4096")
     return width, height
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    spec = _sweep_spec(args)
+    rows = sweep(
+        spec, workers=args.workers, ray=args.ray, out=args.out, resume=args.resume, plots=not args.no_plots
+    )
+    print((args.out / "summary.md").read_text())
+    print(f"{len(rows)} rows: {args.out / 'rows.parquet'}")
+    return 0
+
+
+def _sweep_spec(args: argparse.Namespace) -> SweepSpec:
+    """The spec from --preset, --spec, the part flags, or (resuming with none of them) the folder."""
+    part_flags = {
+        "robots": args.robots,
+        "families": args.families,
+        "seeds": args.seeds,
+        "infeasible_share": args.infeasible_share,
+        "time_limit": args.time_limit,
+    }
+    given = {k: v for k, v in part_flags.items() if v is not None}
+    if args.methods is not None:
+        given["variants"] = args.methods
+    if args.grid:
+        given["grid"] = {k: v for k, v in (_swept(word) for word in args.grid)}
+    if args.options:
+        given["options"] = _options(args.options)
+    sources = [name for name, used in (("--preset", args.preset), ("--spec", args.spec)) if used is not None]
+    if len(sources) > 1 or (sources and given):
+        clash = sources[1] if len(sources) > 1 else "--" + next(iter(given)).replace("_", "-")
+        raise OptionError(clash, "", f"cannot be combined with {sources[0]}")
+    if args.preset is not None:
+        spec = as_spec(args.preset)
+    elif args.spec is not None:
+        spec = as_spec(_read_spec(args.spec))
+    elif args.resume and not given and (args.out / "spec.json").is_file():
+        spec = as_spec(json.loads((args.out / "spec.json").read_text()))
+    else:
+        spec = as_spec(given)
+    return spec.with_n(args.n) if args.n is not None else spec
+
+
+def _swept(word: str) -> tuple[str, list[Any]]:
+    """``option=v1,v2,...`` as (option, values)."""
+    key, sep, values = word.partition("=")
+    if not sep or not key or not values:
+        raise OptionError("--grid", word, "expected option=v1,v2,..., e.g. tau=0.05,0.1")
+    return key, [_options([f"{key}={v}"])[key] for v in values.split(",")]
+
+
+def _read_spec(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise OptionError("--spec", str(path), "no such file")
+    text = path.read_text()
+    try:
+        data: dict[str, Any] = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+    except (ValueError, tomllib.TOMLDecodeError) as exc:
+        raise OptionError(
+            "--spec", str(path), f"not valid {'JSON' if path.suffix == '.json' else 'TOML'}: {exc}"
+        ) from exc
+    return data
 
 
 def _options(pairs: Sequence[str]) -> dict[str, Any]:

@@ -29,6 +29,8 @@ from qpmp.execute import Execution, execute
 from qpmp.planning import plan
 from qpmp.reference import REPORTED
 from qpmp.retime import finite_difference_rates, retime
+from qpmp.sweeps import SweepSpec, preset, read_rows
+from qpmp.sweeps.store import SPEC_FILE, TABLE_FILE
 from qpmp.task import Task
 from qpmp.trajectory import Trajectory
 
@@ -283,36 +285,35 @@ def update_readme(readme: Path, data: dict[str, Any]) -> None:
 
 
 def extra_sections(out: Path) -> list[str]:
-    """The stress run (``stress.json``) and the step benchmark (``bench.md``) found in ``out``."""
+    """The stress run (the ``stress`` sweep in ``out/stress``) and the step benchmark
+    (``bench.md``) found in ``out``."""
     parts = []
-    stress_file = out / "stress.json"
-    if stress_file.is_file():
-        data = json.loads(stress_file.read_text())
+    stress_dir = out / "stress"
+    if (stress_dir / TABLE_FILE).is_file():
+        spec = SweepSpec.from_dict(json.loads((stress_dir / SPEC_FILE).read_text()))
+        rows = read_rows(stress_dir)
+        easy, structured = spec.parts
         parts += [
             "## Stress run",
             "",
-            f"`python experiments/stress.py --n {data['n']} --seed {data['seed']}"
-            + (f" --families {data['families']['n']}" if data.get("families") else "")
-            + f" --out {stress_file}`: "
-            f"{data['n']} random tasks (1–3 reachable waypoints, 1–5 boxes near the path), options "
-            f"`{data['options']}`. Penetration and clearance are MuJoCo's whole-arm measurements.",
+            f"`qpmp sweep --preset stress{'' if spec == preset('stress') else f' --n {easy.n}'} "
+            f"--out {stress_dir}` (also `python experiments/stress.py`): {easy.n} random tasks per robot "
+            f"(1–3 reachable waypoints, 1–5 boxes near the path), seed {easy.seeds[0]}, options "
+            f"`{dict(easy.options)}`. Penetration and clearance are MuJoCo's whole-arm measurements. "
+            f"Rows: `{stress_dir / TABLE_FILE}`.",
             "",
-            summary.markdown(stress.HEADER, stress.rows(data["results"])),
+            summary.markdown(stress.HEADER, stress.rows(stress.easy_results(rows))),
+            "",
+            "### Structured scenes",
+            "",
+            f"{structured.n} tasks per robot and family: shelf, window, table and clutter "
+            f"(qpmp.scene_families), {structured.infeasible_share:.0%} labelled infeasible (a waypoint "
+            "whose every IK solution is blocked); the QP with its escape, default options. Valid "
+            "success is counted over the feasible tasks.",
+            "",
+            summary.markdown(stress.FAMILY_HEADER, stress.family_rows(stress.family_results(rows))),
             "",
         ]
-        families = data.get("families")
-        if families:
-            parts += [
-                "### Structured scenes",
-                "",
-                f"`--families {families['n']}`: shelf, window, table and clutter tasks on both robots "
-                f"(qpmp.scene_families), {families['infeasible_share']:.0%} labelled infeasible (a waypoint "
-                "whose every IK solution is blocked); the QP with its escape, default options. Valid "
-                "success is counted over the feasible tasks.",
-                "",
-                summary.markdown(stress.FAMILY_HEADER, stress.family_rows(families["results"])),
-                "",
-            ]
     bench_file = out / "bench.md"
     if bench_file.is_file():
         parts += ["## Per-step cost", "", bench_file.read_text().strip(), ""]

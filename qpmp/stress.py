@@ -1,90 +1,23 @@
-"""Stress run: N seeded random tasks on both robots, both methods, every plan evaluated.
+"""The stress run's tables, from the rows of the ``stress`` sweep preset (:mod:`qpmp.sweeps.presets`).
 
-Tasks: a random start, 1–3 reachable waypoints, 1–5 boxes near the straight tool path (see
-qpmp.random_tasks). Per robot and method it prints and writes (JSON) the success rate, status
-counts, penetrations (plans with negative whole-arm clearance, MuJoCo's measurement, and the
-deepest), own-body and self penetrations, joint-limit and velocity violations, valid success
-(SUCCESS and none of those), escapes, the smallest clearance and planning-time percentiles, for
-the B-matrix rule, the local QP alone and the QP with its OMPL escape. The QP must show no
-penetration of any kind and no limit violation.
+Part 0 (easy tasks), per robot and method: success, valid success (SUCCESS and no penetration of
+any kind, no limit or velocity violation), statuses, penetrating plans (negative whole-arm
+clearance, MuJoCo's measurement) and the deepest, own-body and self penetrations, limit and
+velocity violations, escapes, the smallest clearance and planning-time percentiles, for the
+B-matrix rule, the local QP alone and the QP with its OMPL escape. Part 1 (structured families),
+per robot and family: valid success among the feasible tasks, and whether the labelled-infeasible
+ones end INFEASIBLE and how fast. The QP must show no penetration of any kind and no limit
+violation.
 
-    python experiments/stress.py [--n 1000] [--seed 7] [--families 200] [--out stress.json]
-
-``--families N`` adds N tasks of the structured families (shelf, window, table, clutter; 10 %
-labelled infeasible), planned with the QP and its escape, reported per robot and family.
-
-``qpmp compare --out DIR`` embeds ``DIR/stress.json`` in its results.md when the file exists.
+    qpmp sweep --preset stress --out docs/stress      # then qpmp compare --out docs reads it
 """
 
 from __future__ import annotations
 
-import argparse
-import collections
-import json
-from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
-from tqdm import tqdm
-
-import qpmp
-from qpmp import summary
-from qpmp.random_tasks import random_tasks
-from qpmp.scene_families import FAMILIES, family_tasks
-
-OPTIONS: dict[str, Any] = {"max_steps": 200, "dt": 0.02, "stall_time": 0.5, "tau": 0.05, "near_tau": 0.2}
-# label -> (method, options): the report's rule, the local QP alone, and the QP with its escape
-METHODS: dict[str, tuple[str, dict[str, Any]]] = {
-    "bmatrix": ("bmatrix", {}),
-    "qp, no escape": ("qp", {"escape": "none"}),
-    "qp": ("qp", {}),
-}
-
-
-def run(n: int, seed: int) -> dict[str, dict[str, Any]]:
-    """Plan and evaluate ``n`` tasks with every method of :data:`METHODS`; aggregate per robot and method."""
-    raw: dict[str, dict[str, list[Any]]] = collections.defaultdict(lambda: collections.defaultdict(list))
-    tasks = random_tasks(("elbow6", "baxter_left"), n, seed=seed, boxes=(1, 5), waypoints=(1, 3))
-    for task in tqdm(tasks, total=n, desc="stress", unit="task", disable=None):
-        for label, (method, options) in METHODS.items():
-            key = f"{task.robot.name}/{label}"
-            try:
-                traj = qpmp.plan(task, method=method, **OPTIONS, **options)
-            except qpmp.SingularityError:
-                raw[key]["status"].append("SINGULAR_START")
-                continue
-            report = qpmp.evaluate(traj, task)
-            raw[key]["status"].append(traj.status.name)
-            raw[key]["valid"].append(report.valid)
-            raw[key]["clearance"].append(report.clearance)
-            raw[key]["own"].append(min(report.self_clearance, report.body_clearance))
-            raw[key]["limits"].append(report.joint_limit_violations)
-            raw[key]["speed"].append(report.velocity_violations)
-            raw[key]["escapes"].append(report.escapes)
-            raw[key]["time"].append(traj.compute_time)
-    out = {}
-    for key, r in sorted(raw.items()):
-        clearance, own, times = np.array(r["clearance"]), np.array(r["own"]), np.array(r["time"]) * 1000
-        counts = collections.Counter(r["status"])
-        out[key] = {
-            "plans": len(r["status"]),
-            "success_rate": counts["SUCCESS"] / len(r["status"]),
-            "valid_success_rate": float(np.mean(r["valid"])) if r["valid"] else 0.0,
-            "statuses": dict(counts),
-            "penetrating_plans": int(np.sum(clearance < 0.0)),
-            "deepest_penetration_m": float(max(0.0, -clearance.min())) if clearance.size else 0.0,
-            "min_clearance_m": float(clearance.min()) if clearance.size else None,
-            "own_penetrating_plans": int(np.sum(own < 0.0)),
-            "min_own_clearance_m": float(own.min()) if own.size else None,
-            "plans_outside_joint_limits": int(np.sum(np.array(r["limits"]) > 0)),
-            "plans_over_velocity_limits": int(np.sum(np.array(r["speed"]) > 0)),
-            "plans_with_escapes": int(np.sum(np.array(r["escapes"]) > 0)),
-            "time_ms_p50_p90_p99": [float(np.percentile(times, p)) for p in (50, 90, 99)]
-            if times.size
-            else None,
-        }
-    return out
-
+from qpmp.sweeps.report import Row, stats
 
 HEADER = [
     "robot/method",
@@ -100,33 +33,6 @@ HEADER = [
     "escaped",
     "time p50/p90/p99 (ms)",
 ]
-
-
-def rows(results: dict[str, dict[str, Any]]) -> list[list[str]]:
-    """One table row (:data:`HEADER`) per robot and method."""
-    out = []
-    for key, r in results.items():
-        t = r["time_ms_p50_p90_p99"] or [float("nan")] * 3
-        out.append(
-            [
-                key,
-                str(r["plans"]),
-                f"{r['success_rate']:.1%}",
-                f"{r.get('valid_success_rate', float('nan')):.1%}",
-                " ".join(f"{k}:{v}" for k, v in r["statuses"].items()),
-                f"{r['penetrating_plans']} ({r['deepest_penetration_m'] * 1000:.0f} mm)",
-                f"{(r['min_clearance_m'] or 0.0) * 1000:+.1f} mm",
-                f"{r.get('own_penetrating_plans', '-')} "
-                f"({(r.get('min_own_clearance_m') or 0.0) * 1000:+.1f} mm)",
-                str(r["plans_outside_joint_limits"]),
-                str(r["plans_over_velocity_limits"]),
-                str(r.get("plans_with_escapes", "-")),
-                "/".join(f"{v:.0f}" for v in t),
-            ]
-        )
-    return out
-
-
 FAMILY_HEADER = [
     "robot/family",
     "tasks",
@@ -135,95 +41,103 @@ FAMILY_HEADER = [
     "statuses (feasible)",
     "infeasible → INFEASIBLE",
     "infeasible max time (s)",
-    "penetrating",
+    "penetrating / own body / outside limits",
     "escaped",
     "time p50/p90 (s)",
 ]
 
 
-def run_families(n: int, seed: int, infeasible_share: float = 0.1) -> dict[str, dict[str, Any]]:
-    """The QP (with its escape, default options) on ``n`` tasks of the structured families
-    (:mod:`qpmp.scene_families`), both robots; aggregated per robot and family."""
-    raw: dict[str, list[tuple[Any, ...]]] = collections.defaultdict(list)
-    tasks = family_tasks(
-        ("elbow6", "baxter_left"), FAMILIES[1:], n, seed=seed, infeasible_share=infeasible_share
-    )
-    for g in tqdm(tasks, total=n, desc="families", unit="task", disable=None):
-        traj = qpmp.plan(g.task, method="qp")
-        report = qpmp.evaluate(traj, g.task)
-        bad = report.penetrating_rows + report.own_penetrating_rows + report.joint_limit_violations
-        raw[f"{g.task.robot.name}/{g.family}"].append(
-            (g.feasible, report.valid, traj.status.name, traj.compute_time, bad, report.escapes)
-        )
+def _by(rows: Sequence[Row], part: int, key: str) -> dict[str, list[Row]]:
+    out: dict[str, list[Row]] = {}
+    for row in rows:
+        if row["part"] == part:
+            out.setdefault(f"{row['robot']}/{row[key]}", []).append(row)
+    return dict(sorted(out.items()))
+
+
+def easy_results(rows: Sequence[Row]) -> dict[str, dict[str, Any]]:
+    """Part 0's figures per ``robot/method label``."""
+    return {key: stats(members) for key, members in _by(rows, 0, "label").items()}
+
+
+def family_results(rows: Sequence[Row]) -> dict[str, dict[str, Any]]:
+    """Part 1's figures per ``robot/family``, with the feasible tasks' statuses and the slowest
+    labelled-infeasible plan."""
     out = {}
-    for key, r in sorted(raw.items()):
-        feasible = [x for x in r if x[0]]
-        blocked = [x for x in r if not x[0]]
-        times = np.array([x[3] for x in r])
+    for key, members in _by(rows, 1, "family").items():
+        feasible = [r for r in members if r["feasible"]]
+        blocked = [
+            r["compute_time"] for r in members if r["feasible"] is False and r["compute_time"] is not None
+        ]
         out[key] = {
-            "tasks": len(r),
-            "feasible": len(feasible),
-            "valid_success_rate_feasible": float(np.mean([x[1] for x in feasible])) if feasible else None,
-            "statuses_feasible": dict(collections.Counter(x[2] for x in feasible)),
-            "infeasible_ended_infeasible": sum(x[2] == "INFEASIBLE" for x in blocked),
-            "infeasible": len(blocked),
-            "infeasible_max_time_s": max((x[3] for x in blocked), default=None),
-            "plans_with_violations": sum(x[4] > 0 for x in r),
-            "plans_with_escapes": sum(x[5] > 0 for x in r),
-            "time_s_p50_p90": [float(np.percentile(times, p)) for p in (50, 90)],
+            **stats(members),
+            "statuses_feasible": stats(feasible)["statuses"],
+            "infeasible_max_time_s": max(blocked, default=None),
         }
     return out
 
 
-def family_rows(results: dict[str, dict[str, Any]]) -> list[list[str]]:
-    """One table row (:data:`FAMILY_HEADER`) per robot and family."""
+def _ms(values: Sequence[float] | None) -> str:
+    return "/".join(f"{v:.0f}" for v in values) if values else "–"
+
+
+def rows(results: dict[str, dict[str, Any]]) -> list[list[str]]:
+    """One :data:`HEADER` row per robot and method."""
     out = []
     for key, r in results.items():
-        rate = r["valid_success_rate_feasible"]
-        worst = r["infeasible_max_time_s"]
+        low, own = r["min_clearance_m"], r["min_own_clearance_m"]
         out.append(
             [
                 key,
                 str(r["tasks"]),
-                str(r["feasible"]),
-                "-" if rate is None else f"{rate:.1%}",
-                " ".join(f"{k}:{v}" for k, v in r["statuses_feasible"].items()),
-                f"{r['infeasible_ended_infeasible']}/{r['infeasible']}",
-                "-" if worst is None else f"{worst:.2f}",
-                str(r["plans_with_violations"]),
+                f"{r['success_rate']:.1%}",
+                f"{r['valid_success_rate']:.1%}",
+                " ".join(f"{k}:{v}" for k, v in r["statuses"].items()),
+                f"{r['penetrating_plans']} ({max(0.0, -(low or 0.0)) * 1000:.0f} mm)",
+                "–" if low is None else f"{low * 1000:+.1f} mm",
+                f"{r['own_penetrating_plans']} (" + ("–" if own is None else f"{own * 1000:+.1f} mm") + ")",
+                str(r["plans_outside_joint_limits"]),
+                str(r["plans_over_velocity_limits"]),
                 str(r["plans_with_escapes"]),
-                "/".join(f"{v:.2f}" for v in r["time_s_p50_p90"]),
+                _ms(r["time_ms_p50_p90_p99"]),
             ]
         )
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=int, default=1000, help="number of tasks (alternating robots)")
-    parser.add_argument("--seed", type=int, default=7)
-    parser.add_argument("--families", type=int, default=0, help="also this many structured-family tasks")
-    parser.add_argument("--out", type=Path, default=Path("stress.json"))
-    args = parser.parse_args(argv)
-    results = run(args.n, args.seed) if args.n > 0 else {}
-    data: dict[str, Any] = {"n": args.n, "seed": args.seed, "options": OPTIONS, "results": results}
-    if results:
-        print(f"{args.n} random tasks, seed {args.seed}, options {OPTIONS}\n")
-        print(summary.table(HEADER, rows(results)))
-    if args.families > 0:
-        families = run_families(args.families, args.seed)
-        data["families"] = {"n": args.families, "infeasible_share": 0.1, "results": families}
-        print(f"\n{args.families} structured tasks (QP with escape, default options), seed {args.seed}\n")
-        print(summary.table(FAMILY_HEADER, family_rows(families)))
-    args.out.write_text(json.dumps(data, indent=1))
-    print(f"\nwrote {args.out}")
-    qp_bad = sum(
-        r["penetrating_plans"] + r["own_penetrating_plans"] + r["plans_outside_joint_limits"]
-        for k, r in results.items()
-        if "/qp" in k
-    ) + sum(r["plans_with_violations"] for r in data.get("families", {}).get("results", {}).values())
-    return 1 if qp_bad else 0
+def family_rows(results: dict[str, dict[str, Any]]) -> list[list[str]]:
+    """One :data:`FAMILY_HEADER` row per robot and family."""
+    out = []
+    for key, r in results.items():
+        rate, worst, times = r["valid_success_rate"], r["infeasible_max_time_s"], r["time_ms_p50_p90_p99"]
+        out.append(
+            [
+                key,
+                str(r["tasks"]),
+                str(r["feasible"]),
+                "–" if rate is None else f"{rate:.1%}",
+                " ".join(f"{k}:{v}" for k, v in r["statuses_feasible"].items()),
+                f"{r['infeasible_ended_infeasible']}/{r['infeasible']}",
+                "–" if worst is None else f"{worst:.2f}",
+                f"{r['penetrating_plans']} / {r['own_penetrating_plans']} "
+                f"/ {r['plans_outside_joint_limits']}",
+                str(r["plans_with_escapes"]),
+                "–" if times is None else "/".join(f"{t / 1000:.2f}" for t in times[:2]),
+            ]
+        )
+    return out
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+def qp_violations(rows: Sequence[Row]) -> int:
+    """QP plans (any variant) that penetrate anything or leave the joint limits."""
+    return sum(
+        1
+        for r in rows
+        if r["method"] == "qp"
+        and r["clearance"] is not None
+        and (
+            r["clearance"] < 0.0
+            or min(r["self_clearance"], r["body_clearance"]) < 0.0
+            or (r["joint_limit_violations"] or 0) > 0
+        )
+    )

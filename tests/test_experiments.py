@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 from pathlib import Path
@@ -14,18 +13,6 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, *args], capture_output=True, text=True, cwd=cwd)
-
-
-def test_stress_small_n(tmp_path: Path) -> None:
-    out = tmp_path / "stress.json"
-    result = run(str(ROOT / "experiments" / "stress.py"), "--n", "6", "--out", str(out))
-    assert result.returncode == 0, result.stdout + result.stderr
-    data = json.loads(out.read_text())["results"]
-    for robot in ("elbow6", "baxter_left"):
-        qp = data[f"{robot}/qp"]
-        assert qp["plans"] == 3
-        assert qp["penetrating_plans"] == 0 and qp["plans_outside_joint_limits"] == 0
-        assert f"{robot}/bmatrix" in data
 
 
 def test_bench_prints_ratios() -> None:

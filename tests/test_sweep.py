@@ -1,0 +1,267 @@
+"""Sweeps: specs refused before work, rows independent of the back-end (serial, local processes,
+a local Ray instance), faults as rows, a killed sweep resumed without loss or repeat, and the
+summary, table and plots written."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pyarrow.parquet as pq
+import pytest
+
+import qpmp
+from qpmp import stress
+from qpmp.methods import METHODS, Method
+from qpmp.planners.bmatrix import BMatrixOptions
+from qpmp.sweeps import TIMING_COLUMNS, Part, SweepSpec, Unit, Variant, run_unit
+from qpmp.sweeps.backends import Processes
+from qpmp.sweeps.store import JOURNAL_FILE
+
+ROOT = Path(__file__).resolve().parents[1]
+MINIMAL = ("task_id", "seed", "robot", "family", "method", "status", "valid", "clearance", "compute_time")
+
+
+def strip(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Rows without their timing columns (the only ones allowed to differ between runs)."""
+    return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
+
+
+SMALL = Part(
+    families=("open",), variants=(Variant("bmatrix", "bmatrix"), Variant("qp", "qp")), n=2, seeds=(3,)
+)
+QUICK = Part(families=("open",), variants=(Variant("bmatrix", "bmatrix"),), grid={"tau": (0.05, 0.1)}, n=4)
+
+
+@pytest.fixture(scope="module")
+def serial_rows() -> list[dict[str, Any]]:
+    return qpmp.sweep(SMALL, workers=1, progress=False)
+
+
+def test_rows_identical_serial_processes_and_ray(serial_rows: list[dict[str, Any]], tmp_path: Path) -> None:
+    assert len(serial_rows) == 2 * 2 * 2  # robots x tasks x variants
+    assert {r["status"] for r in serial_rows} <= {s.name for s in qpmp.Status}
+    assert all(set(MINIMAL) <= set(r) for r in serial_rows)
+    processes = qpmp.sweep(SMALL, workers=2, progress=False, out=tmp_path / "p")
+    assert strip(processes) == strip(serial_rows)
+    pytest.importorskip("ray")
+    on_ray = qpmp.sweep(SMALL, ray="local", progress=False)
+    assert strip(on_ray) == strip(serial_rows)
+
+
+def test_rows_do_not_depend_on_what_ran_before() -> None:
+    unit = Unit(0, "baxter_left", "open", 3, 1)
+    alone = run_unit(SMALL, unit)
+    run_unit(SMALL, Unit(0, "baxter_left", "open", 3, 0))  # another task in the same process
+    assert strip(run_unit(SMALL, unit)) == strip(alone)
+
+
+def test_rows_match_a_direct_plan(serial_rows: list[dict[str, Any]]) -> None:
+    from qpmp.sweeps.work import generate
+
+    unit = Unit(0, "elbow6", "open", 3, 0)
+    task = generate(SMALL, unit).task
+    traj = qpmp.plan(task, method="qp")
+    report = qpmp.evaluate(traj, task)
+    row = next(r for r in serial_rows if r["task_id"] == unit.task_id and r["label"] == "qp")
+    assert row["status"] == traj.status.name and row["steps"] == traj.steps
+    assert row["clearance"] == report.clearance and row["valid"] == report.valid
+    assert row["obstacles"] == len(task.obstacles) and row["waypoints"] == len(task.waypoints)
+
+
+def test_outputs_written(tmp_path: Path) -> None:
+    rows = qpmp.sweep(QUICK, workers=1, progress=False, out=tmp_path)
+    table = pq.read_table(tmp_path / "rows.parquet").to_pylist()
+    assert strip(table) == strip(rows) and len(rows) == 2 * 4 * 2
+    assert {r["option_tau"] for r in rows} == {0.05, 0.1}
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert sum(e["tasks"] for e in summary) == len(rows)
+    by_key = {(e["robot"], e["options"]["tau"]): e for e in summary}
+    mine = [r for r in rows if r["robot"] == "elbow6" and r["option_tau"] == 0.1]
+    assert by_key["elbow6", 0.1]["success_rate"] == sum(r["status"] == "SUCCESS" for r in mine) / len(mine)
+    assert "valid success" in (tmp_path / "summary.md").read_text()
+    for name in ("success_vs_clutter.png", "success_vs_tau.png", "planning_time_cdf.png"):
+        assert (tmp_path / name).stat().st_size > 1000
+
+
+@pytest.mark.parametrize(
+    ("spec", "field"),
+    [
+        (Part(n=0), "parts[0].n"),
+        (Part(n=-2), "parts[0].n"),
+        (Part(grid={"tau": ()}), "parts[0].grid.tau"),
+        (Part(grid={"no_such_option": (1, 2)}), "parts[0].qp.no_such_option"),
+        (Part(options={"tau": -1.0}), "parts[0].qp.tau"),
+        (Part(families=("moon",)), "parts[0].families"),
+        (Part(robots=("r2d2",)), "parts[0].robots"),
+        (Part(variants=(Variant("x", "nope"),)), "parts[0].x.method"),
+        (Part(families=()), "parts[0].families"),
+        (SweepSpec(()), "parts"),
+        ({"parts": [{"n": 2, "colour": "red"}]}, "parts[0].colour"),
+    ],
+)
+def test_bad_specs_refused_naming_the_field(spec: Any, field: str, tmp_path: Path) -> None:
+    with pytest.raises(qpmp.OptionError) as info:
+        qpmp.sweep(spec, workers=1, out=tmp_path / "out", progress=False)
+    assert info.value.field == field
+    assert not (tmp_path / "out").exists()  # refused before any work
+
+
+def test_cli_refuses_bad_spec_with_exit_2(tmp_path: Path) -> None:
+    for args in (["--n", "0"], ["--grid", "tau="], ["--families", "moon"], ["--preset", "nope"]):
+        result = subprocess.run(
+            [sys.executable, "-m", "qpmp", "sweep", *args, "--out", str(tmp_path / "o")],
+            capture_output=True,
+            text=True,
+        )
+        assert result.returncode == 2, (args, result.stderr)
+        assert "Traceback" not in result.stderr and result.stderr.startswith("qpmp: error:")
+        assert not (tmp_path / "o").exists()
+
+
+def test_faults_become_rows(monkeypatch: pytest.MonkeyPatch) -> None:
+    def explode(task: Any, options: Any, loop: Any) -> Any:
+        raise RuntimeError("kaboom")
+
+    monkeypatch.setitem(METHODS, "explode", Method("explode", "raises", BMatrixOptions, explode))
+    part = Part(
+        robots=("baxter_left",),
+        families=("window",),
+        variants=(Variant("qp", "qp"), Variant("explode", "explode"), Variant("bmatrix", "bmatrix")),
+        n=1,
+        time_limit=0.05,
+    )
+    rows = qpmp.sweep(part, workers=1, progress=False)
+    by = {r["label"]: r for r in rows}
+    assert by["qp"]["status"] == "TIMEOUT" and "time limit" in by["qp"]["message"]
+    assert by["explode"]["status"] == "ERROR" and "RuntimeError: kaboom" in by["explode"]["message"]
+    assert by["bmatrix"]["status"] in {"SUCCESS", "STALLED", "STEP_BUDGET", "TIMEOUT"}  # went on
+    assert not by["qp"]["valid"] and not by["explode"]["valid"]
+
+
+def crash_on_index_1(part: Part, unit: Unit) -> list[dict[str, Any]]:
+    """A unit function whose worker dies on every task of index 1 (run in spawned workers)."""
+    if unit.index == 1:
+        os._exit(3)
+    return run_unit(part, unit)
+
+
+def test_a_worker_crash_costs_only_its_task() -> None:
+    spec = SweepSpec((QUICK,))
+    jobs = [(QUICK, u) for u in spec.units()]
+    backend = Processes(2, work=crash_on_index_1)
+    try:
+        results = dict((u.key, rows) for u, rows in backend.run(jobs))
+    finally:
+        backend.close()
+    assert len(results) == len(jobs)
+    for unit in spec.units():
+        statuses = {r["status"] for r in results[unit.key]}
+        assert (statuses == {"CRASHED"}) == (unit.index == 1), (unit, statuses)
+
+
+def test_killed_sweep_resumes_without_loss_or_repeat(tmp_path: Path) -> None:
+    out = tmp_path / "sweep"
+    args = ["--families", "open", "--methods", "bmatrix", "--n", "8", "--seeds", "5", "--no-plots"]
+    command = [sys.executable, "-m", "qpmp", "sweep", *args, "--workers", "2", "--out", str(out)]
+    proc = subprocess.Popen(
+        command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    journal = out / JOURNAL_FILE
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None:
+        if journal.exists() and len(journal.read_text().splitlines()) >= 4:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the sweep finished before it could be killed"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = len(journal.read_text().splitlines())
+    assert 4 <= before < 16
+    resumed = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "qpmp",
+            "sweep",
+            "--resume",
+            "--workers",
+            "2",
+            "--out",
+            str(out),
+            "--no-plots",
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    rows = pq.read_table(out / "rows.parquet").to_pylist()
+    ids = [r["task_id"] for r in rows]
+    assert len(ids) == 16 and len(set(ids)) == 16
+    reference = qpmp.sweep(
+        Part(families=("open",), variants=(Variant("bmatrix", "bmatrix"),), n=8, seeds=(5,)),
+        workers=1,
+        progress=False,
+    )
+    assert strip(rows) == strip(reference)
+
+
+def test_resume_drops_torn_and_partial_units(tmp_path: Path) -> None:
+    full = qpmp.sweep(QUICK, workers=1, progress=False, out=tmp_path / "a")
+    torn = tmp_path / "b"
+    shutil.copytree(tmp_path / "a", torn)
+    lines = (torn / JOURNAL_FILE).read_text().splitlines()
+    # drop the first row of unit 2 (a unit with one of its two rows) and tear the last line
+    kept = [*lines[:4], *lines[5:-1], lines[-1][: len(lines[-1]) // 2]]
+    (torn / JOURNAL_FILE).write_text("\n".join(kept))
+    resumed = qpmp.sweep(QUICK, workers=1, progress=False, out=torn, resume=True)
+    assert strip(resumed) == strip(full)
+    journal = [json.loads(line) for line in (torn / JOURNAL_FILE).read_text().splitlines()]
+    keys = [(r["task_id"], r["option_tau"]) for r in journal]
+    assert len(keys) == len(set(keys)) == len(full)
+
+
+def test_out_folder_guards(tmp_path: Path) -> None:
+    one = Part(families=("open",), variants=(Variant("b", "bmatrix"),), n=1)
+    qpmp.sweep(one, out=tmp_path, progress=False)
+    with pytest.raises(qpmp.OptionError, match="holds a sweep"):
+        qpmp.sweep(QUICK, out=tmp_path, progress=False)
+    with pytest.raises(qpmp.OptionError, match="different sweep"):
+        qpmp.sweep(QUICK, out=tmp_path, resume=True, progress=False)
+    with pytest.raises(qpmp.OptionError, match="output folder"):
+        qpmp.sweep(QUICK, resume=True, progress=False)
+
+
+def test_stress_preset_small(tmp_path: Path) -> None:
+    out = tmp_path / "stress"
+    result = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "experiments" / "stress.py"),
+            "--n",
+            "1",
+            "--workers",
+            "2",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    rows = pq.read_table(out / "rows.parquet").to_pylist()
+    easy = [r for r in rows if r["part"] == 0]
+    assert sorted({r["label"] for r in easy}) == ["bmatrix", "qp", "qp, no escape"]
+    assert len(easy) == 2 * 3 and len(rows) - len(easy) == 2 * 4  # 1 task per robot x family
+    assert "elbow6/qp" in result.stdout and "baxter_left/window" in result.stdout
+    results = stress.easy_results(rows)
+    for robot in ("elbow6", "baxter_left"):
+        qp = results[f"{robot}/qp"]
+        assert qp["tasks"] == 1 and qp["penetrating_plans"] == 0 and qp["plans_outside_joint_limits"] == 0
