@@ -313,6 +313,35 @@ def extra_sections(out: Path) -> list[str]:
             "",
             summary.markdown(stress.FAMILY_HEADER, stress.family_rows(stress.family_results(rows))),
             "",
+            f"![valid success and clearance against clutter]({stress_dir.name}/success_vs_clutter.png) "
+            f"![planning-time CDF]({stress_dir.name}/planning_time_cdf.png)",
+            "",
+        ]
+    scaling_file = out / "sweep_scaling.json"
+    if scaling_file.is_file():
+        scaling = json.loads(scaling_file.read_text())
+        parts += [
+            "## Sweep throughput",
+            "",
+            f"`python experiments/sweep_scaling.py --out {scaling_file}`: one sweep of {scaling['tasks']} "
+            f"tasks (the open family, both robots, the B-matrix rule under the stress options, every plan "
+            f"evaluated), run serial, on local processes and on a local Ray instance one after the other, "
+            f"on this {scaling['cores']}-core machine.",
+            "",
+            summary.markdown(
+                ["back-end", "wall time (s)", "tasks/s", "× serial", "rows identical to serial"],
+                [
+                    [
+                        r["backend"],
+                        f"{r['seconds']:.1f}",
+                        f"{r['tasks_per_s']:.2f}",
+                        f"{r['ratio_to_serial']:.2f}",
+                        "yes" if r["same_rows"] else "NO",
+                    ]
+                    for r in scaling["results"]
+                ],
+            ),
+            "",
         ]
     bench_file = out / "bench.md"
     if bench_file.is_file():

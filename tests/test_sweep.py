@@ -24,6 +24,7 @@ from qpmp.planners.bmatrix import BMatrixOptions
 from qpmp.sweeps import TIMING_COLUMNS, Part, SweepSpec, Unit, Variant, run_unit
 from qpmp.sweeps.backends import Processes
 from qpmp.sweeps.store import JOURNAL_FILE
+from qpmp.task import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 MINIMAL = ("task_id", "seed", "robot", "family", "method", "status", "valid", "clearance", "compute_time")
@@ -51,15 +52,22 @@ def test_rows_identical_serial_processes_and_ray(serial_rows: list[dict[str, Any
     assert all(set(MINIMAL) <= set(r) for r in serial_rows)
     processes = qpmp.sweep(SMALL, workers=2, progress=False, out=tmp_path / "p")
     assert strip(processes) == strip(serial_rows)
-    pytest.importorskip("ray")
-    on_ray = qpmp.sweep(SMALL, ray="local", progress=False)
-    assert strip(on_ray) == strip(serial_rows)
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    try:  # one local instance for both sweeps (a sweep leaves running an instance it did not start)
+        on_ray = qpmp.sweep(SMALL, ray="auto", progress=False)
+        assert strip(on_ray) == strip(serial_rows)
+        late = Part(robots=("baxter_left",), families=("window",), n=1, time_limit=0.05)
+        assert [r["status"] for r in qpmp.sweep(late, ray="auto", progress=False)] == ["TIMEOUT"]
+        assert ray.is_initialized()
+    finally:
+        ray.shutdown()
 
 
 def test_rows_do_not_depend_on_what_ran_before() -> None:
-    unit = Unit(0, "baxter_left", "open", 3, 1)
+    unit = Unit(0, "elbow6", "open", 3, 1)
     alone = run_unit(SMALL, unit)
-    run_unit(SMALL, Unit(0, "baxter_left", "open", 3, 0))  # another task in the same process
+    run_unit(SMALL, Unit(0, "elbow6", "open", 3, 0))  # another task in the same process
     assert strip(run_unit(SMALL, unit)) == strip(alone)
 
 
@@ -265,3 +273,38 @@ def test_stress_preset_small(tmp_path: Path) -> None:
     for robot in ("elbow6", "baxter_left"):
         qp = results[f"{robot}/qp"]
         assert qp["tasks"] == 1 and qp["penetrating_plans"] == 0 and qp["plans_outside_joint_limits"] == 0
+
+
+def test_spec_file_and_stored_spec_round_trip(tmp_path: Path) -> None:
+    spec_file = tmp_path / "sweep.toml"
+    spec_file.write_text(
+        'name = "tiny"\n'
+        "[[parts]]\n"
+        'robots = ["elbow6"]\nfamilies = ["open"]\nn = 2\nseeds = [4]\n'
+        'variants = ["bmatrix", {label = "slow", method = "bmatrix", options = {beta = 0.5}}]\n'
+        "[parts.grid]\ntau = [0.05, 0.1]\n"
+    )
+    out = tmp_path / "out"
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "qpmp",
+            "sweep",
+            "--spec",
+            str(spec_file),
+            "--workers",
+            "1",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0, result.stderr
+    rows = pq.read_table(out / "rows.parquet").to_pylist()
+    assert len(rows) == 2 * 2 * 2  # tasks x variants x tau values
+    stored = SweepSpec.from_dict(json.loads((out / "spec.json").read_text()))
+    assert stored == qpmp.sweeps.as_spec(tomllib.loads(spec_file.read_text()))
+    assert stored.parts[0].variants[1] == Variant("slow", "bmatrix", {"beta": 0.5})
+    assert {r["label"] for r in rows} == {"bmatrix", "slow"}

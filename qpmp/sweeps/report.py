@@ -174,7 +174,8 @@ def _panels(
         rate, median, low = [], [], []
         for x in xs:
             at = [r for r in mine if x_of(r) == x]
-            rate.append(_rate([bool(r["valid"]) for r in at if r["feasible"]]) or np.nan)
+            value = _rate([bool(r["valid"]) for r in at if r["feasible"]])
+            rate.append(np.nan if value is None else value)
             c = [r["clearance"] * 1000 for r in at if r["clearance"] is not None]
             median.append(np.median(c) if c else np.nan)
             low.append(np.min(c) if c else np.nan)
