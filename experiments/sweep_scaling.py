@@ -2,10 +2,11 @@
 one after the other in one run; prints tasks per second, the ratios to serial, and whether the
 rows (all but the timing columns) are identical.
 
-python experiments/sweep_scaling.py [--n 1000] [--workers 2] [--out docs/sweep_scaling.json]
+python experiments/sweep_scaling.py [--n 1000] [--workers 2] [--out docs/sweep_scaling.json] [--work DIR]
 
 The sweep: ``open``-family tasks on both robots (``--n`` per robot), planned with the B-matrix
-rule under the stress run's options; every plan evaluated.
+rule under the stress run's options; every plan evaluated, journalled and written with its
+summary and plots (each back-end into its own folder under ``--work``, a temporary one by default).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import argparse
 import json
 import os
 import platform
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -31,8 +33,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n", type=int, default=1000, help="tasks per robot")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--out", type=Path, default=Path("docs/sweep_scaling.json"))
+    parser.add_argument("--work", type=Path, default=None, help="the sweeps' output folders go here")
     parser.add_argument("--no-ray", action="store_true")
     args = parser.parse_args(argv)
+    work = args.work or Path(tempfile.mkdtemp(prefix="qpmp-scaling-"))
     part = Part(
         families=("open",), variants=(Variant("bmatrix", "bmatrix"),), options=STRESS_OPTIONS, n=args.n
     )
@@ -44,9 +48,9 @@ def main(argv: list[str] | None = None) -> int:
         backends[f"Ray, local instance ({args.workers} CPUs)"] = {"ray": "local"}
     tasks = 2 * args.n
     results, reference = [], None
-    for label, kwargs in backends.items():
+    for k, (label, kwargs) in enumerate(backends.items()):
         t0 = time.perf_counter()
-        rows = sweep(part, **kwargs)
+        rows = sweep(part, out=work / f"backend{k}", **kwargs)
         seconds = time.perf_counter() - t0
         same = reference is None or _strip(rows) == reference
         reference = reference if reference is not None else _strip(rows)
@@ -54,7 +58,8 @@ def main(argv: list[str] | None = None) -> int:
             {"backend": label, "seconds": seconds, "tasks_per_s": tasks / seconds, "same_rows": same}
         )
     base = results[0]["tasks_per_s"]
-    print(f"{tasks} tasks ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)")
+    machine = platform.processor() or platform.machine()
+    print(f"{tasks} tasks ({machine}, {os.cpu_count()} cores); rows in {work}")
     for r in results:
         r["ratio_to_serial"] = r["tasks_per_s"] / base
         print(

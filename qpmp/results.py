@@ -325,7 +325,8 @@ def extra_sections(out: Path) -> list[str]:
             "",
             f"`python experiments/sweep_scaling.py --out {scaling_file}`: one sweep of {scaling['tasks']} "
             f"tasks (the open family, both robots, the B-matrix rule under the stress options, every plan "
-            f"evaluated), run serial, on local processes and on a local Ray instance one after the other, "
+            f"evaluated, journalled, written as rows.parquet with its summary and plots), run serial, on "
+            f"local processes and on a local Ray instance one after the other, "
             f"on this {scaling['cores']}-core machine.",
             "",
             summary.markdown(
