@@ -27,10 +27,10 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from qpmp import dualquat as dq
 from qpmp._options import option
 from qpmp._typing import Array
 from qpmp.errors import OptionError, QpmpError
+from qpmp.planners.target import ScrewTarget
 from qpmp.planners.via import ViaPass
 from qpmp.robot import Robot
 
@@ -69,18 +69,21 @@ class StepRequest:
 
     @classmethod
     def toward(
-        cls, q: Array, pose: Array, goal: Array, tau: float, beta: float, segment: int, dt: float = 0.01
+        cls,
+        q: Array,
+        pose: Array,
+        goal: Array | ScrewTarget,
+        tau: float,
+        beta: float,
+        segment: int,
+        dt: float = 0.01,
     ) -> StepRequest:
-        """The request at joints ``q`` with tool pose ``pose`` (4×4) towards ``goal`` (the waypoint's
-        DQ, or its 4×4 pose): :math:`C = A (A^* B)^\tau` and :math:`\\Delta\\gamma = \\gamma(C) - \\gamma(A)`
-        with C's quaternion in A's hemisphere."""
-        B = dq.dq_from_matrix(goal) if np.shape(goal) == (4, 4) else goal
-        A = dq.dq_from_matrix(pose)
-        C = dq.sclerp(A, B, tau)
-        gA, gC = dq.gamma(A), dq.gamma(C)
-        if gC[3:] @ gA[3:] < 0.0:
-            gC[3:] *= -1.0
-        return cls(q, gA, gC - gA, dq.dq_to_matrix(C), tau, beta, segment, dt)
+        r"""The request at joints ``q`` with tool pose ``pose`` (4×4) towards ``goal`` (the waypoint's
+        4×4 pose, or its :class:`ScrewTarget`): :math:`C = A (A^* B)^\tau` and
+        :math:`\Delta\gamma = \gamma(C) - \gamma(A)` with C's quaternion in A's hemisphere."""
+        target = goal if isinstance(goal, ScrewTarget) else ScrewTarget(goal)
+        gamma_a, delta, C = target.step_target(pose, tau)
+        return cls(q, gamma_a, delta, C, tau, beta, segment, dt)
 
 
 class StepRule(Protocol):
@@ -263,17 +266,17 @@ def run(
             escape.check_waypoints()
         except StepFailed as exc:
             status, message = exc.status, str(exc)
-            d, phi = dq.pose_distance(pose, waypoints[0])
+            d, phi = ScrewTarget(waypoints[0]).distance(pose)
             record(q, pose, 0, d, phi)
         escape_time += time.perf_counter() - t_escape
     last_request: StepRequest | None = None
     for seg, W in enumerate(waypoints if status is Status.SUCCESS else []):
-        B = dq.dq_from_matrix(W)
+        target = ScrewTarget(W)
         via = None
         if seg > 0 and seg - 1 not in stops and options.via_steps > 0 and last_request is not None:
             via = ViaPass(last_request, options.via_steps, options.via_growth)
         best, since_best, q_best = np.inf, 0, q
-        d, phi = dq.pose_distance(pose, W)
+        d, phi = target.distance(pose)
         if seg == 0:
             record(q, pose, seg, d, phi)
         else:  # the configuration that ended the last segment starts this one
@@ -324,7 +327,7 @@ def run(
                     rows_tau.append(np.nan)
                     rows_beta.append(np.nan)
                     pose = robot.fk(q_next)
-                    d, phi = dq.pose_distance(pose, W)
+                    d, phi = target.distance(pose)
                     record(q_next, pose, seg, d, phi)
                 escapes.append((keep, len(rows_q) - 1))
                 q = rows_q[-1].copy()
@@ -335,7 +338,7 @@ def run(
                     on_step(len(rows_q) - 1)
                 continue
             tau, beta = options.schedule(d)
-            request = StepRequest.toward(q, pose, B, tau, beta, seg, options.dt)
+            request = StepRequest.toward(q, pose, target, tau, beta, seg, options.dt)
             if via is not None:
                 request = via.shape(request)
             last_request = request
@@ -348,7 +351,7 @@ def run(
             rows_beta.append(beta)
             q = q + dtheta
             pose = robot.fk(q)
-            d, phi = dq.pose_distance(pose, W)
+            d, phi = target.distance(pose)
             record(q, pose, seg, d, phi)
             steps += 1
             if on_step is not None:
