@@ -136,6 +136,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds (default 5)")
     parser.add_argument("--states", type=int, default=200, help="consecutive states (0: the whole plan)")
     parser.add_argument("--out", type=Path, default=None, help="also write the tables as Markdown here")
+    parser.add_argument(
+        "--plans", action="store_true", help="whole plans instead: every shipped task, method and mink"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -25,7 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 import qpmp
-from qpmp import bench, results, summary
+from qpmp import bench, bench_plans, results, summary
 from qpmp._options import option_help
 from qpmp.errors import OptionError, QpmpError
 from qpmp.evaluate import evaluate
@@ -75,6 +75,7 @@ examples:
 examples:
   qpmp bench                    # 200 states x 5 rounds on the Baxter report task
   qpmp bench --rounds 2 --states 50
+  qpmp bench --plans --rounds 3       # whole plans: every shipped task, every method and mink.solve_ik
 """,
 }
 
@@ -201,7 +202,7 @@ def _parser() -> argparse.ArgumentParser:
         "bench", "Per-step cost of the step rules side by side, against mink.solve_ik and obstacle count."
     )
     bench.add_arguments(p)
-    p.set_defaults(run=bench.run)
+    p.set_defaults(run=_bench)
     return parser
 
 
@@ -320,6 +321,12 @@ def _size(text: str) -> tuple[int, int]:
     if not (16 <= width <= 4096 and 16 <= height <= 4096):
         raise OptionError("--size", text, "width and height must be between 16 and 4096")
     return width, height
+
+
+def _bench(args: argparse.Namespace) -> int:
+    if args.plans:
+        return bench_plans.run_plans(args.rounds, args.out)
+    return bench.run(args)
 
 
 def _sweep(args: argparse.Namespace) -> int:

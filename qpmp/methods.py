@@ -9,11 +9,13 @@ read this registry and the options it names; none of them tests method names. A 
 with ``build_mine(task, options, loop) -> (rule, recorded)``: ``options`` an instance of ``MyOptions`` (a
 frozen dataclass whose fields are the method's options, with :func:`qpmp._options.option` help
 texts and a ``record()`` method), ``rule`` an object with ``step(request) -> dtheta`` and
-``recorded`` extra JSON-able values to keep with the trajectory.
+``recorded`` extra JSON-able values to keep with the trajectory. A rule's optional ``ik_time``
+(seconds of the build spent on IK) goes to the trajectory's ``ik_time``.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
@@ -146,7 +148,7 @@ def build_qp(task: Task, options: QpOptions, loop: LoopOptions) -> tuple[QpStep,
         options.limit_margin,
         options.constraints,
     )
-    targets = None
+    targets, t_ik = None, time.perf_counter()
     if options.wants_posture(robot):
         near = [
             bool(product and (product.carried(k) or product.carried(k + 1)))
@@ -161,7 +163,9 @@ def build_qp(task: Task, options: QpOptions, loop: LoopOptions) -> tuple[QpStep,
             options.limit_margin,
             0.0,
         )
+    ik_time = time.perf_counter() - t_ik
     rule = QpStep(robot, default_blocks(robot, task.obstacles, options, product), options, targets)
+    rule.ik_time = ik_time
     recorded = {"posture_targets": [None if t is None else t.tolist() for t in targets] if targets else None}
     if options.escape == "ompl":
         rule.escape = OmplEscape(

@@ -48,4 +48,6 @@ def plan(
         task.name,
         recorded_options(loop_options, rule_options, extra),
         task.to_dict(),
+        setup_time=setup,
+        ik_time=float(getattr(rule, "ik_time", 0.0)),
     )

@@ -191,15 +191,16 @@ class Robot:
 
     def fk(self, q: ArrayLike) -> Array:
         """4×4 pose of the tool frame at ``q``."""
-        return self.site_pose(q, TOOL_SITE)
+        return self.site_pose(q, self.tool_site)
 
     def site_pose(self, q: ArrayLike, site: str | int) -> Array:
         """4×4 pose of a site (by name or id) at ``q``."""
         self.forward(q)
-        sid = self.model.site(site).id
-        T = np.eye(4)
+        sid = site if isinstance(site, int) else self.model.site(site).id
+        T = np.zeros((4, 4))
         T[:3, :3] = self.data.site_xmat[sid].reshape(3, 3)
         T[:3, 3] = self.data.site_xpos[sid]
+        T[3, 3] = 1.0
         return T
 
     def spatial_jacobian(self, q: ArrayLike) -> Array:

@@ -53,6 +53,8 @@ class Trajectory:
     task_data: dict[str, Any] | None = None  # the task as Task.to_dict(), so files are self-contained
     escapes: list[tuple[int, int]] = field(default_factory=list)  # (first, last) rows of each escape
     escape_time: float = 0.0  # seconds of compute_time spent planning escapes
+    setup_time: float = 0.0  # seconds of compute_time spent building the step rule (before step 1)
+    ik_time: float = 0.0  # of setup_time: the IK posture targets
     qd: Array | None = None  # rad/s at each row (retimed trajectories)
     qdd: Array | None = None  # rad/s^2 at each row (retimed trajectories)
 
@@ -66,6 +68,8 @@ class Trajectory:
         task: str,
         options: dict[str, Any],
         task_data: dict[str, Any] | None = None,
+        setup_time: float = 0.0,
+        ik_time: float = 0.0,
     ) -> Trajectory:
         """Wrap the raw output of algorithm M with a uniform time axis of step ``dt``."""
         return cls(
@@ -87,6 +91,8 @@ class Trajectory:
             task_data=task_data,
             escapes=[(int(a), int(b)) for a, b in result.escapes],
             escape_time=result.escape_time,
+            setup_time=setup_time,
+            ik_time=ik_time,
         )
 
     @classmethod
@@ -191,6 +197,8 @@ class Trajectory:
             "task_data": self.task_data,
             "escapes": [list(e) for e in self.escapes],
             "escape_time": self.escape_time,
+            "setup_time": self.setup_time,
+            "ik_time": self.ik_time,
         }
         with p.open("wb") as fh:
             arrays = {
@@ -223,6 +231,8 @@ class Trajectory:
             task_data=meta.get("task_data"),
             escapes=[(int(a), int(b)) for a, b in meta.get("escapes", [])],
             escape_time=float(meta.get("escape_time", 0.0)),
+            setup_time=float(meta.get("setup_time", 0.0)),
+            ik_time=float(meta.get("ik_time", 0.0)),
             qd=qd,
             qdd=qdd,
             **arrays,
@@ -271,6 +281,8 @@ class Trajectory:
             task_data=self.task_data,
             escapes=[list(e) for e in self.escapes],
             escape_time=self.escape_time,
+            setup_time=self.setup_time,
+            ik_time=self.ik_time,
         )
         return out
 

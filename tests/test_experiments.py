@@ -36,3 +36,16 @@ def test_step_size_study_small_grid(tmp_path: Path) -> None:
     assert result.returncode == 0, result.stderr
     assert (tmp_path / "step_size_study.png").is_file() and (tmp_path / "step_size_study.csv").is_file()
     assert "report_baxter" in result.stdout and "qp" in result.stdout
+
+
+def test_bench_plans_prints_the_breakdown_and_targets() -> None:
+    result = run("-m", "qpmp", "bench", "--plans", "--rounds", "1")
+    assert result.returncode == 0, result.stderr
+    for text in (
+        "report_baxter_direct",
+        "mink.solve_ik + daqp",
+        "of which collision",
+        "Targets:",
+        "B-matrix plan",
+    ):
+        assert text in result.stdout

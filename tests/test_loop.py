@@ -28,7 +28,7 @@ def test_request_toward_is_the_report_eq_3_1_target(robot: qpmp.Robot) -> None:
         assert request.gamma[3:] @ (request.gamma[3:] + request.delta_gamma[3:]) > 0
         assert (request.tau, request.beta, request.segment, request.dt) == (0.05, 0.9, 2, 0.02)
         same = StepRequest.toward(q, T, B, 0.05, 0.9, 2, 0.02)  # the goal as a DQ
-        np.testing.assert_array_equal(same.delta_gamma, request.delta_gamma)
+        np.testing.assert_allclose(same.delta_gamma, request.delta_gamma, rtol=0, atol=1e-15)
 
 
 class Scripted:

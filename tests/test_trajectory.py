@@ -64,3 +64,14 @@ def test_from_joint_path_validates(elbow: qpmp.Robot) -> None:
         qpmp.Trajectory.from_joint_path(elbow, np.zeros((3, 5)))
     with pytest.raises(qpmp.JointError, match="finite"):
         qpmp.Trajectory.from_joint_path(elbow, np.full((3, 6), np.nan))
+
+
+def test_timing_breakdown_recorded_and_saved(tmp_path: Path) -> None:
+    task = qpmp.Task.load("report_baxter_direct")
+    traj = qpmp.plan(task, method="qp")
+    assert 0.0 < traj.ik_time <= traj.setup_time <= traj.compute_time  # Baxter: IK posture targets
+    assert traj.escape_time + traj.setup_time <= traj.compute_time
+    back = qpmp.Trajectory.load(traj.save(tmp_path / "t.npz"))
+    assert (back.setup_time, back.ik_time) == (traj.setup_time, traj.ik_time)
+    bm = qpmp.plan(task, method="bmatrix")
+    assert bm.ik_time == 0.0 and bm.setup_time < 0.01

@@ -136,7 +136,7 @@ class CollisionRows:
                 self.names += [f"{label} axis point {end}" for end in range(1, AXIS_SAMPLES + 1)]
         self._witness_row = np.array(witness_row, dtype=np.intp)
         self._body = np.array([g.body_id for g in self.checker.geoms], dtype=np.intp)
-        self._last = LastDistances(self.checker.distances, self.settings.d_influence)
+        self.cache = LastDistances(self.checker.distances, self.settings.d_influence)
 
     @property
     def n_rows(self) -> int:
@@ -145,7 +145,7 @@ class CollisionRows:
 
     def distances(self, q: Array, carrying: bool = False) -> Distances:
         """FCL distances at ``q`` (pairs beyond the influence distance not refined); the last is cached."""
-        return self._last(q, carrying)
+        return self.cache(q, carrying)
 
     def rows(
         self, q: Array, carrying: bool = False, out: tuple[Array, Array] | None = None
@@ -283,7 +283,7 @@ class SelfCollisionRows:
         self._body_a = np.array([c.geoms[a].body_id for a in c.a], dtype=np.intp)
         self._body_b = np.array([c.geoms[b].body_id for b in c.b], dtype=np.intp)
         self._static_b = np.array([c.geoms[b].static for b in c.b], dtype=bool)
-        self._last = LastDistances(self.checker.distances, self.settings.d_influence)
+        self.cache = LastDistances(self.checker.distances, self.settings.d_influence)
 
     @property
     def n_rows(self) -> int:
@@ -292,7 +292,7 @@ class SelfCollisionRows:
 
     def distances(self, q: Array, carrying: bool = False) -> PairDistances:
         """Pair distances at ``q`` (beyond the influence distance not refined); the last is cached."""
-        return self._last(q, carrying)
+        return self.cache(q, carrying)
 
     def rows(
         self, q: Array, carrying: bool = False, out: tuple[Array, Array] | None = None

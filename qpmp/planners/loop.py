@@ -79,7 +79,7 @@ class StepRequest:
         dt: float = 0.01,
     ) -> StepRequest:
         r"""The request at joints ``q`` with tool pose ``pose`` (4×4) towards ``goal`` (the waypoint's
-        4×4 pose, or its :class:`ScrewTarget`): :math:`C = A (A^* B)^\tau` and
+        4×4 pose or DQ, or its :class:`ScrewTarget`): :math:`C = A (A^* B)^\tau` and
         :math:`\Delta\gamma = \gamma(C) - \gamma(A)` with C's quaternion in A's hemisphere."""
         target = goal if isinstance(goal, ScrewTarget) else ScrewTarget(goal)
         gamma_a, delta, C = target.step_target(pose, tau)
@@ -270,6 +270,7 @@ def run(
             record(q, pose, 0, d, phi)
         escape_time += time.perf_counter() - t_escape
     last_request: StepRequest | None = None
+    window = options.stall_window
     for seg, W in enumerate(waypoints if status is Status.SUCCESS else []):
         target = ScrewTarget(W)
         via = None
@@ -295,13 +296,13 @@ def run(
                 best, since_best, q_best = error, 0, q
             else:
                 since_best += 1
-                if since_best >= options.stall_window and np.abs(q - q_best).max() > options.stall_motion:
+                if since_best >= window and np.abs(q - q_best).max() > options.stall_motion:
                     best, since_best, q_best = error, 0, q  # not stuck: the arm is moving
-                elif since_best >= options.stall_window:
+                elif since_best >= window:
                     binding = getattr(rule, "binding", "")
                     failure = StepFailed(
                         Status.STALLED,
-                        f"no progress in {options.stall_window} steps ({options.stall_time} s) "
+                        f"no progress in {window} steps ({options.stall_time} s) "
                         f"(d = {d:.4g} m, φ = {phi:.4g})" + (f"; binding: {binding}" if binding else ""),
                     )
             if failure is not None:

@@ -330,6 +330,7 @@ class QpStep:
         self.backend = backend if backend is not None else opts.make_backend(bound_rows=robot.n)
         self._all_rows = np.arange(len(self.stack.names))
         self.escape: OmplEscape | None = None  # the global escape the loop calls when a segment stalls
+        self.ik_time = 0.0  # seconds its builder spent on the IK posture targets
         self._last: tuple[Array, NDArray[np.intp]] | None = None
 
     @classmethod

@@ -51,16 +51,18 @@ def _cross(a: Vec, b: Vec) -> Vec:
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-def _dual_part(r: Quat, p: Vec) -> Quat:
-    r""":math:`d = \tfrac12 (0, p) \otimes r`."""
-    d = _mul((0.0, p[0], p[1], p[2]), r)
-    return (0.5 * d[0], 0.5 * d[1], 0.5 * d[2], 0.5 * d[3])
-
-
-def _translation(r: Quat, d: Quat) -> Vec:
-    r"""The vector part of :math:`2\, d \otimes r^*`."""
-    t = _mul(d, _conj(r))
-    return (2.0 * t[1], 2.0 * t[2], 2.0 * t[3])
+def _rotate(r: Quat, v: Vec, inverse: bool = False) -> Vec:
+    r""":math:`R(r)\,v` (or :math:`R(r)^T v`): :math:`v + 2w\,u\times v + 2\,u\times(u\times v)` for
+    :math:`r = (w, u)` (:math:`-w` for the inverse)."""
+    w = -r[0] if inverse else r[0]
+    ux, uy, uz = r[1], r[2], r[3]
+    vx, vy, vz = v
+    cx, cy, cz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx  # u × v
+    return (
+        vx + 2.0 * (w * cx + uy * cz - uz * cy),
+        vy + 2.0 * (w * cy + uz * cx - ux * cz),
+        vz + 2.0 * (w * cz + ux * cy - uy * cx),
+    )
 
 
 def _quat(pose: Array) -> Quat:
@@ -71,16 +73,15 @@ def _quat(pose: Array) -> Quat:
     return (-w, -x, -y, -z) if w < 0.0 else (w, x, y, z)
 
 
-def _pow(r: Quat, d: Quat, tau: float) -> tuple[Quat, Quat]:
-    r""":math:`D^\tau = \exp(\tau \log D)` along the shorter screw of the unit DQ ``(r, d)``."""
-    if r[0] < 0.0:
+def _pow(r: Quat, t: Vec, tau: float) -> tuple[Quat, Vec]:
+    r""":math:`D^\tau = \exp(\tau \log D)` along the shorter screw of the unit DQ with rotation ``r``
+    and translation ``t``; the result as (rotation, translation)."""
+    if r[0] < 0.0:  # the shorter screw: -D (the translation is the same)
         r = (-r[0], -r[1], -r[2], -r[3])
-        d = (-d[0], -d[1], -d[2], -d[3])
     s = math.sqrt(r[1] * r[1] + r[2] * r[2] + r[3] * r[3])
     theta = 2.0 * math.atan2(s, r[0])
     theta_over_s = theta / s if s > 0.0 else 2.0 / max(r[0], 1e-300)
     omega = (theta_over_s * r[1], theta_over_s * r[2], theta_over_s * r[3])
-    t = _translation(r, d)
     if theta < SMALL_ANGLE:
         alpha = 1.0 / 12.0 + theta**2 / 720.0 + theta**4 / 30240.0
     else:
@@ -93,7 +94,6 @@ def _pow(r: Quat, d: Quat, tau: float) -> tuple[Quat, Quat]:
         tau * (t[2] - 0.5 * wxt[2] + alpha * wwxt[2]),
     )
     w = (tau * omega[0], tau * omega[1], tau * omega[2])
-    # exp
     th = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
     t2 = th**2
     if th < SMALL_ANGLE:
@@ -112,19 +112,18 @@ def _pow(r: Quat, d: Quat, tau: float) -> tuple[Quat, Quat]:
         v[1] + beta1 * wxv[1] + beta2 * wwxv[1],
         v[2] + beta1 * wxv[2] + beta2 * wwxv[2],
     )
-    return r_tau, _dual_part(r_tau, p_tau)
+    return r_tau, p_tau
 
 
 class ScrewTarget:
-    """The stop criteria and ScLERP targets towards the waypoint ``goal`` (a 4×4 pose)."""
+    """The stop criteria and ScLERP targets towards the waypoint ``goal`` (a 4×4 pose, or its unit
+    dual quaternion)."""
 
     def __init__(self, goal: Array) -> None:
-        B = dq.dq_from_matrix(goal)
-        self.goal = np.asarray(goal, dtype=float)
-        self._rB: Quat = tuple(B[:4].tolist())
-        self._dB: Quat = tuple(B[4:].tolist())
+        goal = np.asarray(goal, dtype=float)
+        self.goal = dq.dq_to_matrix(goal) if goal.shape == (8,) else goal
         self._pB: Vec = tuple(self.goal[:3, 3].tolist())
-        self._qB = _quat(self.goal)
+        self._qB = _quat(self.goal)  # the waypoint's rotation (w >= 0, as dq_from_matrix)
         self._key = b""  # the last pose seen (its bytes), with its quaternion and position
         self._qA: Quat = (1.0, 0.0, 0.0, 0.0)
         self._pA: Vec = (0.0, 0.0, 0.0)
@@ -141,44 +140,59 @@ class ScrewTarget:
         qa, pa = self._see(pose)
         pb, qb = self._pB, self._qB
         d = math.sqrt((pa[0] - pb[0]) ** 2 + (pa[1] - pb[1]) ** 2 + (pa[2] - pb[2]) ** 2)
-        minus = math.sqrt(sum((qa[i] - qb[i]) ** 2 for i in range(4)))
-        plus = math.sqrt(sum((qa[i] + qb[i]) ** 2 for i in range(4)))
+        minus = math.sqrt(
+            (qa[0] - qb[0]) ** 2 + (qa[1] - qb[1]) ** 2 + (qa[2] - qb[2]) ** 2 + (qa[3] - qb[3]) ** 2
+        )
+        plus = math.sqrt(
+            (qa[0] + qb[0]) ** 2 + (qa[1] + qb[1]) ** 2 + (qa[2] + qb[2]) ** 2 + (qa[3] + qb[3]) ** 2
+        )
         return d, min(minus, plus)
 
     def step_target(self, pose: Array, tau: float) -> tuple[Array, Array, Array]:
         r"""For the tool at ``pose``: :math:`\gamma(A)`, :math:`\Delta\gamma` and :math:`C(\tau)` as a
-        4×4 pose (what :meth:`qpmp.planners.loop.StepRequest.toward` computes)."""
+        4×4 pose (what :meth:`qpmp.planners.loop.StepRequest.toward` returns).
+
+        With :math:`A = (r_A, p_A)`: :math:`A^* B` has rotation :math:`r_A^* r_B` and translation
+        :math:`R_A^T (p_B - p_A)`; :math:`C` has rotation :math:`r_A r_\tau` and translation
+        :math:`p_A + R_A p_\tau` for :math:`(A^* B)^\tau = (r_\tau, p_\tau)`."""
         ra, pa = self._see(pose)
-        da = _dual_part(ra, pa)
-        ra_c, da_c = _conj(ra), _conj(da)
-        rd = _mul(ra_c, self._rB)
-        dd1, dd2 = _mul(ra_c, self._dB), _mul(da_c, self._rB)
-        dd = (dd1[0] + dd2[0], dd1[1] + dd2[1], dd1[2] + dd2[2], dd1[3] + dd2[3])
-        r_tau, d_tau = _pow(rd, dd, tau)
+        pb = self._pB
+        rd = _mul(_conj(ra), self._qB)
+        td = _rotate(ra, (pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]), inverse=True)
+        r_tau, p_tau = _pow(rd, td, tau)
         rc = _mul(ra, r_tau)
-        dc1, dc2 = _mul(ra, d_tau), _mul(da, r_tau)
-        dc = (dc1[0] + dc2[0], dc1[1] + dc2[1], dc1[2] + dc2[2], dc1[3] + dc2[3])
-        ga_p, gc_p = _translation(ra, da), _translation(rc, dc)
+        moved = _rotate(ra, p_tau)
+        pc = (pa[0] + moved[0], pa[1] + moved[1], pa[2] + moved[2])
         sign = -1.0 if rc[0] * ra[0] + rc[1] * ra[1] + rc[2] * ra[2] + rc[3] * ra[3] < 0.0 else 1.0
-        gamma_a = np.array([*ga_p, *ra])
-        delta = np.array(
-            [
-                gc_p[0] - ga_p[0],
-                gc_p[1] - ga_p[1],
-                gc_p[2] - ga_p[2],
-                sign * rc[0] - ra[0],
-                sign * rc[1] - ra[1],
-                sign * rc[2] - ra[2],
-                sign * rc[3] - ra[3],
-            ]
-        )
         w, x, y, z = rc
-        target = np.array(
+        out = np.array(
             [
-                [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y), gc_p[0]],
-                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x), gc_p[1]],
-                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y), gc_p[2]],
-                [0.0, 0.0, 0.0, 1.0],
+                *pa,
+                *ra,
+                pc[0] - pa[0],
+                pc[1] - pa[1],
+                pc[2] - pa[2],
+                sign * w - ra[0],
+                sign * x - ra[1],
+                sign * y - ra[2],
+                sign * z - ra[3],
+                1 - 2 * (y * y + z * z),
+                2 * (x * y - w * z),
+                2 * (x * z + w * y),
+                pc[0],
+                2 * (x * y + w * z),
+                1 - 2 * (x * x + z * z),
+                2 * (y * z - w * x),
+                pc[1],
+                2 * (x * z - w * y),
+                2 * (y * z + w * x),
+                1 - 2 * (x * x + y * y),
+                pc[2],
+                0.0,
+                0.0,
+                0.0,
+                1.0,
             ]
         )
+        gamma_a, delta, target = out[:7], out[7:14], out[14:].reshape(4, 4)
         return gamma_a, delta, target
