@@ -285,8 +285,9 @@ def update_readme(readme: Path, data: dict[str, Any]) -> None:
 
 
 def extra_sections(out: Path) -> list[str]:
-    """The stress run (the ``stress`` sweep in ``out/stress``) and the step benchmark
-    (``bench.md``) found in ``out``."""
+    """The stress run (the ``stress`` sweep in ``out/stress``), the sweep throughput
+    (``sweep_scaling.json``) and the step and plan benchmarks (``bench.md``, ``bench_plans.md``)
+    found in ``out``."""
     parts = []
     stress_dir = out / "stress"
     if (stress_dir / TABLE_FILE).is_file():
@@ -347,6 +348,9 @@ def extra_sections(out: Path) -> list[str]:
     bench_file = out / "bench.md"
     if bench_file.is_file():
         parts += ["## Per-step cost", "", bench_file.read_text().strip(), ""]
+    plans_file = out / "bench_plans.md"
+    if plans_file.is_file():
+        parts += ["## Whole-plan cost", "", plans_file.read_text().strip(), ""]
     return parts
 
 
