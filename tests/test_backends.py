@@ -168,3 +168,16 @@ def test_qpsolvers_names_are_checked() -> None:
     with pytest.raises(SolverError, match="no solver"):
         QpsolversBackend("cplex-not-here")
     assert "daqp" in qpsolvers.available_solvers
+
+
+def test_coarse_then_polished_solves_match_the_tight_ones() -> None:
+    """The two-stage workspace (ADMM to 1e-6, polish, on to 1e-9 only if the polish fails) gives the
+    same minimisers as ADMM run to 1e-9 at once, within the accuracy every row is checked to."""
+    rng = np.random.default_rng(5)
+    two_stage, tight = OsqpWorkspace(), OsqpWorkspace(coarse_eps=None)
+    for _ in range(30):
+        H, c, A, lower, upper = random_qp(rng)
+        x, y = two_stage.solve(H, c, A, lower, upper), tight.solve(H, c, A, lower, upper)
+        np.testing.assert_allclose(x, y, atol=1e-8)
+        assert np.all(A @ x >= lower - 1e-9) and np.all(A @ x <= upper + 1e-9)
+    assert two_stage.coarse_eps == 1e-6 and tight.coarse_eps is None
