@@ -52,7 +52,10 @@ class OsqpWorkspace:
     active-set refinement, which solves the reduced KKT system exactly); only when the polish fails
     (or is not asked for) is ADMM continued, warm-started, to ``eps``. On the shipped tasks the
     polish succeeded in 524 of 527 binding steps: the median OSQP call fell from 107–325 µs at
-    eps 1e-9 alone to 73–120 µs, with identical plans. ``coarse_eps=None`` runs to ``eps`` at once.
+    eps 1e-9 alone to 81–139 µs, with identical plans. When the coarse solution shows no active row
+    OSQP skips the polish and prints "Polishing not needed" (its C library writes to stdout; about
+    one plan in 45 of the stress run), and the solve goes on to ``eps``. ``coarse_eps=None`` runs
+    to ``eps`` at once.
     """
 
     def __init__(self, eps: float = 1e-9, max_iter: int = 20000, coarse_eps: float | None = 1e-6) -> None:
