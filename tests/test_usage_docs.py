@@ -34,6 +34,8 @@ def test_command_line_examples(tmp_path: Path) -> None:
             assert result.returncode == 0, f"{line}\n{result.stdout}\n{result.stderr}"
     assert (tmp_path / "results" / "results.md").is_file()
     assert (tmp_path / "runs" / "figures" / "report_baxter_qp.gif").is_file()
+    for sweep in ("sweep-tau", "sweep-ray"):  # the local and the Ray sweep wrote their tables
+        assert (tmp_path / sweep / "rows.parquet").is_file() and (tmp_path / sweep / "summary.md").is_file()
 
 
 def test_python_examples(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
