@@ -363,7 +363,9 @@ def _sweep_spec(args: argparse.Namespace) -> SweepSpec:
         spec = as_spec(args.preset)
     elif args.spec is not None:
         spec = as_spec(_read_spec(args.spec))
-    elif args.resume and not given and (args.out / "spec.json").is_file():
+    elif args.resume and not given:
+        if not (args.out / "spec.json").is_file():
+            raise OptionError("--resume", str(args.out), "holds no sweep to resume (no spec.json)")
         spec = as_spec(json.loads((args.out / "spec.json").read_text()))
     else:
         spec = as_spec(given)

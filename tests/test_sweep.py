@@ -123,7 +123,13 @@ def test_bad_specs_refused_naming_the_field(spec: Any, field: str, tmp_path: Pat
 
 
 def test_cli_refuses_bad_spec_with_exit_2(tmp_path: Path) -> None:
-    for args in (["--n", "0"], ["--grid", "tau="], ["--families", "moon"], ["--preset", "nope"]):
+    for args in (
+        ["--n", "0"],
+        ["--grid", "tau="],
+        ["--families", "moon"],
+        ["--preset", "nope"],
+        ["--resume"],
+    ):
         result = subprocess.run(
             [sys.executable, "-m", "qpmp", "sweep", *args, "--out", str(tmp_path / "o")],
             capture_output=True,
