@@ -51,7 +51,7 @@ class OsqpWorkspace:
     Accuracy in two stages: ADMM runs to ``coarse_eps`` and the solution is polished (OSQP's
     active-set refinement, which solves the reduced KKT system exactly); only when the polish fails
     (or is not asked for) is ADMM continued, warm-started, to ``eps``. On the shipped tasks the
-    polish succeeded in 524 of 527 binding steps: the median OSQP call fell from 107–325 µs at
+    polish succeeded in 587 of 590 binding steps: the median OSQP call fell from 107–325 µs at
     eps 1e-9 alone to 81–139 µs, with identical plans. When the coarse solution shows no active row
     OSQP skips the polish and prints "Polishing not needed" (its C library writes to stdout; about
     one plan in 45 of the stress run), and the solve goes on to ``eps``. ``coarse_eps=None`` runs
