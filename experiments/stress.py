@@ -26,7 +26,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     spec = as_spec("stress")
     rows = sweep(
-        spec.with_n(args.n) if args.n else spec, workers=args.workers, out=args.out, resume=args.resume
+        spec.with_n(args.n) if args.n is not None else spec,
+        workers=args.workers,
+        out=args.out,
+        resume=args.resume,
     )
     print(summary.table(stress.HEADER, stress.rows(stress.easy_results(rows))))
     print()

@@ -20,12 +20,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from qpmp.sweeps import TIMING_COLUMNS, Part, Variant, sweep
+from qpmp.sweeps import Part, Variant, sweep, without_timing
 from qpmp.sweeps.presets import STRESS_OPTIONS
-
-
-def _strip(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -52,8 +48,8 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         rows = sweep(part, out=work / f"backend{k}", **kwargs)
         seconds = time.perf_counter() - t0
-        same = reference is None or _strip(rows) == reference
-        reference = reference if reference is not None else _strip(rows)
+        same = reference is None or without_timing(rows) == reference
+        reference = reference if reference is not None else without_timing(rows)
         results.append(
             {"backend": label, "seconds": seconds, "tasks_per_s": tasks / seconds, "same_rows": same}
         )

@@ -14,6 +14,7 @@ violation.
 
 from __future__ import annotations
 
+import collections
 from collections.abc import Sequence
 from typing import Any
 
@@ -71,7 +72,7 @@ def family_results(rows: Sequence[Row]) -> dict[str, dict[str, Any]]:
         ]
         out[key] = {
             **stats(members),
-            "statuses_feasible": stats(feasible)["statuses"],
+            "statuses_feasible": dict(collections.Counter(r["status"] for r in feasible)),
             "infeasible_max_time_s": max(blocked, default=None),
         }
     return out

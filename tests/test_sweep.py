@@ -21,18 +21,13 @@ import qpmp
 from qpmp import stress
 from qpmp.methods import METHODS, Method
 from qpmp.planners.bmatrix import BMatrixOptions
-from qpmp.sweeps import TIMING_COLUMNS, Part, SweepSpec, Unit, Variant, run_unit
+from qpmp.sweeps import Part, SweepSpec, Unit, Variant, run_unit, without_timing
 from qpmp.sweeps.backends import Processes
 from qpmp.sweeps.store import JOURNAL_FILE
 from qpmp.task import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 MINIMAL = ("task_id", "seed", "robot", "family", "method", "status", "valid", "clearance", "compute_time")
-
-
-def strip(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Rows without their timing columns (the only ones allowed to differ between runs)."""
-    return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
 
 
 SMALL = Part(
@@ -51,12 +46,12 @@ def test_rows_identical_serial_processes_and_ray(serial_rows: list[dict[str, Any
     assert {r["status"] for r in serial_rows} <= {s.name for s in qpmp.Status}
     assert all(set(MINIMAL) <= set(r) for r in serial_rows)
     processes = qpmp.sweep(SMALL, workers=2, progress=False, out=tmp_path / "p")
-    assert strip(processes) == strip(serial_rows)
+    assert without_timing(processes) == without_timing(serial_rows)
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     try:  # one local instance for both sweeps (a sweep leaves running an instance it did not start)
         on_ray = qpmp.sweep(SMALL, ray="auto", progress=False)
-        assert strip(on_ray) == strip(serial_rows)
+        assert without_timing(on_ray) == without_timing(serial_rows)
         late = Part(robots=("baxter_left",), families=("window",), n=1, time_limit=0.05)
         assert [r["status"] for r in qpmp.sweep(late, ray="auto", progress=False)] == ["TIMEOUT"]
         assert ray.is_initialized()
@@ -68,7 +63,7 @@ def test_rows_do_not_depend_on_what_ran_before() -> None:
     unit = Unit(0, "elbow6", "open", 3, 1)
     alone = run_unit(SMALL, unit)
     run_unit(SMALL, Unit(0, "elbow6", "open", 3, 0))  # another task in the same process
-    assert strip(run_unit(SMALL, unit)) == strip(alone)
+    assert without_timing(run_unit(SMALL, unit)) == without_timing(alone)
 
 
 def test_rows_match_a_direct_plan(serial_rows: list[dict[str, Any]]) -> None:
@@ -87,7 +82,7 @@ def test_rows_match_a_direct_plan(serial_rows: list[dict[str, Any]]) -> None:
 def test_outputs_written(tmp_path: Path) -> None:
     rows = qpmp.sweep(QUICK, workers=1, progress=False, out=tmp_path)
     table = pq.read_table(tmp_path / "rows.parquet").to_pylist()
-    assert strip(table) == strip(rows) and len(rows) == 2 * 4 * 2
+    assert without_timing(table) == without_timing(rows) and len(rows) == 2 * 4 * 2
     assert {r["option_tau"] for r in rows} == {0.05, 0.1}
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert sum(e["tasks"] for e in summary) == len(rows)
@@ -224,7 +219,7 @@ def test_killed_sweep_resumes_without_loss_or_repeat(tmp_path: Path) -> None:
         workers=1,
         progress=False,
     )
-    assert strip(rows) == strip(reference)
+    assert without_timing(rows) == without_timing(reference)
 
 
 def test_resume_drops_torn_and_partial_units(tmp_path: Path) -> None:
@@ -236,7 +231,7 @@ def test_resume_drops_torn_and_partial_units(tmp_path: Path) -> None:
     kept = [*lines[:4], *lines[5:-1], lines[-1][: len(lines[-1]) // 2]]
     (torn / JOURNAL_FILE).write_text("\n".join(kept))
     resumed = qpmp.sweep(QUICK, workers=1, progress=False, out=torn, resume=True)
-    assert strip(resumed) == strip(full)
+    assert without_timing(resumed) == without_timing(full)
     journal = [json.loads(line) for line in (torn / JOURNAL_FILE).read_text().splitlines()]
     keys = [(r["task_id"], r["option_tau"]) for r in journal]
     assert len(keys) == len(set(keys)) == len(full)

@@ -25,7 +25,7 @@ from qpmp.sweeps.backends import backend
 from qpmp.sweeps.presets import PRESETS, preset
 from qpmp.sweeps.spec import Part, SweepSpec, Unit, Variant
 from qpmp.sweeps.store import Store, read_rows
-from qpmp.sweeps.work import TIMING_COLUMNS, run_unit
+from qpmp.sweeps.work import TIMING_COLUMNS, run_unit, without_timing
 
 __all__ = [
     "PRESETS",
@@ -39,6 +39,7 @@ __all__ = [
     "read_rows",
     "run_unit",
     "sweep",
+    "without_timing",
 ]
 
 

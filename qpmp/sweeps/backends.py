@@ -21,7 +21,7 @@ from typing import Any, Protocol
 
 from qpmp.errors import OptionError, QpmpError
 from qpmp.sweeps.spec import Part, Unit
-from qpmp.sweeps.work import crashed_rows, run_unit
+from qpmp.sweeps.work import fault_rows, run_unit
 
 Job = tuple[Part, Unit]
 Rows = list[dict[str, Any]]
@@ -104,7 +104,9 @@ class Processes:
                     if crashes[unit.key] >= 2:
                         yield (
                             unit,
-                            crashed_rows(part, unit, "the worker process died running this task (twice)"),
+                            fault_rows(
+                                part, unit, "CRASHED", "the worker process died running this task (twice)"
+                            ),
                         )
                     else:
                         suspects.append((part, unit))
@@ -166,7 +168,7 @@ class Ray:
             try:
                 rows = ray.get(ref)
             except ray.exceptions.RayError as exc:
-                rows = crashed_rows(part, unit, f"the Ray task failed: {type(exc).__name__}: {exc}")
+                rows = fault_rows(part, unit, "CRASHED", f"the Ray task failed: {type(exc).__name__}: {exc}")
             yield unit, rows
 
     def close(self) -> None:

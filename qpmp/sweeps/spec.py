@@ -14,6 +14,7 @@ methods or options, empty grids and ``n < 1`` are refused, naming the field.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import zlib
@@ -38,12 +39,8 @@ class Variant:
 
 @dataclass(frozen=True)
 class Part:
-    """One grid of a sweep (see the module docstring).
-
-    ``open_boxes`` and ``open_waypoints`` are the ranges of the ``open`` family's generator
-    (:func:`qpmp.random_tasks.random_task`); ``time_limit`` bounds one plan and its evaluation
-    (seconds of wall time, ``None``: unbounded).
-    """
+    """One grid of a sweep (see the module docstring). ``time_limit`` bounds one plan and its
+    evaluation (seconds of wall time, ``None``: unbounded)."""
 
     robots: tuple[str, ...] = ("elbow6", "baxter_left")
     families: tuple[str, ...] = ("open",)
@@ -114,18 +111,9 @@ class SweepSpec:
                 for index in range(part.n):
                     yield Unit(k, robot, family, seed, index)
 
-    def size(self) -> tuple[int, int]:
-        """(tasks, plans) of the whole sweep."""
-        tasks = plans = 0
-        for part in self.parts:
-            cells = len(part.robots) * len(part.families) * len(part.seeds) * part.n
-            tasks += cells
-            plans += cells * len(part.plans())
-        return tasks, plans
-
     def with_n(self, n: int) -> SweepSpec:
         """The same sweep with ``n`` tasks in every cell."""
-        return SweepSpec(tuple(_replace(p, n=n) for p in self.parts), self.name)
+        return SweepSpec(tuple(dataclasses.replace(p, n=n) for p in self.parts), self.name)
 
     def to_json(self) -> str:
         """The spec as JSON (stored beside a sweep's rows, so that it can be resumed)."""
@@ -142,10 +130,6 @@ class SweepSpec:
             raise OptionError("parts", raw_parts, "expected a list of parts")
         parts = tuple(_part_from_dict(p, f"parts[{k}]") for k, p in enumerate(raw_parts))
         return cls(parts, str(data.get("name", "sweep")))
-
-
-def _replace(part: Part, **changes: Any) -> Part:
-    return Part(**{**{f: getattr(part, f) for f in part.__dataclass_fields__}, **changes})
 
 
 PART_FIELDS = frozenset(Part.__dataclass_fields__)

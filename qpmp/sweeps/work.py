@@ -18,7 +18,7 @@ import json
 import signal
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -67,32 +67,37 @@ def run_unit(part: Part, unit: Unit) -> list[dict[str, Any]]:
     """Every row of ``unit`` (one per variant × swept combination, in :meth:`Part.plans` order)."""
     t0 = time.perf_counter()
     try:
-        generated: GeneratedTask | None = generate(part, unit)
-        failure = ""
+        generated = generate(part, unit)
     except Exception as exc:  # a generator failure is one task's fault, not the sweep's
-        generated, failure = None, f"task generation failed: {type(exc).__name__}: {exc}"
+        message = f"task generation failed: {type(exc).__name__}: {exc}"
+        return fault_rows(part, unit, "ERROR", message, time.perf_counter() - t0)
     generate_time = time.perf_counter() - t0
     rows = []
     for variant, combo in part.plans():
         row = _identity(part, unit, generated, variant, combo)
         row["generate_time"] = generate_time
-        if generated is None:
-            row.update(_fault("ERROR", failure))
-        else:
-            row.update(_plan_row(part, generated, variant, combo))
+        row.update(_plan_row(part, generated, variant, combo))
         rows.append(row)
     return rows
 
 
-def crashed_rows(part: Part, unit: Unit, message: str) -> list[dict[str, Any]]:
-    """The rows of a unit whose worker died (status ``CRASHED``): identity columns and the message."""
+def fault_rows(
+    part: Part, unit: Unit, status: str, message: str, generate_time: float | None = None
+) -> list[dict[str, Any]]:
+    """The rows of a unit with no task to plan (its generation failed: ``ERROR``; its worker died:
+    ``CRASHED``): identity columns, ``status`` and ``message``."""
     rows = []
     for variant, combo in part.plans():
         row = _identity(part, unit, None, variant, combo)
-        row["generate_time"] = None
-        row.update(_fault("CRASHED", message))
+        row["generate_time"] = generate_time
+        row.update(_fault(status, message))
         rows.append(row)
     return rows
+
+
+def without_timing(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``rows`` without their :data:`TIMING_COLUMNS`: what must be the same on every back-end."""
+    return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in rows]
 
 
 def _identity(
