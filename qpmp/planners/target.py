@@ -5,12 +5,12 @@ the stop criteria :math:`(d, \phi)` (report Eq. 3.7, 3.8), the ScLERP target
 :math:`C = A \otimes (A^* \otimes B)^\tau` (Eq. 3.1) as a pose, and
 :math:`\Delta\gamma = \gamma(C) - \gamma(A)` with :math:`C`'s quaternion in :math:`A`'s hemisphere.
 :mod:`qpmp.dualquat` computes these with vectorised numpy, which on 8-vectors spends most of its
-time creating small arrays. :class:`ScrewTarget` does the same operations, in the same order, on
-Python floats: the waypoint's dual quaternion and quaternion are computed once per segment, the
-current pose's quaternion (MuJoCo's ``mju_mat2Quat``, as in :func:`qpmp.dualquat.quat_from_matrix`)
-once per step and shared by the stop criteria and the next target. The results agree with
-:meth:`qpmp.planners.loop.StepRequest.toward` and :func:`qpmp.dualquat.pose_distance` to rounding
-(tests/test_target.py).
+time creating small arrays. :class:`ScrewTarget` computes them on Python floats, on rotations and
+translations rather than dual parts (:meth:`ScrewTarget.step_target`): the waypoint's quaternion
+once per segment, the current pose's (:func:`qpmp.dualquat.quat_from_matrix`)
+once per step, shared by the stop criteria and the next
+target. The results agree with the dual-quaternion library (``sclerp``, ``gamma``,
+``dq_to_matrix``, ``pose_distance``) to rounding, 1e-15 (tests/test_target.py).
 
 :math:`\log` and :math:`\exp` are :func:`qpmp.dualquat.dq_log` and :func:`qpmp.dualquat.dq_exp`
 (the shorter screw, series below ``1e-3`` rad).
@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 
-import mujoco
 import numpy as np
 
 from qpmp import dualquat as dq
@@ -66,11 +65,9 @@ def _rotate(r: Quat, v: Vec, inverse: bool = False) -> Vec:
 
 
 def _quat(pose: Array) -> Quat:
-    """The rotation's unit quaternion with ``w >= 0`` (MuJoCo's conversion)."""
-    out = np.empty(4)
-    mujoco.mju_mat2Quat(out, pose[:3, :3].ravel())
-    w, x, y, z = out.tolist()
-    return (-w, -x, -y, -z) if w < 0.0 else (w, x, y, z)
+    """The rotation's unit quaternion with ``w >= 0`` (:func:`qpmp.dualquat.quat_from_matrix`)."""
+    w, x, y, z = dq.quat_from_matrix(pose[:3, :3]).tolist()
+    return (w, x, y, z)
 
 
 def _pow(r: Quat, t: Vec, tau: float) -> tuple[Quat, Vec]:
