@@ -18,6 +18,7 @@ import collections
 import platform
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,8 +32,6 @@ from qpmp.planners import StepRequest
 from qpmp.planners.limits import CollisionRows, SelfCollisionRows
 from qpmp.planners.loop import LoopOptions, run
 from qpmp.results import COMPARE_TASKS
-
-PARTS = ("step rule", "collision", "solver", "loop")
 
 
 class Stopwatch:
@@ -89,8 +88,7 @@ def timed_plan(task: qpmp.Task, method: str) -> dict[str, Any]:
     backend = getattr(rule, "backend", None)
     if backend is not None:
         backend.solve = clock.wrap(backend.solve, "solver")
-    stops = (task.product.pick, task.product.place) if task.product is not None else ()
-    result = run(task.robot, task.start, task.waypoints, rule, loop_options, stops=stops)
+    result = run(task.robot, task.start, task.waypoints, rule, loop_options, stops=task.stops)
     steps = len(result.q) - 1
     loop = result.compute_time - clock.seconds["step rule"] - result.escape_time
     return {
@@ -183,7 +181,7 @@ def targets(results: dict[tuple[str, str], dict[str, Any]]) -> str:
     )
 
 
-def run_plans(rounds: int, out: Any = None) -> int:
+def run_plans(rounds: int, out: Path | None = None) -> int:
     """Print (and with ``out``, write as Markdown) the whole-plan table and the targets."""
     tasks = [qpmp.Task.load(name) for name in COMPARE_TASKS]
     methods = [*METHODS, MINK_DAQP]

@@ -34,6 +34,7 @@ from qpmp.planners.loop import LoopOptions, Schedule
 from qpmp.planning import plan
 from qpmp.scene_families import FAMILIES
 from qpmp.sweeps import PRESETS, SweepSpec, as_spec, sweep
+from qpmp.sweeps.store import SPEC_FILE, TABLE_FILE
 from qpmp.task import Task
 from qpmp.trajectory import Trajectory
 
@@ -335,7 +336,7 @@ def _sweep(args: argparse.Namespace) -> int:
         spec, workers=args.workers, ray=args.ray, out=args.out, resume=args.resume, plots=not args.no_plots
     )
     print((args.out / "summary.md").read_text())
-    print(f"{len(rows)} rows: {args.out / 'rows.parquet'}")
+    print(f"{len(rows)} rows: {args.out / TABLE_FILE}")
     return 0
 
 
@@ -352,7 +353,7 @@ def _sweep_spec(args: argparse.Namespace) -> SweepSpec:
     if args.methods is not None:
         given["variants"] = args.methods
     if args.grid:
-        given["grid"] = {k: v for k, v in (_swept(word) for word in args.grid)}
+        given["grid"] = dict(_swept(word) for word in args.grid)
     if args.options:
         given["options"] = _options(args.options)
     sources = [name for name, used in (("--preset", args.preset), ("--spec", args.spec)) if used is not None]
@@ -364,9 +365,9 @@ def _sweep_spec(args: argparse.Namespace) -> SweepSpec:
     elif args.spec is not None:
         spec = as_spec(_read_spec(args.spec))
     elif args.resume and not given:
-        if not (args.out / "spec.json").is_file():
-            raise OptionError("--resume", str(args.out), "holds no sweep to resume (no spec.json)")
-        spec = as_spec(json.loads((args.out / "spec.json").read_text()))
+        if not (args.out / SPEC_FILE).is_file():
+            raise OptionError("--resume", str(args.out), f"holds no sweep to resume (no {SPEC_FILE})")
+        spec = as_spec(json.loads((args.out / SPEC_FILE).read_text()))
     else:
         spec = as_spec(given)
     return spec.with_n(args.n) if args.n is not None else spec

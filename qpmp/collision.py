@@ -323,9 +323,7 @@ class CollisionChecker:
 
     def tool_rigid(self) -> NDArray[np.bool_]:
         """For every geom: is it rigid with the tool (the tool body's weld group, or the product)?"""
-        model = self.robot.model
-        tool_weld = int(model.body_weldid[int(model.site_bodyid[self.robot.tool_site])])
-        rigid = [int(model.body_weldid[g.body_id]) == tool_weld for g in self.geoms[: self._n_robot]]
+        rigid = [self.robot.rigid_with_tool(g.body_id) for g in self.geoms[: self._n_robot]]
         return np.array(rigid + [True] * (len(self.geoms) - self._n_robot), dtype=bool)
 
     def tool_rigid_reach(self) -> float:

@@ -37,8 +37,9 @@ def plan(
     t0 = time.perf_counter()
     rule, extra = entry.build(task, rule_options, loop_options)
     setup = time.perf_counter() - t0
-    stops = (task.product.pick, task.product.place) if task.product is not None else ()
-    result = run(task.robot, task.start, task.waypoints, rule, loop_options, on_step=on_step, stops=stops)
+    result = run(
+        task.robot, task.start, task.waypoints, rule, loop_options, on_step=on_step, stops=task.stops
+    )
     result.compute_time += setup
     return Trajectory.from_loop(
         result,

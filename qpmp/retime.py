@@ -188,11 +188,8 @@ def check_pair(traj: Trajectory, task: Task) -> None:
 def stop_rows(traj: Trajectory, task: Task) -> list[int]:
     """Rows where the retimed robot is at rest: the first and last, and the rows reaching the pick
     and place waypoints of the task's product."""
-    stops = {0, len(traj.q) - 1}
-    if task.product is not None:
-        ends = traj.segment_ends()
-        stops |= {ends[k] for k in (task.product.pick, task.product.place) if k < len(ends)}
-    return sorted(stops)
+    ends = traj.segment_ends()
+    return sorted({0, len(traj.q) - 1} | {ends[k] for k in task.stops if k < len(ends)})
 
 
 def retime(

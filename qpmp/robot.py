@@ -189,6 +189,11 @@ class Robot:
         mujoco.mj_comPos(self.model, self.data)
         self._q = key
 
+    def rigid_with_tool(self, body_id: int) -> bool:
+        """Whether body ``body_id`` is welded to the tool's body (it moves rigidly with the tool)."""
+        weld = self.model.body_weldid
+        return bool(weld[body_id] == weld[self.model.site_bodyid[self.tool_site]])
+
     def fk(self, q: ArrayLike) -> Array:
         """4×4 pose of the tool frame at ``q``."""
         return self.site_pose(q, self.tool_site)

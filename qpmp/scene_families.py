@@ -276,12 +276,7 @@ def _blocker(
 ) -> list[Box] | None:
     """``boxes`` plus a 2 cm box on the centre of a collision geom rigid with the tool at one
     waypoint (so every IK solution of that pose penetrates it); None if it would touch the start."""
-    tool_body = int(robot.model.site_bodyid[robot.tool_site])
-    rigid = [
-        g
-        for g in robot.collision_geoms
-        if int(robot.model.body_weldid[g.body_id]) == int(robot.model.body_weldid[tool_body])
-    ]
+    rigid = [g for g in robot.collision_geoms if robot.rigid_with_tool(g.body_id)]
     k = int(rng.integers(0, len(poses)))
     q = witnesses[k] if witnesses is not None else None
     if q is None or not rigid:

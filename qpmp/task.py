@@ -240,6 +240,11 @@ class Task:
         p.write_text(tomli_w.dumps(self.to_dict()))
         return p
 
+    @property
+    def stops(self) -> tuple[int, ...]:
+        """Waypoints where the robot comes to rest: the product's pick and place (none without one)."""
+        return (self.product.pick, self.product.place) if self.product is not None else ()
+
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Task):
             return NotImplemented

@@ -81,10 +81,9 @@ def sweep(
     store = Store(Path(out)) if out is not None else None
     done = store.open(checked, resume) if store is not None else {}
     runner = backend(workers, ray)
-    pending = [(checked.parts[u.part], u) for u in checked.units() if u.key not in done]
-    bar = tqdm(
-        total=len(pending), desc=checked.name, unit="task", disable=None if progress is None else not progress
-    )
+    pending = ((checked.parts[u.part], u) for u in checked.units() if u.key not in done)
+    left = sum(1 for u in checked.units() if u.key not in done)
+    bar = tqdm(total=left, desc=checked.name, unit="task", disable=None if progress is None else not progress)
     try:
         for unit, rows in runner.run(pending):
             done[unit.key] = rows
