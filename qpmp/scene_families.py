@@ -5,8 +5,13 @@ Every task is built around **witness configurations**: a target pose is the tool
 configuration within the limits, and the structure is placed around that pose so that the witness
 stays valid (clear of every box by ``d_s`` + 1 cm, of the robot's own body by ``d_self`` + 1 cm,
 within the limits less the margin). So every waypoint of a feasible task has a collision-free IK
-solution by construction. The structures are axis-aligned boxes, built along the horizontal world
-axis :math:`e` nearest the target's approach axis (tool y; within 30°):
+solution by construction; and a structured or clutter task is kept only if RRT-Connect joins each
+witness to the next at the planners' safety distances within ``WITNESS_CHECKS`` state tests (a work
+budget, so the task set is the same on every machine), so a feasible task has a collision-free
+path through every waypoint too. (A waypoint can have valid IK solutions all cut off from the start:
+before this check, 3 of 18 feasible elbow table tasks of the stress run had no path found in 60 s.)
+The ``open`` family keeps its tasks as they were. The structures are axis-aligned boxes, built
+along the horizontal world axis :math:`e` nearest the target's approach axis (tool y; within 30°):
 
 * ``open``: :func:`qpmp.random_tasks.random_task` (1–5 boxes near the straight tool path);
 * ``shelf``: a 2 × 2 shelf unit (7 boards) with the first waypoint inside a cell, 8–16 cm deep;
@@ -33,7 +38,7 @@ import numpy as np
 from qpmp._typing import Array
 from qpmp.collision import CollisionChecker
 from qpmp.errors import OptionError, QpmpError
-from qpmp.planners.escape import StateValidity
+from qpmp.planners.escape import StateValidity, path_exists
 from qpmp.random_tasks import random_task
 from qpmp.robot import Robot
 from qpmp.scene import Box
@@ -45,11 +50,13 @@ D_SAFE, D_SELF, LIMIT_MARGIN = 0.02, 0.01, 0.02  # the QP's defaults
 APPROACH_COS = float(np.cos(np.radians(30.0)))
 BOARD = 0.02  # m: shelf board thickness
 TRIES = 400
+WITNESS_CHECKS = 20_000  # state tests allowed to join two witnesses (a work budget, not time)
 
 
 @dataclass(frozen=True)
 class GeneratedTask:
-    """A generated task, its family, and whether every waypoint has a collision-free IK solution
+    """A generated task, its family, and whether it is feasible: every waypoint has a collision-free
+    IK solution, joined to the start by a witnessed path except in the ``open`` family
     (``False``: labelled infeasible, a waypoint is blocked for every IK solution)."""
 
     task: Task
@@ -253,6 +260,8 @@ def family_task(
             continue
         if any(box.contains(W[:3, 3], margin=0.01) for box in boxes for W in poses):
             continue
+        if witnesses is not None and not _witnessed_path(robot, boxes, [start, *witnesses], rng):
+            continue
         feasible = True
         if infeasible:
             blocked = _blocker(robot, rng, start, poses, witnesses, boxes)
@@ -264,6 +273,18 @@ def family_task(
             Task(robot, start, poses, boxes, name=name, waypoint_names=names), family, feasible
         )
     raise QpmpError(f"no {family} task for {robot.name} in {TRIES} tries")
+
+
+def _witnessed_path(
+    robot: Robot, boxes: Sequence[Box], witnesses: Sequence[Array], rng: np.random.Generator
+) -> bool:
+    """Whether RRT-Connect joins each witness to the next through configurations valid at the
+    planners' safety distances and limit margin (within WITNESS_CHECKS state tests each)."""
+    validity = StateValidity(robot, boxes, None, D_SAFE, D_SELF, LIMIT_MARGIN)
+    return all(
+        path_exists(validity, a, b, int(rng.integers(2**31)), WITNESS_CHECKS)
+        for a, b in itertools.pairwise(witnesses)
+    )
 
 
 def _blocker(

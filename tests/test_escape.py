@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import qpmp
+from qpmp.planners.escape import StateValidity, path_exists
 from qpmp.planners.qp import QpOptions
 
 
@@ -173,3 +174,21 @@ def test_escape_options_are_checked() -> None:
         qpmp.plan(task, method="qp", escape_planner="Dijkstra")
     with pytest.raises(qpmp.OptionError, match="escape_time"):
         qpmp.plan(task, method="qp", escape_time=0.0)
+
+
+class OutsideBand(HarmlessWithTest):
+    """A state test that forbids a band of one joint's range: it cuts the joint space in two."""
+
+    def valid(self, q: np.ndarray) -> bool:
+        return not self.limit <= q[self.joint] <= self.limit + 0.2
+
+
+def test_path_exists_joins_free_configurations_and_not_across_a_cut() -> None:
+    robot = qpmp.Robot.load("elbow6")
+    a, b = np.zeros(robot.n), np.array([1.0, -0.5, 0.8, 0.3, -0.4, 0.6])
+    free = StateValidity(robot, [], None, 0.02, 0.01, 0.02)
+    assert path_exists(free, a, b, seed=1, max_checks=20_000)
+    assert not path_exists(free, a, b, seed=1, max_checks=2)  # the budget is a real bound
+    cut = StateValidity(robot, [], None, 0.02, 0.01, 0.02, [OutsideBand(0, 0.4)])
+    assert cut.valid(a, False) and cut.valid(b, False)
+    assert not path_exists(cut, a, b, seed=1, max_checks=20_000)  # joint 1 must cross [0.4, 0.6]

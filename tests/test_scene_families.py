@@ -9,7 +9,7 @@ import pytest
 
 import qpmp
 from qpmp.planners.analytic_ik import elbow_ik
-from qpmp.planners.escape import StateValidity
+from qpmp.planners.escape import StateValidity, path_exists
 from qpmp.scene_families import FAMILIES, family_task, family_tasks
 
 
@@ -36,6 +36,21 @@ def test_feasible_elbow_waypoints_have_a_valid_ik_and_blocked_ones_none() -> Non
             for W in g.task.waypoints
         ]
         assert all(solvable) == g.feasible, (g.task.name, solvable)
+
+
+def test_feasible_elbow_tasks_have_a_path_through_every_waypoint() -> None:
+    """Not only an IK solution per waypoint: RRT-Connect joins the start to a valid closed-form IK
+    solution of each waypoint in turn (the solutions, not the generator's witnesses). Before the
+    generator witnessed paths, tasks 0 and 2 of these had no path to their first waypoint."""
+    for g in itertools.islice(family_tasks(("elbow6",), ("table",), 3, seed=0), 3):
+        robot = g.task.robot
+        check = StateValidity(robot, g.task.obstacles, None, 0.02, 0.01, 0.02)
+        reached = [g.task.start]
+        for k, W in enumerate(g.task.waypoints):
+            solutions = [q for q in elbow_ik(robot, W) if robot.within_limits(q, tol=-0.02)]
+            goals = [q for q in solutions if check.valid(q, False)]
+            reached = [q for q in goals if any(path_exists(check, r, q, k, 40_000) for r in reached)]
+            assert reached, (g.task.name, k)
 
 
 def test_structures_surround_the_target() -> None:

@@ -40,7 +40,7 @@ repeatable.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from itertools import pairwise
 
@@ -55,6 +55,7 @@ from qpmp.collision import CollisionChecker, Distances
 from qpmp.planners.analytic_ik import ANALYTIC_IK
 from qpmp.planners.blocks import RowBlock
 from qpmp.planners.ik import IkSolver
+from qpmp.planners.limits import GUARD_TOL
 from qpmp.planners.loop import Status, StepFailed
 from qpmp.robot import Robot
 from qpmp.scene import Box, Product, obstacle_names
@@ -68,7 +69,10 @@ GOALS = 8  # distinct IK goals kept per waypoint
 SPEED_FRACTION = 0.95  # sampled escape steps use at most this share of each velocity limit
 SAMPLE_TRIES = 20  # random configurations tried per IK seed for a valid one
 RETRACE_STARTS = 8  # earlier rows of the plan offered to the planner as start states
+RESOLUTION = 0.02  # rad between motion checks (the escape's default)
 RECHECK_REFINE = 4  # a path failing the dense re-check is planned again this much finer
+RETRACE_BAND = 2.5 * GUARD_TOL  # m: the plan's own rows may be retraced down to this below d_s
+RETRACE_LIMIT_TOL = 1e-6  # rad: ... and this far past the limits less the margin
 
 
 def tilt(rotation: Array, up: Array) -> float:
@@ -85,7 +89,7 @@ class EscapeSettings:
     fallback: str | None = "LBKPIECE1"
     time_limit: float = 3.0
     seed: int = 0
-    resolution: float = 0.02
+    resolution: float = RESOLUTION
     carry_tilt: float = float(np.radians(10.0))
     ik_seeds: int = 48
     limit_margin: float = 0.02
@@ -146,14 +150,23 @@ class StateValidity:
 
     def valid(self, q: Array, carrying: bool, tilt_bound: float = np.inf) -> bool:
         """The full state test (``tilt_bound`` on the product's tilt while carrying)."""
-        if np.any(q < self.lower) or np.any(q > self.upper):
+        return self._within(q, carrying, tilt_bound, 0.0, 0.0)
+
+    def retraceable(self, q: Array, carrying: bool, tilt_bound: float = np.inf) -> bool:
+        """Whether the escape may move back through ``q``, a row of the plan: valid, but for the
+        QP's own tolerances: its guard band below both safety distances (a row sliding along an
+        obstacle ends up to 2 ``GUARD_TOL`` below ``d_s``) and its solver's at the limits."""
+        return self._within(q, carrying, tilt_bound, RETRACE_BAND, RETRACE_LIMIT_TOL)
+
+    def _within(self, q: Array, carrying: bool, tilt_bound: float, band: float, limit_tol: float) -> bool:
+        if np.any(q < self.lower - limit_tol) or np.any(q > self.upper + limit_tol):
             return False
         if carrying and tilt_bound < np.pi and tilt(self.robot.fk(q)[:3, :3], self.up) > tilt_bound:
             return False
         # slack(q) < 0, cheapest test first: the obstacles (~20 us), then the own body (~230 us)
-        if self._obstacle_distances(q, carrying).min_distance() < self.d_safe:
+        if self._obstacle_distances(q, carrying).min_distance() < self.d_safe - band:
             return False
-        if self._own_distances(q, carrying).min_distance() < self.d_self:
+        if self._own_distances(q, carrying).min_distance() < self.d_self - band:
             return False
         return all(block.valid(q) for block in self.blocks)  # type: ignore[attr-defined]
 
@@ -332,7 +345,10 @@ class OmplEscape:
         The planner starts from the last valid row and from up to ``RETRACE_STARTS`` valid rows
         before it on the plan so far (``history``, the rows of earlier segments, then ``rows``): the
         QP slides along its constraints at the safety distance, and the narrow passage it came
-        through is often the way out. A path from an earlier row is preceded by the plan's own rows
+        through is often the way out. The way back may pass rows the QP left in its guard band,
+        just below the safety distance (:meth:`StateValidity.retraceable`): without that, a
+        segment that slid along a wall could not retrace past it (4 of the 5 Baxter
+        ESCAPE_TIMEOUTs of the structured families). A path from an earlier row is preceded by the plan's own rows
         back to it, in reverse (they are valid and within the velocity limits)."""
         if self.used.get(segment, 0) >= self.settings.max_escapes:
             raise StepFailed(reason.status, f"{reason} (after {self.used[segment]} escapes)")
@@ -389,13 +405,22 @@ class OmplEscape:
 
     def _retrace_starts(self, trail: Array, carrying: bool, bound: float) -> list[int]:
         """Indices into ``trail`` of the escape's start states: its last row (valid), then up to
-        ``RETRACE_STARTS`` rows evenly spaced before it, latest first, within the run of rows
-        before it that are all valid (the retrace moves through every one of them)."""
+        ``RETRACE_STARTS`` valid rows about evenly spaced before it, latest first, within the run of
+        rows before it that are all :meth:`StateValidity.retraceable` (the retrace moves back
+        through every one of them)."""
         last = first = len(trail) - 1
-        while first > 0 and self.validity.valid(trail[first - 1], carrying, bound):
+        while first > 0 and self.validity.retraceable(trail[first - 1], carrying, bound):
             first -= 1
-        earlier = np.linspace(first, last, RETRACE_STARTS + 1, endpoint=False).astype(int)
-        return [last] + [int(k) for k in np.unique(earlier)[::-1] if k < last]
+        spaced = np.unique(np.linspace(first, last, RETRACE_STARTS + 1, endpoint=False).astype(int))
+        earlier = [self._valid_near(trail, int(k), first, carrying, bound) for k in spaced[::-1]]
+        return [last] + [k for k in dict.fromkeys(earlier) if k is not None and k < last]
+
+    def _valid_near(self, trail: Array, k: int, first: int, carrying: bool, bound: float) -> int | None:
+        """The row at or before ``k`` (down to ``first``) nearest it that is valid (a start state
+        for OMPL), or None."""
+        while k >= first and not self.validity.valid(trail[k], carrying, bound):
+            k -= 1
+        return k if k >= first else None
 
     def _pre_approach(self, segment: int, goals: list[Array], carrying: bool, bound: float) -> list[Array]:
         """For each goal, the valid IK solution (seeded at the goal) of the waypoint moved back by
@@ -418,30 +443,10 @@ class OmplEscape:
         bound: float,
         resolution: float,
     ) -> tuple[list[Array], float]:
-        s, n = self.settings, self.robot.n
-        # OMPL re-seeds its generator even after sampling has started (it logs an error saying it
-        # may not be deterministic; measured: the same seed gives the same path, in one process
-        # or two), so the log is silenced around the call.
-        ou.setLogLevel(ou.LOG_NONE)
-        ou.RNG.setSeed(int(s.seed) * 1000 + segment + 1)
-        ou.setLogLevel(ou.LOG_WARN)
-        space = ob.RealVectorStateSpace(n)
-        limits = ob.RealVectorBounds(n)
-        for i in range(n):
-            limits.setLow(i, float(self.validity.lower[i]))
-            limits.setHigh(i, float(self.validity.upper[i]))
-        space.setBounds(limits)
-        setup = og.SimpleSetup(space)
-        buffer = np.zeros(n)
-
-        def is_valid(state: ob.State) -> bool:
-            for i in range(n):
-                buffer[i] = state[i]
-            return self.validity.valid(buffer, carrying, bound)
-
-        setup.setStateValidityChecker(is_valid)
-        info = setup.getSpaceInformation()
-        info.setStateValidityCheckingResolution(resolution / space.getMaximumExtent())
+        s = self.settings
+        _seed_rng(int(s.seed) * 1000 + segment + 1)
+        setup = _setup(self.validity, lambda q: self.validity.valid(q, carrying, bound), resolution)
+        space, info = setup.getStateSpace(), setup.getSpaceInformation()
         for start in starts:
             setup.addStartState(_state(space, start))
         goal_set = ob.GoalStates(info)
@@ -468,7 +473,7 @@ class OmplEscape:
         simplifier.ropeShortcutPath(path)
         simplifier.collapseCloseVertices(path)
         states = path.getStates()
-        return [np.array([st[i] for i in range(n)]) for st in states], elapsed
+        return [np.array([st[i] for i in range(self.robot.n)]) for st in states], elapsed
 
     def _sample(self, path: list[Array], dt: float) -> Array:
         """The path at ``dt``: each edge in equal steps, every joint within its velocity limit."""
@@ -487,6 +492,58 @@ class OmplEscape:
             if d < self.settings.near_distance:
                 return sampled[: max(k, 1)]
         return sampled
+
+
+def path_exists(validity: StateValidity, a: Array, b: Array, seed: int, max_checks: int) -> bool:
+    """Whether RRT-Connect joins ``a`` and ``b`` through states valid under ``validity`` (not
+    carrying) within ``max_checks`` state tests: a budget in work, not time, so the answer is the
+    same on every machine."""
+    checks = 0
+
+    def is_valid(q: Array) -> bool:
+        nonlocal checks
+        checks += 1
+        return validity.valid(q, False)
+
+    _seed_rng(seed)
+    setup = _setup(validity, is_valid, RESOLUTION)
+    space = setup.getStateSpace()
+    setup.setStartAndGoalStates(_state(space, a), _state(space, b))
+    setup.setPlanner(og.RRTConnect(setup.getSpaceInformation()))
+    setup.solve(ob.PlannerTerminationCondition(lambda: checks >= max_checks))
+    return bool(setup.haveExactSolutionPath())
+
+
+def _seed_rng(seed: int) -> None:
+    """Seed OMPL's generator. OMPL re-seeds it even after sampling has started (it logs an error
+    saying it may not be deterministic; measured: the same seed gives the same path, in one process
+    or two), so the log is silenced around the call."""
+    ou.setLogLevel(ou.LOG_NONE)
+    ou.RNG.setSeed(seed)
+    ou.setLogLevel(ou.LOG_WARN)
+
+
+def _setup(validity: StateValidity, is_valid: Callable[[Array], bool], resolution: float) -> og.SimpleSetup:
+    """OMPL's set-up for the arm's joint space within ``validity``'s limits, states tested by
+    ``is_valid`` and motions every ``resolution`` radians."""
+    n = validity.robot.n
+    space = ob.RealVectorStateSpace(n)
+    limits = ob.RealVectorBounds(n)
+    for i in range(n):
+        limits.setLow(i, float(validity.lower[i]))
+        limits.setHigh(i, float(validity.upper[i]))
+    space.setBounds(limits)
+    setup = og.SimpleSetup(space)
+    buffer = np.zeros(n)
+
+    def check(state: ob.State) -> bool:
+        for i in range(n):
+            buffer[i] = state[i]
+        return is_valid(buffer)
+
+    setup.setStateValidityChecker(check)
+    setup.getSpaceInformation().setStateValidityCheckingResolution(resolution / space.getMaximumExtent())
+    return setup
 
 
 def _state(space: ob.RealVectorStateSpace, values: Array) -> ob.State:
