@@ -88,7 +88,15 @@ def timed_plan(task: qpmp.Task, method: str) -> dict[str, Any]:
     backend = getattr(rule, "backend", None)
     if backend is not None:
         backend.solve = clock.wrap(backend.solve, "solver")
-    result = run(task.robot, task.start, task.waypoints, rule, loop_options, stops=task.stops)
+    result = run(
+        task.robot,
+        task.start,
+        task.waypoints,
+        rule,
+        loop_options,
+        stops=task.stops,
+        tolerances=task.tolerances,
+    )
     steps = len(result.q) - 1
     loop = result.compute_time - clock.seconds["step rule"] - result.escape_time
     return {

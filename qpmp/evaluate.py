@@ -229,7 +229,7 @@ def evaluate(traj: Trajectory, task: Task) -> Report:
                 err,
                 phi,
                 dq.rotation_angle(rotations[row], W[:3, :3]),
-                err < tol_d and phi < tol_phi,
+                err < task.position_tolerance(k, tol_d) and phi < tol_phi,
             )
         )
 

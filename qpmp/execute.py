@@ -44,6 +44,11 @@ GRIP_TOLERANCE = (0.015, np.radians(5.0))  # m, rad: the product must be this cl
 PLACE_TOLERANCE = (0.01, np.radians(3.0))  # m, rad: placed within this of the place pose
 GAIN = 60.0  # rad/s: natural frequency of the computed-torque loop (critically damped)
 TIMESTEP = 0.001  # s
+# Contacts: elliptic friction cones, impratio 10 and MuJoCo's no-slip solver. With the default
+# pyramidal cones the product, set down exactly on the 45° line, crept down it at 2-3 cm/s and off
+# it within 1.3 s, though its friction (1.2) is above tan 45°; with these it settles within 2.4 mm.
+IMPRATIO = 10.0
+NOSLIP_ITERATIONS = 10
 SETTLE_TIME = 5.0  # s at most after the trajectory, waiting for the product to come to rest
 REST_SPEED = 1e-3  # m/s (and 10x in rad/s): the product is at rest below this
 HOLD_TIME = 1.0  # s the product must then stay put
@@ -129,6 +134,9 @@ def execution_spec(task: Task) -> tuple[mujoco.MjSpec, float]:
     spec.option.gravity = [0.0, 0.0, -9.81]
     spec.option.timestep = TIMESTEP
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.impratio = IMPRATIO
+    spec.option.noslip_iterations = NOSLIP_ITERATIONS
     moving = {robot.model.body(b).name for b in range(robot.model.nbody) if robot.model.body_weldid[b] != 0}
     for geom in spec.geoms:
         if geom.group == ARM_GROUP and geom.parent.name in moving:

@@ -38,7 +38,14 @@ def plan(
     rule, extra = entry.build(task, rule_options, loop_options)
     setup = time.perf_counter() - t0
     result = run(
-        task.robot, task.start, task.waypoints, rule, loop_options, on_step=on_step, stops=task.stops
+        task.robot,
+        task.start,
+        task.waypoints,
+        rule,
+        loop_options,
+        on_step=on_step,
+        stops=task.stops,
+        tolerances=task.tolerances,
     )
     result.compute_time += setup
     return Trajectory.from_loop(

@@ -15,6 +15,7 @@ A task file (see experiments/tasks/report_elbow.toml)::
     name = "pick"                 # optional
     position = [0.7, 0.5, 0.2]
     rotation = "start"            # the tool rotation at the start configuration (the report's R_rand)
+    tolerance = 0.002             # optional: m, reached this close (default: the plan's tol_d)
 
     [product]                     # optional: a box carried from the "pick" to the "place" waypoint
     size = 0.06                   # a cube's edge, or [x, y, z] full extents
@@ -56,7 +57,7 @@ ORTHONORMAL_TOL = 1e-6
 DUPLICATE_TOL = 1e-9  # consecutive waypoints closer than this (every matrix entry) are refused
 _ELEMENTARY = re.compile(r"\s*R([xyz])\(\s*([-+0-9.eE]+)\s*\)\s*")
 _TOP_KEYS = {"name", "robot", "start", "start_deg", "workbench", "obstacles", "waypoints", "product"}
-_WAYPOINT_KEYS = {"name", "position", "rotation", "quat"}
+_WAYPOINT_KEYS = {"name", "position", "rotation", "quat", "tolerance"}
 _OBSTACLE_KEYS = {"name", "center", "size"}
 _PRODUCT_KEYS = {"size", "pick", "place"}
 
@@ -99,6 +100,7 @@ class Task:
         name: str = "task",
         waypoint_names: Sequence[str] | None = None,
         product: Product | None = None,
+        tolerances: Sequence[float | None] | None = None,
     ) -> None:
         self.robot = robot if isinstance(robot, Robot) else Robot.load(robot)
         self.start = self.robot.check_joints(start, "start")
@@ -128,6 +130,7 @@ class Task:
         if product is not None and product.place >= len(self.waypoints):
             raise TaskFileError("product.place", product.place, f"only {len(self.waypoints)} waypoints")
         self.product = product
+        self.tolerances = _tolerances(tolerances, len(self.waypoints))
         for T in self.waypoints:
             T.setflags(write=False)
         self.start.setflags(write=False)
@@ -192,7 +195,7 @@ class Task:
                 key = exc.field.rsplit(".", 1)[-1]
                 raise ObstacleError(f"{field}.{key}", exc.value, exc.problem) from exc
 
-        waypoints, names = [], []
+        waypoints, names, tolerances = [], [], []
         for k, entry in enumerate(_tables(_require(data, "waypoints", "task"), "waypoints")):
             field = f"waypoints[{k}]"
             _no_unknown(entry, _WAYPOINT_KEYS, field)
@@ -201,6 +204,7 @@ class Task:
             T[:3, :3] = _waypoint_rotation(entry, field, start_rotation)
             waypoints.append(T)
             names.append(str(entry.get("name", f"waypoint{k}")))
+            tolerances.append(entry.get("tolerance"))
         return cls(
             robot=robot,
             start=start,
@@ -209,6 +213,7 @@ class Task:
             name=str(data.get("name", "task")),
             waypoint_names=names,
             product=_product(data["product"], names) if "product" in data else None,
+            tolerances=tolerances,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -223,7 +228,8 @@ class Task:
             ],
             "waypoints": [
                 {"name": n, "position": T[:3, 3].tolist(), "rotation": T[:3, :3].tolist()}
-                for n, T in zip(self.waypoint_names, self.waypoints, strict=True)
+                | ({"tolerance": tol} if tol is not None else {})
+                for n, T, tol in zip(self.waypoint_names, self.waypoints, self.tolerances, strict=True)
             ],
         }
         if self.product is not None:
@@ -239,6 +245,11 @@ class Task:
         p = Path(path)
         p.write_text(tomli_w.dumps(self.to_dict()))
         return p
+
+    def position_tolerance(self, k: int, default: float) -> float:
+        """Waypoint ``k``'s own position tolerance, else ``default`` (the plan's ``tol_d``)."""
+        own = self.tolerances[k]
+        return default if own is None else own
 
     @property
     def stops(self) -> tuple[int, ...]:
@@ -257,6 +268,7 @@ class Task:
             and self.name == other.name
             and self.waypoint_names == other.waypoint_names
             and self.product == other.product
+            and self.tolerances == other.tolerances
         )
 
     __hash__ = None  # type: ignore[assignment]
@@ -298,6 +310,22 @@ def _numbers(value: Any, field: str, length: int | None = None) -> Array:
     if length is not None and len(value) != length:
         raise TaskFileError(field, value, f"expected {length} numbers")
     return np.array(value, dtype=float)
+
+
+def _tolerances(values: Sequence[Any] | None, count: int) -> list[float | None]:
+    """Per-waypoint position tolerances (None: the plan's ``tol_d``), checked."""
+    if values is None:
+        return [None] * count
+    if isinstance(values, (str, bytes)) or not isinstance(values, Sequence) or len(values) != count:
+        raise TaskFileError("tolerances", values, f"expected {count} values (one per waypoint, or None)")
+    out: list[float | None] = []
+    for k, v in enumerate(values):
+        if v is not None and (
+            isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0.0
+        ):
+            raise TaskFileError(f"waypoints[{k}].tolerance", v, "must be a positive number of metres")
+        out.append(None if v is None else float(v))
+    return out
 
 
 def _product(entry: Any, names: list[str]) -> Product:

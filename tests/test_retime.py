@@ -12,7 +12,7 @@ from scipy.interpolate import CubicHermiteSpline
 import qpmp
 from qpmp.retime import finite_difference_rates
 
-TASKS = ["report_elbow", "report_baxter", "report_elbow_direct"]
+TASKS = ["report_elbow", "report_baxter", "report_elbow_direct", "report_baxter_executable"]
 
 
 @pytest.fixture(scope="module", params=[(t, m) for t in TASKS for m in ("qp", "bmatrix")], ids=str)

@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 import qpmp
 from qpmp.collision import CollisionChecker
 
-REPORT_TASKS = ["report_elbow", "report_baxter"]
+REPORT_TASKS = ["report_elbow", "report_baxter", "report_baxter_executable"]
 
 
 def rz(deg: float) -> np.ndarray:
@@ -56,6 +56,25 @@ def test_report_baxter_is_section_4_2() -> None:
         np.testing.assert_array_equal(T[:3, 3], p)
         np.testing.assert_allclose(T[:3, :3], R, atol=1e-15)
     assert task.obstacles == qpmp.workbench((0.0, 0.7, 0.0))
+
+
+def test_the_executable_baxter_task_tilts_the_product_by_45_degrees() -> None:
+    """The report's layout turned by -45° about z, grasped from above: level from pick to via2, the
+    product's up axis turned by exactly 45° at the place (the report's own task: 81°)."""
+    task = qpmp.Task.load("report_baxter_executable")
+    top_down = Rotation.from_euler("x", -90, degrees=True)
+    level = task.waypoints[0][:3, :3]
+    np.testing.assert_allclose(level, top_down.as_matrix(), atol=1e-15)
+    np.testing.assert_allclose(level[:, 1], [0.0, 0.0, -1.0], atol=1e-15)  # tool y, the approach, down
+    for T in task.waypoints[1:3]:
+        np.testing.assert_allclose(T[:3, :3], level, atol=1e-15)
+    place = task.waypoints[3][:3, :3]
+    up = level.T @ [0.0, 0.0, 1.0]
+    assert np.degrees(np.arccos((place @ up)[2])) == pytest.approx(45.0, abs=1e-9)
+    assert task.obstacles == qpmp.workbench((0.45, 0.45, -0.35))  # in front of the left arm
+    pick, place_point = task.waypoints[0][:3, 3], task.waypoints[3][:3, 3]
+    assert np.linalg.norm(pick - place_point) == pytest.approx(0.9, abs=1e-4)  # the report: 1.2 m
+    assert task.tolerances == [0.002, None, None, 0.002]
 
 
 def ik(robot: qpmp.Robot, target: np.ndarray, starts: np.ndarray) -> tuple[float, np.ndarray]:
@@ -254,6 +273,41 @@ def test_minimal_file_loads(tmp_path: Path) -> None:
 def test_incomplete_or_wrong_file_names_the_key(tmp_path: Path, text: str, field: str) -> None:
     with pytest.raises(qpmp.InputError, match=field):
         qpmp.Task.load(write(tmp_path, text))
+
+
+def test_waypoint_tolerances_load_save_and_are_checked(tmp_path: Path) -> None:
+    task = qpmp.Task.load(
+        write(tmp_path, GOOD.replace('rotation = "start"', 'rotation = "start"\ntolerance = 0.003'))
+    )
+    assert task.tolerances == [0.003] and task.position_tolerance(0, 0.01) == 0.003
+    assert qpmp.Task.load(task.save(tmp_path / "again.toml")) == task
+    plain = qpmp.Task.load(write(tmp_path, GOOD))
+    assert plain.tolerances == [None] and plain.position_tolerance(0, 0.01) == 0.01 and plain != task
+    for bad in ("0", "-0.001", "nan", '"tight"', "true"):
+        text = GOOD.replace('rotation = "start"', f'rotation = "start"\ntolerance = {bad}')
+        with pytest.raises(qpmp.TaskFileError, match=r"waypoints\[0\]\.tolerance"):
+            qpmp.Task.load(write(tmp_path, text))
+
+
+def test_a_plan_reaches_each_waypoint_within_its_own_tolerance(tmp_path: Path) -> None:
+    """Measured from the plan's own joints by MuJoCo's forward kinematics, not the loop's distances."""
+    task = qpmp.Task.load("report_baxter_executable")
+    loose = qpmp.Task(
+        task.robot, task.start, task.waypoints, task.obstacles, task.name, task.waypoint_names, task.product
+    )
+    for t, bound in ((task, [0.002, 0.01, 0.01, 0.002]), (loose, [0.01] * 4)):
+        traj = qpmp.plan(t, method="qp")
+        assert traj.status is qpmp.Status.SUCCESS, traj.message
+        model = t.robot.model
+        data = mujoco.MjData(model)
+        errors = []
+        for row, W in zip(traj.segment_ends(), t.waypoints, strict=True):
+            data.qpos[:] = traj.q[row]
+            mujoco.mj_kinematics(model, data)
+            errors.append(float(np.linalg.norm(data.site("tool").xpos - W[:3, 3])))
+        assert all(e < b for e, b in zip(errors, bound, strict=True)), errors
+        assert qpmp.evaluate(traj, t).all_reached
+    assert max(errors[0], errors[3]) > 0.002  # with the report's 1 cm the pick or place ends farther
 
 
 def test_malformed_toml(tmp_path: Path) -> None:

@@ -18,7 +18,7 @@ def _via_jumps(task: qpmp.Task, traj: qpmp.Trajectory) -> list[float]:
     return jumps
 
 
-@pytest.mark.parametrize("name", ["report_elbow", "report_baxter"])
+@pytest.mark.parametrize("name", ["report_elbow", "report_baxter", "report_baxter_executable"])
 @pytest.mark.parametrize("method", ["qp", "bmatrix"])
 def test_via_points_are_passed_without_a_step_jump(name: str, method: str) -> None:
     """The report's micro-flaw (plain switch: 2-5x the median step) falls within 1.5x, and every

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import enum
 import time
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any, Protocol
 
@@ -232,12 +232,14 @@ def run(
     options: LoopOptions,
     on_step: Callable[[int], None] | None = None,
     stops: Collection[int] = (),
+    tolerances: Sequence[float | None] = (),
 ) -> LoopResult:
     """Run algorithm M from ``start`` through ``waypoints`` with ``rule`` (and its ``escape``, if any).
 
     The switch after every waypoint not in ``stops`` (where the robot comes to rest: the pick and
     place waypoints) is a via point's, blended over ``options.via_steps`` steps
-    (:class:`qpmp.planners.via.ViaPass`)."""
+    (:class:`qpmp.planners.via.ViaPass`). A waypoint is reached within ``options.tol_d`` or its
+    own position tolerance in ``tolerances`` (None: ``tol_d``), and ``options.tol_phi``."""
     t0 = time.perf_counter()
     escape = getattr(rule, "escape", None)
     q = np.array(start, dtype=float)
@@ -284,7 +286,9 @@ def run(
             rows_seg[-1], rows_d[-1], rows_phi[-1] = seg, d, phi
         first = len(rows_q) - 1  # this segment's first row
         steps = 0
-        while not (d < options.tol_d and phi < options.tol_phi):
+        own = tolerances[seg] if seg < len(tolerances) else None
+        tol_d = options.tol_d if own is None else own
+        while not (d < tol_d and phi < options.tol_phi):
             failure: StepFailed | None = None
             error = d + phi
             if steps >= options.max_steps:
