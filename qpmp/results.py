@@ -315,7 +315,10 @@ def extra_sections(out: Path) -> list[str]:
             "",
             f"{structured.n} tasks per robot and family: shelf, window, table and clutter "
             f"(qpmp.scene_families), {structured.infeasible_share:.0%} labelled infeasible (a waypoint "
-            "whose every IK solution is blocked); the QP with its escape, default options. Valid "
+            "whose every IK solution is blocked); the QP with its escape, default options. A task is "
+            "labelled feasible only with a witnessed path: every waypoint has a collision-free IK "
+            "solution, and RRT-Connect joins the start to each witness in turn at the planners' "
+            "safety distances (within 20,000 state tests each; a task without is drawn again). Valid "
             "success is counted over the feasible tasks.",
             "",
             summary.markdown(stress.FAMILY_HEADER, stress.family_rows(stress.family_results(rows))),
@@ -390,7 +393,7 @@ def results_markdown(
         "acceleration limits, at rest at pick, place and the ends; peak acceleration by finite "
         "differences of the samples) and run in MuJoCo physics (`qpmp.execute`: computed-torque "
         "control within the effort limits, the product on production lines, a weld gripper). "
-        "docs/method.md explains both and why Baxter's execution does not place the product yet.",
+        "docs/method.md explains both, and why the report's own Baxter tasks cannot be placed: `report_baxter_executable` is the report's Baxter task made physically consistent (top-down grasp, a layout within the left arm's reach, exactly 45° onto the place line).",
         "",
         summary.markdown(MOTION_COLUMNS, motion_rows(data)),
         "",
