@@ -393,7 +393,9 @@ def results_markdown(
         "acceleration limits, at rest at pick, place and the ends; peak acceleration by finite "
         "differences of the samples) and run in MuJoCo physics (`qpmp.execute`: computed-torque "
         "control within the effort limits, the product on production lines, a weld gripper). "
-        "docs/method.md explains both, and why the report's own Baxter tasks cannot be placed: `report_baxter_executable` is the report's Baxter task made physically consistent (top-down grasp, a layout within the left arm's reach, exactly 45° onto the place line).",
+        "docs/method.md explains both, and why the report's own Baxter tasks cannot be placed: "
+        "`report_baxter_executable` is the report's Baxter task made physically consistent "
+        "(top-down grasp, a layout within the left arm's reach, exactly 45° onto the place line).",
         "",
         summary.markdown(MOTION_COLUMNS, motion_rows(data)),
         "",
