@@ -347,9 +347,9 @@ class OmplEscape:
         QP slides along its constraints at the safety distance, and the narrow passage it came
         through is often the way out. The way back may pass rows the QP left in its guard band,
         just below the safety distance (:meth:`StateValidity.retraceable`): without that, a
-        segment that slid along a wall could not retrace past it (4 of the 5 Baxter
-        ESCAPE_TIMEOUTs of the structured families). A path from an earlier row is preceded by the
-        plan's own rows back to it, in reverse (within the velocity limits)."""
+        segment that slid along a wall could not retrace past it (the structured stress
+        families' 5 Baxter ESCAPE_TIMEOUTs and 1 of the elbow's 4). A path from an earlier row is
+        preceded by the plan's own rows back to it, in reverse (within the velocity limits)."""
         if self.used.get(segment, 0) >= self.settings.max_escapes:
             raise StepFailed(reason.status, f"{reason} (after {self.used[segment]} escapes)")
         if self.blocks_without_test:
