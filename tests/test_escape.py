@@ -166,6 +166,34 @@ def test_an_escape_that_times_out_says_so() -> None:
     assert "found no path" in traj.message
 
 
+def test_the_escape_budget_is_work_not_time(direct_elbow: tuple) -> None:
+    """A budget of state tests ends the search the same way however long they take: a budget too
+    small to find the path fails at once; the default finds the same path with the validity test
+    slowed down tenfold (as on a slow or loaded machine)."""
+    task, free, _ = direct_elbow
+    starved = qpmp.plan(task, method="qp", escape_checks=5)
+    assert starved.status is qpmp.Status.ESCAPE_TIMEOUT and "5 state tests" in starved.message
+    slow = SlowTest()
+    traj = qpmp.plan(task, method="qp", constraints=[slow])
+    assert slow.calls > 0 and traj.status is qpmp.Status.SUCCESS
+    np.testing.assert_array_equal(traj.q, free.q)
+    assert traj.escape_time > free.escape_time
+
+
+class SlowTest(Harmless):
+    """An inactive row with a state test that accepts everything, slowly (the row is inactive, so
+    the plan is the free one; the test only costs time)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls = 0
+
+    def valid(self, q: np.ndarray) -> bool:
+        self.calls += 1
+        time.sleep(2e-4)
+        return True
+
+
 def test_escape_options_are_checked() -> None:
     task = qpmp.Task.load("report_elbow")
     with pytest.raises(qpmp.OptionError, match="escape"):
@@ -174,6 +202,9 @@ def test_escape_options_are_checked() -> None:
         qpmp.plan(task, method="qp", escape_planner="Dijkstra")
     with pytest.raises(qpmp.OptionError, match="escape_time"):
         qpmp.plan(task, method="qp", escape_time=0.0)
+    for bad in (0, 2.5, True):
+        with pytest.raises(qpmp.OptionError, match="escape_checks"):
+            qpmp.plan(task, method="qp", escape_checks=bad)
 
 
 class OutsideBand(HarmlessWithTest):

@@ -20,8 +20,10 @@ waypoint, and hands it to the loop, which resumes the QP on the same segment:
 3. **Tilt bound**: while the product is carried, no state may tilt it (angle between its up axis,
    :meth:`qpmp.Product.up_axis`, and world z) by more than
    :math:`\max(\text{tilt at the segment's start}, \text{tilt at the waypoint}) + ` ``carry_tilt``.
-4. The planner (RRT-Connect by default) solves within ``escape_time``, and if it finds no path
-   the fallback planner (LBKPIECE1 by default) gets as long again; the path is simplified
+4. The planner (RRT-Connect by default) solves within ``escape_checks`` state tests (a budget in
+   work, so that a search ends the same way on every machine and under any load; ``escape_time``
+   caps its wall time), and if it finds no path the fallback planner (LBKPIECE1 by default) gets
+   as much again; the path is simplified
    (OMPL's vertex reduction, rope shortcutting and collapsing, all bounded by iteration counts, not
    time, so the result does not depend on the machine's speed), then sampled at ``dt`` with every
    joint within its velocity limit, and every sample is checked again (densely) before it is used;
@@ -87,7 +89,8 @@ class EscapeSettings:
 
     planner: str = "RRTConnect"
     fallback: str | None = "LBKPIECE1"
-    time_limit: float = 3.0
+    time_limit: float = 30.0
+    max_checks: int = 20_000
     seed: int = 0
     resolution: float = RESOLUTION
     carry_tilt: float = float(np.radians(10.0))
@@ -445,7 +448,10 @@ class OmplEscape:
     ) -> tuple[list[Array], float]:
         s = self.settings
         _seed_rng(int(s.seed) * 1000 + segment + 1)
-        setup = _setup(self.validity, lambda q: self.validity.valid(q, carrying, bound), resolution)
+        budget = _Budget(s.max_checks, s.time_limit)
+        setup = _setup(
+            self.validity, budget.counted(lambda q: self.validity.valid(q, carrying, bound)), resolution
+        )
         space, info = setup.getStateSpace(), setup.getSpaceInformation()
         for start in starts:
             setup.addStartState(_state(space, start))
@@ -457,7 +463,7 @@ class OmplEscape:
         for planner in (s.planner, *([s.fallback] if s.fallback and s.fallback != s.planner else [])):
             setup.clear()
             setup.setPlanner(getattr(og, planner)(info))
-            status = setup.solve(s.time_limit)
+            status = setup.solve(budget.condition())
             elapsed += float(setup.getLastPlanComputationTime())
             tried.append(f"{planner} ({status})")
             if setup.haveExactSolutionPath():
@@ -465,7 +471,8 @@ class OmplEscape:
         else:
             raise StepFailed(
                 Status.ESCAPE_TIMEOUT,
-                f"the escape found no path in {s.time_limit} s each with {' and '.join(tried)}",
+                f"the escape found no path within {s.max_checks} state tests (or {s.time_limit} s) each "
+                f"with {' and '.join(tried)}",
             )
         path = setup.getSolutionPath()
         simplifier = og.PathSimplifier(info)  # iteration-bounded steps only: no timing in the result
@@ -498,20 +505,40 @@ def path_exists(validity: StateValidity, a: Array, b: Array, seed: int, max_chec
     """Whether RRT-Connect joins ``a`` and ``b`` through states valid under ``validity`` (not
     carrying) within ``max_checks`` state tests: a budget in work, not time, so the answer is the
     same on every machine."""
-    checks = 0
-
-    def is_valid(q: Array) -> bool:
-        nonlocal checks
-        checks += 1
-        return validity.valid(q, False)
-
+    budget = _Budget(max_checks)
     _seed_rng(seed)
-    setup = _setup(validity, is_valid, RESOLUTION)
+    setup = _setup(validity, budget.counted(lambda q: validity.valid(q, False)), RESOLUTION)
     space = setup.getStateSpace()
     setup.setStartAndGoalStates(_state(space, a), _state(space, b))
     setup.setPlanner(og.RRTConnect(setup.getSpaceInformation()))
-    setup.solve(ob.PlannerTerminationCondition(lambda: checks >= max_checks))
+    setup.solve(budget.condition())
     return bool(setup.haveExactSolutionPath())
+
+
+class _Budget:
+    """A planner's budget: ``max_checks`` state tests (work, the same on every machine), and a
+    wall-clock cap ``time_limit`` (inf: none). :meth:`condition` starts a new count."""
+
+    def __init__(self, max_checks: int, time_limit: float = np.inf) -> None:
+        self.max_checks, self.time_limit = max_checks, time_limit
+        self.checks = 0
+
+    def counted(self, is_valid: Callable[[Array], bool]) -> Callable[[Array], bool]:
+        """``is_valid``, counting its calls."""
+
+        def count(q: Array) -> bool:
+            self.checks += 1
+            return is_valid(q)
+
+        return count
+
+    def condition(self) -> ob.PlannerTerminationCondition:
+        """OMPL's termination condition for one solve."""
+        self.checks = 0
+        spent = ob.PlannerTerminationCondition(lambda: self.checks >= self.max_checks)
+        if not np.isfinite(self.time_limit):
+            return spent
+        return ob.plannerOrTerminationCondition(spent, ob.timedPlannerTerminationCondition(self.time_limit))
 
 
 def _seed_rng(seed: int) -> None:

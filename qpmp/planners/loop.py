@@ -42,7 +42,7 @@ class Status(enum.Enum):
     STALLED = "stalled"  # no progress towards the current waypoint over the stall window
     STEP_BUDGET = "step_budget"  # the segment's step budget ran out
     INFEASIBLE = "infeasible"  # no admissible step, or a waypoint with no valid IK solution
-    ESCAPE_TIMEOUT = "escape_timeout"  # the global escape found no path within its time limit
+    ESCAPE_TIMEOUT = "escape_timeout"  # the global escape found no path within its budget
 
 
 class StepFailed(QpmpError):

@@ -102,7 +102,10 @@ class QpOptions:
     escape_fallback: str | None = option(
         "LBKPIECE1", "OMPL planner tried as long again when the first finds no path; None: none"
     )
-    escape_time: float = option(3.0, "s: time limit of one escape's search (per planner)")
+    escape_checks: int = option(
+        20_000, "state tests one escape's search may make (per planner): work, the same on every machine"
+    )
+    escape_time: float = option(30.0, "s: wall-clock cap of one escape's search (per planner)")
     escape_seed: int = option(0, "seed of OMPL's RNG and of the IK seeds (plans stay bitwise repeatable)")
     escape_resolution: float = option(0.02, "rad: the escape checks motions at this joint-space resolution")
     carry_tilt: float = option(
@@ -150,6 +153,12 @@ class QpOptions:
                 raise OptionError(name, value, "must be a positive number")
         if not (np.isfinite(self.carry_tilt) and 0.0 <= self.carry_tilt <= np.pi):
             raise OptionError("carry_tilt", self.carry_tilt, "must be an angle in [0, π] (radians)")
+        if (
+            isinstance(self.escape_checks, bool)
+            or not isinstance(self.escape_checks, (int, np.integer))
+            or self.escape_checks < 1
+        ):
+            raise OptionError("escape_checks", self.escape_checks, "must be a positive integer")
         for name in ("escape_seed", "ik_seeds", "max_escapes"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
@@ -193,6 +202,7 @@ class QpOptions:
             planner=self.escape_planner,
             fallback=self.escape_fallback,
             time_limit=float(self.escape_time),
+            max_checks=int(self.escape_checks),
             seed=int(self.escape_seed),
             resolution=float(self.escape_resolution),
             carry_tilt=float(self.carry_tilt),
