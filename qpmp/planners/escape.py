@@ -75,6 +75,7 @@ RESOLUTION = 0.02  # rad between motion checks (the escape's default)
 RECHECK_REFINE = 4  # a path failing the dense re-check is planned again this much finer
 RETRACE_BAND = 2.5 * GUARD_TOL  # m: the plan's own rows may be retraced down to this below d_s
 RETRACE_LIMIT_TOL = 1e-6  # rad: ... and this far past the limits less the margin
+VALID, RETRACEABLE = 2, 1  # StateValidity.retrace_grade
 
 
 def tilt(rotation: Array, up: Array) -> float:
@@ -153,25 +154,33 @@ class StateValidity:
 
     def valid(self, q: Array, carrying: bool, tilt_bound: float = np.inf) -> bool:
         """The full state test (``tilt_bound`` on the product's tilt while carrying)."""
-        return self._within(q, carrying, tilt_bound, 0.0, 0.0)
+        return self._grade(q, carrying, tilt_bound, 0.0, 0.0) == VALID
 
-    def retraceable(self, q: Array, carrying: bool, tilt_bound: float = np.inf) -> bool:
-        """Whether the escape may move back through ``q``, a row of the plan: valid, but for the
-        QP's own tolerances: its guard band below both safety distances (a row sliding along an
-        obstacle ends up to 2 ``GUARD_TOL`` below ``d_s``) and its solver's at the limits."""
-        return self._within(q, carrying, tilt_bound, RETRACE_BAND, RETRACE_LIMIT_TOL)
+    def retrace_grade(self, q: Array, carrying: bool, tilt_bound: float = np.inf) -> int:
+        """:data:`VALID`; :data:`RETRACEABLE`, a row of the plan the escape may move back through
+        but not start from: valid but for the QP's own tolerances, its guard band below both safety
+        distances (a row sliding along an obstacle ends up to 2 ``GUARD_TOL`` below ``d_s``) and
+        its solver's at the limits; or 0."""
+        return self._grade(q, carrying, tilt_bound, RETRACE_BAND, RETRACE_LIMIT_TOL)
 
-    def _within(self, q: Array, carrying: bool, tilt_bound: float, band: float, limit_tol: float) -> bool:
-        if np.any(q < self.lower - limit_tol) or np.any(q > self.upper + limit_tol):
-            return False
+    def _grade(self, q: Array, carrying: bool, tilt_bound: float, band: float, limit_tol: float) -> int:
+        grade = VALID
+        if np.any(q < self.lower) or np.any(q > self.upper):
+            if np.any(q < self.lower - limit_tol) or np.any(q > self.upper + limit_tol):
+                return 0
+            grade = RETRACEABLE
         if carrying and tilt_bound < np.pi and tilt(self.robot.fk(q)[:3, :3], self.up) > tilt_bound:
-            return False
-        # slack(q) < 0, cheapest test first: the obstacles (~20 us), then the own body (~230 us)
-        if self._obstacle_distances(q, carrying).min_distance() < self.d_safe - band:
-            return False
-        if self._own_distances(q, carrying).min_distance() < self.d_self - band:
-            return False
-        return all(block.valid(q) for block in self.blocks)  # type: ignore[attr-defined]
+            return 0
+        # cheapest test first: the obstacles (~20 us), then the own body (~230 us)
+        for distance, threshold in (
+            (self._obstacle_distances(q, carrying).min_distance(), self.d_safe),
+            (self._own_distances(q, carrying).min_distance(), self.d_self),
+        ):
+            if distance < threshold - band:
+                return 0
+            if distance < threshold:
+                grade = RETRACEABLE
+        return grade if all(block.valid(q) for block in self.blocks) else 0  # type: ignore[attr-defined]
 
 
 @dataclass(frozen=True)
@@ -349,7 +358,7 @@ class OmplEscape:
         before it on the plan so far (``history``, the rows of earlier segments, then ``rows``): the
         QP slides along its constraints at the safety distance, and the narrow passage it came
         through is often the way out. The way back may pass rows the QP left in its guard band,
-        just below the safety distance (:meth:`StateValidity.retraceable`): without that, a
+        just below the safety distance (:meth:`StateValidity.retrace_grade`): without that, a
         segment that slid along a wall could not retrace past it (the structured stress
         families' 5 Baxter ESCAPE_TIMEOUTs and 1 of the elbow's 4). A path from an earlier row is
         preceded by the plan's own rows back to it, in reverse (within the velocity limits)."""
@@ -409,21 +418,22 @@ class OmplEscape:
     def _retrace_starts(self, trail: Array, carrying: bool, bound: float) -> list[int]:
         """Indices into ``trail`` of the escape's start states: its last row (valid), then up to
         ``RETRACE_STARTS`` valid rows about evenly spaced before it, latest first, within the run of
-        rows before it that are all :meth:`StateValidity.retraceable` (the retrace moves back
-        through every one of them)."""
+        rows before it that may all be retraced (:meth:`StateValidity.retrace_grade`; the retrace
+        moves back through every one of them). Each row is tested once."""
         last = first = len(trail) - 1
-        while first > 0 and self.validity.retraceable(trail[first - 1], carrying, bound):
+        valid = [last]  # the valid rows of the run, latest first
+        while first > 0:
+            grade = self.validity.retrace_grade(trail[first - 1], carrying, bound)
+            if not grade:
+                break
             first -= 1
+            if grade == VALID:
+                valid.append(first)
         spaced = np.unique(np.linspace(first, last, RETRACE_STARTS + 1, endpoint=False).astype(int))
-        earlier = [self._valid_near(trail, int(k), first, carrying, bound) for k in spaced[::-1]]
-        return [last] + [k for k in dict.fromkeys(earlier) if k is not None and k < last]
-
-    def _valid_near(self, trail: Array, k: int, first: int, carrying: bool, bound: float) -> int | None:
-        """The row at or before ``k`` (down to ``first``) nearest it that is valid (a start state
-        for OMPL), or None."""
-        while k >= first and not self.validity.valid(trail[k], carrying, bound):
-            k -= 1
-        return k if k >= first else None
+        rows = np.array(valid[::-1])  # ascending
+        at_or_before = np.searchsorted(rows, spaced, side="right") - 1  # the valid row nearest each
+        earlier = [int(rows[i]) for i in at_or_before[::-1] if i >= 0]
+        return [last] + [k for k in dict.fromkeys(earlier) if k < last]
 
     def _pre_approach(self, segment: int, goals: list[Array], carrying: bool, bound: float) -> list[Array]:
         """For each goal, the valid IK solution (seeded at the goal) of the waypoint moved back by
