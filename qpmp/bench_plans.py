@@ -30,7 +30,8 @@ from qpmp.bench import MINK_DAQP, mink_step
 from qpmp.methods import METHODS
 from qpmp.planners import StepRequest
 from qpmp.planners.limits import CollisionRows, SelfCollisionRows
-from qpmp.planners.loop import LoopOptions, run
+from qpmp.planners.loop import LoopOptions
+from qpmp.planning import run_task
 from qpmp.results import COMPARE_TASKS
 
 
@@ -88,15 +89,7 @@ def timed_plan(task: qpmp.Task, method: str) -> dict[str, Any]:
     backend = getattr(rule, "backend", None)
     if backend is not None:
         backend.solve = clock.wrap(backend.solve, "solver")
-    result = run(
-        task.robot,
-        task.start,
-        task.waypoints,
-        rule,
-        loop_options,
-        stops=task.stops,
-        tolerances=task.tolerances,
-    )
+    result = run_task(task, rule, loop_options)
     steps = len(result.q) - 1
     loop = result.compute_time - clock.seconds["step rule"] - result.escape_time
     return {

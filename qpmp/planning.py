@@ -8,7 +8,7 @@ from typing import Any
 
 from qpmp.errors import OptionError
 from qpmp.methods import get, recorded_options
-from qpmp.planners.loop import run
+from qpmp.planners.loop import LoopOptions, LoopResult, StepRule, run
 from qpmp.task import Task
 from qpmp.trajectory import Trajectory
 
@@ -37,16 +37,7 @@ def plan(
     t0 = time.perf_counter()
     rule, extra = entry.build(task, rule_options, loop_options)
     setup = time.perf_counter() - t0
-    result = run(
-        task.robot,
-        task.start,
-        task.waypoints,
-        rule,
-        loop_options,
-        on_step=on_step,
-        stops=task.stops,
-        tolerances=task.tolerances,
-    )
+    result = run_task(task, rule, loop_options, on_step)
     result.compute_time += setup
     return Trajectory.from_loop(
         result,
@@ -58,4 +49,22 @@ def plan(
         task.to_dict(),
         setup_time=setup,
         ik_time=float(getattr(rule, "ik_time", 0.0)),
+    )
+
+
+def run_task(
+    task: Task, rule: StepRule, options: LoopOptions, on_step: Callable[[int], None] | None = None
+) -> LoopResult:
+    """Algorithm M with ``rule`` on ``task``: its start and waypoints, the waypoints where the robot
+    rests (:attr:`Task.stops`) and each waypoint's position tolerance (its own, else ``tol_d``)."""
+    tolerances = [task.position_tolerance(k, options.tol_d) for k in range(len(task.waypoints))]
+    return run(
+        task.robot,
+        task.start,
+        task.waypoints,
+        rule,
+        options,
+        on_step=on_step,
+        stops=task.stops,
+        tolerances=tolerances,
     )

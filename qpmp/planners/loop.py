@@ -232,14 +232,15 @@ def run(
     options: LoopOptions,
     on_step: Callable[[int], None] | None = None,
     stops: Collection[int] = (),
-    tolerances: Sequence[float | None] = (),
+    tolerances: Sequence[float] = (),
 ) -> LoopResult:
     """Run algorithm M from ``start`` through ``waypoints`` with ``rule`` (and its ``escape``, if any).
 
     The switch after every waypoint not in ``stops`` (where the robot comes to rest: the pick and
     place waypoints) is a via point's, blended over ``options.via_steps`` steps
-    (:class:`qpmp.planners.via.ViaPass`). A waypoint is reached within ``options.tol_d`` or its
-    own position tolerance in ``tolerances`` (None: ``tol_d``), and ``options.tol_phi``."""
+    (:class:`qpmp.planners.via.ViaPass`). A waypoint is reached within its position tolerance,
+    ``tolerances[k]`` (``options.tol_d`` for every waypoint when none are given), and
+    ``options.tol_phi``."""
     t0 = time.perf_counter()
     escape = getattr(rule, "escape", None)
     q = np.array(start, dtype=float)
@@ -286,8 +287,7 @@ def run(
             rows_seg[-1], rows_d[-1], rows_phi[-1] = seg, d, phi
         first = len(rows_q) - 1  # this segment's first row
         steps = 0
-        own = tolerances[seg] if seg < len(tolerances) else None
-        tol_d = options.tol_d if own is None else own
+        tol_d = tolerances[seg] if tolerances else options.tol_d
         while not (d < tol_d and phi < options.tol_phi):
             failure: StepFailed | None = None
             error = d + phi
