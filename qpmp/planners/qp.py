@@ -153,16 +153,12 @@ class QpOptions:
                 raise OptionError(name, value, "must be a positive number")
         if not (np.isfinite(self.carry_tilt) and 0.0 <= self.carry_tilt <= np.pi):
             raise OptionError("carry_tilt", self.carry_tilt, "must be an angle in [0, π] (radians)")
-        if (
-            isinstance(self.escape_checks, bool)
-            or not isinstance(self.escape_checks, (int, np.integer))
-            or self.escape_checks < 1
-        ):
-            raise OptionError("escape_checks", self.escape_checks, "must be a positive integer")
-        for name in ("escape_seed", "ik_seeds", "max_escapes"):
+        for name, least in (("escape_checks", 1), ("escape_seed", 0), ("ik_seeds", 0), ("max_escapes", 0)):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-                raise OptionError(name, value, "must be a non-negative integer")
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+                raise OptionError(
+                    name, value, "must be a positive integer" if least else "must be a non-negative integer"
+                )
         CollisionSettings(self.d_safe, self.d_influence, self.gain)
         CollisionSettings(self.d_safe_self, self.d_influence, self.gain)
 
