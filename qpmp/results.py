@@ -29,6 +29,7 @@ from qpmp.execute import Execution, execute
 from qpmp.planning import plan
 from qpmp.reference import REPORTED
 from qpmp.retime import finite_difference_rates, retime
+from qpmp.scene_families import WITNESS_CHECKS
 from qpmp.sweeps import SweepSpec, preset, read_rows
 from qpmp.sweeps.store import SPEC_FILE, TABLE_FILE
 from qpmp.task import Task
@@ -318,8 +319,8 @@ def extra_sections(out: Path) -> list[str]:
             "whose every IK solution is blocked); the QP with its escape, default options. A task is "
             "labelled feasible only with a witnessed path: every waypoint has a collision-free IK "
             "solution, and RRT-Connect joins the start to each witness in turn at the planners' "
-            "safety distances (within 20,000 state tests each; a task without is drawn again). Valid "
-            "success is counted over the feasible tasks.",
+            f"safety distances (within {WITNESS_CHECKS:,} state tests each; a task without is drawn "
+            "again). Valid success is counted over the feasible tasks.",
             "",
             summary.markdown(stress.FAMILY_HEADER, stress.family_rows(stress.family_results(rows))),
             "",
