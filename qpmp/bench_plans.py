@@ -85,7 +85,7 @@ def timed_plan(task: qpmp.Task, method: str) -> dict[str, Any]:
     for block in stack.row_blocks if stack is not None else []:
         rows = getattr(block, "collisions", None)
         if isinstance(rows, CollisionRows | SelfCollisionRows):
-            rows.cache.measure = clock.wrap(rows.cache.measure, "collision")
+            rows.distances = clock.wrap(rows.distances, "collision")  # type: ignore[method-assign]
     backend = getattr(rule, "backend", None)
     if backend is not None:
         backend.solve = clock.wrap(backend.solve, "solver")

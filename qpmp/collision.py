@@ -215,6 +215,15 @@ class CollisionChecker:
         self._sphere_offset = np.concatenate([o for o, _ in spheres]).reshape(-1, 1)
         self._sphere_radius = np.concatenate([r for _, r in spheres])
         self._sphere_start = np.searchsorted(self._sphere_geom, np.arange(len(self.geoms)))
+        # each geom's covering spheres, padded to SUB_SPHERES by repeating its last (for one pair)
+        counts = np.diff(np.append(self._sphere_start, len(self._sphere_geom)))
+        self._geom_spheres = np.array(
+            [
+                start + np.minimum(np.arange(SUB_SPHERES), count - 1)
+                for start, count in zip(self._sphere_start, counts, strict=True)
+            ],
+            dtype=np.intp,
+        ).reshape(len(self.geoms), SUB_SPHERES)
         self._sphere_centre = np.zeros((len(self._sphere_geom), 3))
         self._sphere_axis = np.zeros((len(self._sphere_geom), 3))
         self._bounding_radius = np.array([g.bounding_radius for g in self.geoms])
@@ -266,11 +275,7 @@ class CollisionChecker:
             if near.size == 0:
                 return coarse.reshape(-1)
             box_centre, box_half = box_centre[near], box_half[near]
-        c, axis = self._sphere_centre, self._sphere_axis
-        centres.take(self._sphere_geom, axis=0, out=c)
-        rotations[:, :, 2].take(self._sphere_geom, axis=0, out=axis)
-        axis *= self._sphere_offset
-        c += axis
+        c = self._sphere_centres(centres, rotations)
         if coarse is None:  # every pair: the flat rows
             rel = self._row_gap
             c.take(self._row_sphere, axis=0, out=rel)
@@ -285,6 +290,27 @@ class CollisionChecker:
         fine = np.minimum.reduceat(gaps, self._sphere_start, axis=0)  # (geoms, near boxes)
         coarse[:, near] = fine  # a covering chain's bound is never below the bounding sphere's
         return coarse.reshape(-1)
+
+    def pair_lower_bounds(self, centres: Array, rotations: Array, pairs: NDArray[np.intp]) -> Array:
+        """The covering spheres' bound of :meth:`lower_bounds` for ``pairs`` only, shape (len(pairs),)."""
+        g, o = self.geom_index[pairs], self.obstacle_index[pairs]
+        spheres = self._geom_spheres[g]  # (k, SUB_SPHERES)
+        rel = self._sphere_centres(centres, rotations)[spheres] - self._box_centre[o, None]
+        np.abs(rel, out=rel)
+        rel -= self._box_half[o, None]
+        np.maximum(rel, 0.0, out=rel)
+        gap = np.sqrt(np.vecdot(rel, rel))
+        gap -= self._sphere_radius[spheres]
+        return np.asarray(gap.min(axis=1))
+
+    def _sphere_centres(self, centres: Array, rotations: Array) -> Array:
+        """Centres of every covering sphere (a buffer that the next call overwrites)."""
+        c, axis = self._sphere_centre, self._sphere_axis
+        centres.take(self._sphere_geom, axis=0, out=c)
+        rotations[:, :, 2].take(self._sphere_geom, axis=0, out=axis)
+        axis *= self._sphere_offset
+        c += axis
+        return c
 
     def contained(self, centres: Array, rotations: Array, pairs: NDArray[np.intp]) -> NDArray[np.bool_]:
         """For each of ``pairs``: does one of core and box hold the other whole?
@@ -301,7 +327,7 @@ class CollisionChecker:
         holds = np.all(np.abs(local) <= self._box_geom_half[g], axis=-1)
         return np.where(self._is_box[g], centre_in | holds, tip_in)
 
-    def _geom_poses(self, q: ArrayLike) -> tuple[Array, Array]:
+    def geom_poses(self, q: ArrayLike) -> tuple[Array, Array]:
         """World positions (k, 3) and rotations (k, 3, 3) of every geom, the product's last, in buffers
         that the next call overwrites."""
         self.robot.forward(q)
@@ -312,14 +338,23 @@ class CollisionChecker:
             self._pos[-1], self._rot[-1] = product_pose(self.robot, self.product)
         return self._pos, self._rot
 
-    def distances(self, q: ArrayLike, max_distance: float = np.inf, carrying: bool = False) -> Distances:
+    def distances(
+        self,
+        q: ArrayLike,
+        max_distance: float = np.inf,
+        carrying: bool = False,
+        pairs: NDArray[np.intp] | None = None,
+    ) -> Distances:
         """Signed distance, witness points and normal of every pair at ``q``.
 
         Pairs whose pre-filter bound is at least ``max_distance`` (and positive) are not sent to FCL.
-        The product's pairs are measured only when ``carrying``; otherwise they read ``inf``.
+        The product's pairs are measured only when ``carrying``; otherwise they read ``inf``. With
+        ``pairs`` (indices), only those are measured; the others read ``inf`` (``exact`` False).
         """
-        pos, rot = self._geom_poses(q)
-        return self._distances(pos, rot, max_distance, carrying)
+        if pairs is not None and not len(pairs):  # nothing to measure: no forward kinematics
+            return self._distances(self._pos, self._rot, max_distance, carrying, pairs=pairs)
+        pos, rot = self.geom_poses(q)
+        return self._distances(pos, rot, max_distance, carrying, pairs=pairs)
 
     def tool_rigid(self) -> NDArray[np.bool_]:
         """For every geom: is it rigid with the tool (the tool body's weld group, or the product)?"""
@@ -329,7 +364,7 @@ class CollisionChecker:
     def tool_rigid_reach(self) -> float:
         """Farthest any point of a geom rigid with the tool lies from the tool point, m (bounding
         spheres)."""
-        pos, _ = self._geom_poses(np.zeros(self.robot.n))
+        pos, _ = self.geom_poses(np.zeros(self.robot.n))
         tool = self.robot.fk(np.zeros(self.robot.n))[:3, 3]
         rigid = self.tool_rigid()
         return float(np.max(np.linalg.norm(pos[rigid] - tool, axis=1) + self._bounding_radius[rigid]))
@@ -340,7 +375,7 @@ class CollisionChecker:
         """Distances of the geoms rigid with the tool (:meth:`tool_rigid`) with the tool at ``pose``
         (4×4); every other pair reads ``inf``. They hold for every configuration that puts the tool
         there, so no IK is needed: where one is in collision, no IK solution of ``pose`` is free."""
-        pos, rot = self._geom_poses(np.zeros(self.robot.n))
+        pos, rot = self.geom_poses(np.zeros(self.robot.n))
         tool = self.robot.fk(np.zeros(self.robot.n))
         move = pose @ np.linalg.inv(tool)  # carries the tool frame at zero onto ``pose``
         rigid = self.tool_rigid()
@@ -355,11 +390,18 @@ class CollisionChecker:
         max_distance: float,
         carrying: bool,
         ignore: NDArray[np.bool_] | None = None,
+        pairs: NDArray[np.intp] | None = None,
     ) -> Distances:
-        """:meth:`distances` for geoms at ``pos``, ``rot``; pairs flagged in ``ignore`` read ``inf``."""
+        """:meth:`distances` for geoms at ``pos``, ``rot``; pairs flagged in ``ignore`` read ``inf``, and
+        with ``pairs`` every other pair too."""
         n_pairs = self.n_pairs
         cutoff = max(max_distance, 0.0)
-        distance = self.lower_bounds(pos, rot, cutoff) if n_pairs else np.zeros(0)
+        if pairs is None:
+            distance = self.lower_bounds(pos, rot, cutoff) if n_pairs else np.zeros(0)
+        else:
+            distance = np.full(n_pairs, np.inf)
+            if len(pairs):
+                distance[pairs] = self.pair_lower_bounds(pos, rot, pairs)
         if self._product_pairs is not None and not carrying:
             distance[self._product_pairs] = np.inf
         distance[self._skip] = np.inf
@@ -400,7 +442,7 @@ class CollisionChecker:
         geom = self.geoms[g]
         if geom.shape != "capsule":
             return []
-        pos, rot = self._geom_poses(q)
+        pos, rot = self.geom_poses(q)
         out = []
         for t in np.linspace(-1.0, 1.0, AXIS_SAMPLES):
             centre = pos[g] + t * geom.size[1] * rot[g][:, 2]

@@ -101,18 +101,28 @@ def segment_distances(p1: Array, q1: Array, p2: Array, q2: Array) -> tuple[Array
     f = np.einsum("ij,ij->i", d2, r)
     c = np.einsum("ij,ij->i", d1, r)
     b = np.einsum("ij,ij->i", d1, d2)
-    denom = a * e - b * b
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(denom > _EPS * np.maximum(a * e, _EPS), np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
-        t = np.where(e > _EPS, (b * s + f) / e, 0.0)
-        s_low = np.where(a > _EPS, np.clip(-c / a, 0.0, 1.0), 0.0)
-        s_high = np.where(a > _EPS, np.clip((b - c) / a, 0.0, 1.0), 0.0)
+    ae = a * e
+    denom = ae - b * b
+    line = e > _EPS  # the second segment is not a point
+    first = a > _EPS
+    # s on the first segment's line nearest the second's (0 where the lines are parallel), clamped
+    skew = denom > _EPS * np.maximum(ae, _EPS)
+    s = _unit_clamp(np.divide(b * f - c * e, denom, out=np.zeros_like(a), where=skew))
+    t = np.divide(b * s + f, e, out=np.zeros_like(a), where=line)
+    s_low = _unit_clamp(np.divide(-c, a, out=np.zeros_like(a), where=first))
+    s_high = _unit_clamp(np.divide(b - c, a, out=np.zeros_like(a), where=first))
     s = np.where(t < 0.0, s_low, np.where(t > 1.0, s_high, s))
-    s = np.where(e > _EPS, s, s_low)  # the second segment is a point: its nearest point on the first
-    t = np.clip(t, 0.0, 1.0)
+    s = np.where(line, s, s_low)  # the second segment is a point: its nearest point on the first
+    t = _unit_clamp(t)
     c1 = p1 + s[:, None] * d1
     c2 = p2 + t[:, None] * d2
     return c1, c2, np.linalg.norm(c1 - c2, axis=1)
+
+
+def _unit_clamp(x: Array) -> Array:
+    """``x`` clamped to [0, 1], in place."""
+    np.maximum(x, 0.0, out=x)
+    return np.minimum(x, 1.0, out=x)
 
 
 class SelfCollisionChecker:
@@ -166,6 +176,8 @@ class SelfCollisionChecker:
             ],
             dtype=np.intp,
         )
+        self._box_slot = np.full(len(pairs), -1, dtype=np.intp)  # pair -> its row of _box_pairs
+        self._box_slot[self._box_pairs] = np.arange(len(self._box_pairs))
         others = np.flatnonzero(~box_pairs)
         self._segment_pairs = others  # the closed form (with FCL for the few pairs with a moving box)
         self._segment_pairs_free = others[~self._product_pairs[others]]  # while not carrying
@@ -197,21 +209,35 @@ class SelfCollisionChecker:
             self._pos[-1], self._rot[-1] = product_pose(self.robot, self.product)
         return self._pos, self._rot
 
-    def distances(self, q: ArrayLike, max_distance: float = np.inf, carrying: bool = False) -> PairDistances:
+    def distances(
+        self,
+        q: ArrayLike,
+        max_distance: float = np.inf,
+        carrying: bool = False,
+        pairs: NDArray[np.intp] | None = None,
+    ) -> PairDistances:
         """Signed distance, witness points and normal of every counted pair at ``q``; the product's
-        pairs only when ``carrying`` (``inf`` otherwise)."""
-        pos, rot = self.geom_poses(q)
+        pairs only when ``carrying`` (``inf`` otherwise). With ``pairs`` (indices), only those are
+        measured; the others read ``inf`` (``exact`` False)."""
+        pos, rot = (self._pos, self._rot) if pairs is not None and not len(pairs) else self.geom_poses(q)
         P = len(self.a)
         distance, exact = np.full(P, np.inf), np.zeros(P, dtype=bool)
         witness = np.full((3, P, 3), np.nan)
         point_a, point_b, normal = witness[0], witness[1], witness[2]
         cutoff = max(max_distance, 0.0)
-        if self._box_pairs.size:
-            boxes = self._boxes.distances(q, max_distance, carrying)
-            k, i = self._box_pairs, self._box_index
+        if pairs is None:
+            k, i, box_pairs = self._box_pairs, self._box_index, None
+            pairs = self._segment_pairs if carrying else self._segment_pairs_free
+        else:
+            slot = self._box_slot[pairs]
+            k = pairs[slot >= 0]
+            i = self._box_index[slot[slot >= 0]]
+            box_pairs = i
+            pairs = pairs[(slot < 0) & (carrying | ~self._product_pairs[pairs])]
+        if k.size:
+            boxes = self._boxes.distances(q, max_distance, carrying, pairs=box_pairs)
             distance[k], exact[k] = boxes.distance[i], boxes.exact[i]
             point_a[k], point_b[k], normal[k] = boxes.point_robot[i], boxes.point_obstacle[i], boxes.normal[i]
-        pairs = self._segment_pairs if carrying else self._segment_pairs_free
         if not pairs.size:
             return PairDistances(distance, exact, point_a, point_b, normal)
         a, b = self.a[pairs], self.b[pairs]

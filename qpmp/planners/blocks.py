@@ -48,6 +48,12 @@ class RowBlock:
         """The step to take, given the QP's ``dtheta`` (default: unchanged)."""
         return dtheta
 
+    def holds(self, request: StepRequest, dtheta: Array) -> bool:
+        """Whether every row of this block at ``request`` certainly holds for ``dtheta``, known without
+        computing the rows (default False: cannot say, so the rows are computed and checked). A
+        block that overrides this must never answer True for a step that breaks one of its rows."""
+        return False
+
     @property
     def label(self) -> str:
         """How messages name the block."""
@@ -164,8 +170,8 @@ class BlockStack:
         """Every block, bound blocks first."""
         return [*self.bound_blocks, *self.row_blocks]
 
-    def fill(self, request: StepRequest) -> NDArray[np.intp]:
-        """Every block's rows at ``request`` into the buffers; returns the rows that can bind."""
+    def fill_bounds(self, request: StepRequest) -> tuple[Array, Array]:
+        """The intersected bound rows at ``request`` into the buffers' first n rows: ``(lower, upper)``."""
         lower, upper = self._bound_views
         last = self._last_bounds = [block.bounds(request) for block in self.bound_blocks]
         if last:
@@ -174,6 +180,20 @@ class BlockStack:
             for lo, up in last[1:]:
                 np.maximum(lower, lo, out=lower)
                 np.minimum(upper, up, out=upper)
+        return lower, upper
+
+    def holds(self, request: StepRequest, dtheta: Array, tol: float) -> bool:
+        """Whether no row at ``request`` binds ``dtheta``: the bound rows computed (:meth:`fill_bounds`)
+        and none broken by more than ``tol``, and every other block sure its rows hold
+        (:meth:`RowBlock.holds`), without computing them."""
+        lower, upper = self.fill_bounds(request)
+        if np.any(lower - dtheta > tol) or np.any(dtheta - upper > tol):
+            return False
+        return all(block.holds(request, dtheta) for block in self.row_blocks)
+
+    def fill(self, request: StepRequest) -> NDArray[np.intp]:
+        """Every block's rows at ``request`` into the buffers; returns the rows that can bind."""
+        self.fill_bounds(request)
         active = None
         for offset, block, (A, lo, up) in self._row_views:
             rows = block.fill(request, A, lo, up)

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 import mink
 import numpy as np
@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 from qpmp._typing import Array
 from qpmp.collision import AXIS_SAMPLES, CollisionChecker, Distances
 from qpmp.errors import OptionError
+from qpmp.motion_bound import PairMotion, joint_reach, pair_reach
 from qpmp.planners.blocks import BoundBlock, RowBlock
 from qpmp.planners.loop import Status, StepFailed, StepRequest
 from qpmp.robot import Robot
@@ -88,22 +89,101 @@ class JointRows:
         return -self.velocity * dt, self.velocity * dt
 
 
-class LastDistances(Generic[D]):
-    """A checker's ``distances(q, max_distance, carrying)`` at the influence distance, with the last
-    result kept: the guard's check of the next configuration is the next step's rows."""
+class PairDistanceCache(Generic[D]):
+    r"""A checker's ``distances(q, max_distance, carrying, pairs)``, measuring only the pairs that may
+    have come within the distance asked for.
 
-    def __init__(self, measure: Callable[..., D], max_distance: float) -> None:
+    Each pair keeps a lower bound on its distance: what it read when last measured (its distance,
+    or the checker's own lower bound), less how far it may have closed since, summed query by
+    query (:class:`qpmp.motion_bound.PairMotion`). A query ``below`` a distance (at most
+    ``max_distance``, the influence distance, which is also the checker's pre-filter cutoff)
+    measures the pairs whose bound is less; the others read their bound (``exact`` False), as
+    pairs the checker's own pre-filter skips do. So every pair below ``below`` reads exactly what a
+    full query would. A change of ``carrying`` measures every pair. Queries at the configuration
+    of the last one only measure what it left out: the guard's check of the next configuration is
+    the start of the next step's rows.
+    """
+
+    def __init__(
+        self,
+        measure: Callable[..., D],
+        poses: Callable[[Array], tuple[Array, Array]],
+        motion: PairMotion,
+        max_distance: float,
+    ) -> None:
         self.measure: Callable[..., D] = measure
+        self.poses = poses
+        self.motion = motion
         self.max_distance = max_distance
-        self._last: tuple[bytes, bool, D] | None = None
+        self._bound = np.full(len(motion.a), -np.inf)  # nothing measured yet
+        self._carrying: bool | None = None
+        self._key = b""
+        self._last: D | None = None
+        self._below = -np.inf  # the last result holds every pair below this exactly
 
-    def __call__(self, q: Array, carrying: bool) -> D:
-        key = np.asarray(q, dtype=float).tobytes()
-        if self._last is not None and self._last[0] == key and self._last[1] == carrying:
-            return self._last[2]
-        dist = self.measure(q, max_distance=self.max_distance, carrying=carrying)
-        self._last = (key, carrying, dist)
+    def bounds(self, q: Array, carrying: bool) -> Array:
+        """Every pair's lower bound at ``q`` (exact where measured there); a buffer, do not keep."""
+        q = np.asarray(q, dtype=float)
+        key = q.tobytes()
+        if key != self._key:
+            self._bound -= self.motion.fall(q, *self.poses(q))
+            self._key, self._last, self._below = key, None, -np.inf
+        if carrying != self._carrying:
+            self._bound.fill(-np.inf)
+            self._carrying, self._last, self._below = carrying, None, -np.inf
+        return self._bound
+
+    def __call__(self, q: Array, carrying: bool, below: float | None = None) -> D:
+        """Distances at ``q``: exact for every pair below ``below`` (default ``max_distance``)."""
+        below = self.max_distance if below is None else min(below, self.max_distance)
+        bound = self.bounds(q, carrying)
+        last = self._last
+        if last is None:
+            near = np.flatnonzero(bound < below)
+            pairs = None if near.size == len(bound) else near
+            dist = self.measure(q, max_distance=self.max_distance, carrying=carrying, pairs=pairs)
+        else:  # measured here before, below self._below: measure only the pairs between
+            if below <= self._below:
+                return last
+            near = np.flatnonzero((bound >= self._below) & (bound < below))
+            if not near.size:
+                self._below = below
+                return last
+            dist = self.measure(q, max_distance=self.max_distance, carrying=carrying, pairs=near)
+            done = bound < self._below
+            for name in ("exact", *_WITNESS_FIELDS):
+                if hasattr(dist, name):
+                    getattr(dist, name)[done] = getattr(last, name)[done]
+        measured = dist.distance[near]
+        dist.distance[:] = bound  # the pairs not measured here read their bound
+        dist.distance[near] = bound[near] = measured
+        self._last, self._below = dist, below
         return dist
+
+
+_WITNESS_FIELDS = ("point_robot", "point_obstacle", "point_a", "point_b", "normal")
+
+
+def rows_hold(
+    cache: PairDistanceCache[Any], settings: CollisionSettings, q: Array, carrying: bool, dtheta: Array
+) -> bool:
+    r"""Whether every collision row of the cache's pairs at ``q`` holds for ``dtheta``, decided from the
+    pairs' lower bounds :math:`\ell` alone (no distance query).
+
+    A row :math:`\hat n^\top J \Delta\theta \ge -\xi (d - d_s)` (witness or axis point, with its
+    :math:`d \ge \ell`) holds when :math:`\sum_j R_j \lvert\Delta\theta_j\rvert \le \xi(\ell - d_s)`
+    with :math:`\ell > d_s`: column :math:`j` of a point's Jacobian is :math:`\omega_j \times (p - a_j)`,
+    no longer than the point's distance from the axis, at most :math:`R_j`; for two moving geoms a
+    joint that moves both gives :math:`\hat n^\top(\omega_j \times (p_a - p_b)) = 0`, the witness
+    points lying along :math:`\hat n` (``PairMotion.reach``). A pair with :math:`\ell \ge d_i` has
+    no row.
+    """
+    s = settings
+    bound = cache.bounds(q, carrying)
+    closing = np.vecdot(cache.motion.reach, np.abs(dtheta))
+    slack = bound - s.d_safe
+    slack *= s.gain
+    return bool(np.all((bound >= s.d_influence) | ((bound > s.d_safe) & (closing <= slack))))
 
 
 class CollisionRows:
@@ -136,16 +216,28 @@ class CollisionRows:
                 self.names += [f"{label} axis point {end}" for end in range(1, AXIS_SAMPLES + 1)]
         self._witness_row = np.array(witness_row, dtype=np.intp)
         self._body = np.array([g.body_id for g in self.checker.geoms], dtype=np.intp)
-        self.cache = LastDistances(self.checker.distances, self.settings.d_influence)
+        c = self.checker
+        motion = PairMotion(
+            joint_reach(robot, c.geoms, product)[c.geom_index],
+            np.array([g.bounding_radius for g in c.geoms]),
+            c.geom_index,
+            np.full(c.n_pairs, -1, dtype=np.intp),
+        )
+        self.cache = PairDistanceCache(c.distances, c.geom_poses, motion, self.settings.d_influence)
 
     @property
     def n_rows(self) -> int:
         """Number of rows (fixed for the lifetime of the object)."""
         return len(self.names)
 
-    def distances(self, q: Array, carrying: bool = False) -> Distances:
-        """FCL distances at ``q`` (pairs beyond the influence distance not refined); the last is cached."""
-        return self.cache(q, carrying)
+    def distances(self, q: Array, carrying: bool = False, below: float | None = None) -> Distances:
+        """FCL distances at ``q``, exact below ``below`` (default: the influence distance); the others
+        read a lower bound (:class:`PairDistanceCache`)."""
+        return self.cache(q, carrying, below)
+
+    def holds(self, q: Array, carrying: bool, dtheta: Array) -> bool:
+        """Whether every row at ``q`` certainly holds for ``dtheta``, without measuring: :func:`rows_hold`."""
+        return rows_hold(self.cache, self.settings, q, carrying, dtheta)
 
     def rows(
         self, q: Array, carrying: bool = False, out: tuple[Array, Array] | None = None
@@ -226,13 +318,17 @@ class PairBlock(RowBlock):
         """Whether the product is held on this step's segment."""
         return bool(self.product is not None and self.product.carried(request.segment))
 
+    def holds(self, request: StepRequest, dtheta: Array) -> bool:
+        """Whether every row certainly holds for ``dtheta`` (:func:`rows_hold`; no distance query)."""
+        return self.collisions.holds(request.q, self.carrying(request), dtheta)
+
     def accept(self, request: StepRequest, dtheta: Array) -> Array:
         """The guard (:func:`guard_step`) on every pair of the block."""
         carrying, rows = self.carrying(request), self.collisions
         return guard_step(
             request,
             dtheta,
-            lambda q: rows.distances(q, carrying).distance,
+            lambda q, below: rows.distances(q, carrying, below).distance,
             rows.settings.d_safe,
             rows.pair_names,
         )
@@ -283,16 +379,27 @@ class SelfCollisionRows:
         self._body_a = np.array([c.geoms[a].body_id for a in c.a], dtype=np.intp)
         self._body_b = np.array([c.geoms[b].body_id for b in c.b], dtype=np.intp)
         self._static_b = np.array([c.geoms[b].static for b in c.b], dtype=bool)
-        self.cache = LastDistances(self.checker.distances, self.settings.d_influence)
+        motion = PairMotion(
+            pair_reach(joint_reach(robot, c.geoms, product), c.a, c.b),
+            np.array([g.bounding_radius for g in c.geoms]),
+            c.a,
+            c.b,
+        )
+        self.cache = PairDistanceCache(c.distances, c.geom_poses, motion, self.settings.d_influence)
 
     @property
     def n_rows(self) -> int:
         """Number of rows: one per counted pair."""
         return self.checker.n_pairs
 
-    def distances(self, q: Array, carrying: bool = False) -> PairDistances:
-        """Pair distances at ``q`` (beyond the influence distance not refined); the last is cached."""
-        return self.cache(q, carrying)
+    def distances(self, q: Array, carrying: bool = False, below: float | None = None) -> PairDistances:
+        """Pair distances at ``q``, exact below ``below`` (default: the influence distance); the others
+        read a lower bound (:class:`PairDistanceCache`)."""
+        return self.cache(q, carrying, below)
+
+    def holds(self, q: Array, carrying: bool, dtheta: Array) -> bool:
+        """Whether every row at ``q`` certainly holds for ``dtheta``, without measuring: :func:`rows_hold`."""
+        return rows_hold(self.cache, self.settings, q, carrying, dtheta)
 
     def rows(
         self, q: Array, carrying: bool = False, out: tuple[Array, Array] | None = None
@@ -385,22 +492,23 @@ class SelfCollisionBlock(PairBlock):
 def guard_step(
     request: StepRequest,
     dtheta: Array,
-    distances: Callable[[Array], Array],
+    distances: Callable[[Array, float], Array],
     d_safe: float,
     pair_names: Sequence[str],
 ) -> Array:
     """Halve the step while a pair would end below its floor.
 
     The rows are first-order; on curved paths the true distance after a long step can fall a
-    little short of the linear prediction. Checking the next configuration (``distances(q)``, the
-    pairs' distances, cached for the next step's rows) and shortening the step keeps the safety
+    little short of the linear prediction. Checking the next configuration (``distances(q, below)``,
+    the pairs' distances, exact below ``below`` and at least ``below`` otherwise; cached for the
+    next step's rows) and shortening the step keeps the safety
     distance to 0.1–0.2 mm. A pair at d >= d_s - GUARD_TOL may not go below that; a pair in the band
     down to d_s - 2 GUARD_TOL (sliding along an obstacle at the safety distance) may creep by 1 µm
     a step but not leave the band; a pair below the band (a start closer than d_s) may not get
     closer. Shortening keeps every joint row and every row of a pair at d >= d_s satisfied.
     """
-    before = distances(request.q)
     top, bottom = d_safe - GUARD_TOL, d_safe - 2 * GUARD_TOL
+    before = distances(request.q, top)  # only pairs below ``top`` get a floor of their own
     floor: Array | float = top
     if before.size and before.min() < top:  # only then does the floor differ between pairs
         floor = np.where(
@@ -410,7 +518,7 @@ def guard_step(
         )
     x = dtheta
     for _ in range(GUARD_HALVINGS):
-        after = distances(request.q + x)
+        after = distances(request.q + x, top)  # every floor is at most ``top``
         if not (after < floor).any():
             return x
         x = 0.5 * x

@@ -337,7 +337,7 @@ class QpStep:
         self._all_rows = np.arange(len(self.stack.names))
         self.escape: OmplEscape | None = None  # the global escape the loop calls when a segment stalls
         self.ik_time = 0.0  # seconds its builder spent on the IK posture targets
-        self._last: tuple[Array, NDArray[np.intp]] | None = None
+        self._last: tuple[StepRequest, Array, NDArray[np.intp] | None] | None = None  # request, A x, rows
 
     @classmethod
     def for_scene(
@@ -359,16 +359,29 @@ class QpStep:
 
     @property
     def binding(self) -> str:
-        """The rows at their bounds after the last step, named (for stall messages)."""
-        return self.stack.describe(*self._last) if self._last is not None else ""
+        """The rows at their bounds after the last step, named (for stall messages; the rows of a step
+        whose blocks held without them are computed now)."""
+        if self._last is None:
+            return ""
+        request, Ax, rows = self._last
+        if rows is None:
+            rows = self.stack.fill(request)
+            Ax = self._residual(Ax, rows)[0]
+            self._last = (request, Ax, rows)
+        return self.stack.describe(Ax, rows)
 
     def step(self, request: StepRequest) -> Array:
         H, g = self.objective.build(request)
-        rows = self.stack.fill(request)  # the rows that can bind: the bounds, the near pairs, ...
         x = self.objective.minimiser()
+        # The unconstrained minimiser is the QP's solution whenever it satisfies every row; where
+        # the blocks can tell that without their rows (far pairs), the rows are not computed.
+        tol = 1e-3 * self.options.residual_tol
+        if self.options.fast_path and self.stack.holds(request, x, tol):
+            self._last = (request, x, None)
+            return self.stack.accept(request, x)
+        rows = self.stack.fill(request)  # the rows that can bind: the bounds, the near pairs, ...
         Ax, violation = self._residual(x, rows)
-        # The unconstrained minimiser is the QP's solution whenever it satisfies every row.
-        binds = bool(violation.max() > 1e-3 * self.options.residual_tol)
+        binds = bool(violation.max() > tol)
         if binds or not self.options.fast_path:
             stack = self.stack
             try:
@@ -387,7 +400,7 @@ class QpStep:
                     f"the QP step violates {stack.row_name(int(rows[worst]), at_lower)} by "
                     f"{violation[worst]:.2e} (binding: {stack.describe(Ax, rows) or 'none'})",
                 )
-        self._last = (Ax, rows)
+        self._last = (request, Ax, rows)
         return self.stack.accept(request, x)
 
     def _residual(self, x: Array, rows: NDArray[np.intp]) -> tuple[Array, Array]:
