@@ -1,0 +1,251 @@
+"""Motion bounds and the pair-distance cache: sound against MuJoCo's geom poses and full queries.
+
+The references are independent of the bounds: points of every geom placed by MuJoCo's forward
+kinematics at both configurations, and the checkers' full distance queries.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import qpmp
+from qpmp.collision import CollisionChecker, product_geom
+from qpmp.motion_bound import PairMotion, joint_reach, pair_reach
+from qpmp.planners.limits import CollisionRows, CollisionSettings, SelfCollisionRows
+from qpmp.self_collision import SelfCollisionChecker
+
+
+def geom_points(robot: qpmp.Robot, q: np.ndarray, product: qpmp.Product) -> list[np.ndarray]:
+    """Points on the hull of every collision geom (and the product last), from MuJoCo's poses:
+    box corners, capsule ends pushed out by the radius along the axes, sphere poles."""
+    robot.forward(q)
+    data = robot.data
+    out = []
+    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+    for geom in [*robot.collision_geoms, product_geom(robot, product)]:
+        if geom.geom_id >= 0:
+            c, R = data.geom_xpos[geom.geom_id], data.geom_xmat[geom.geom_id].reshape(3, 3)
+        else:
+            R = data.site_xmat[robot.tool_site].reshape(3, 3)
+            c = data.site_xpos[robot.tool_site] + R @ product.offset
+        if geom.shape == "box":
+            local = signs * np.asarray(geom.size)
+        else:
+            half = geom.size[1] if geom.shape == "capsule" else 0.0
+            r = geom.size[0]
+            ends = np.array([[0.0, 0.0, -half], [0.0, 0.0, half]])
+            local = np.vstack([e + r * np.vstack([np.eye(3), -np.eye(3)]) for e in ends])
+        out.append(c + local @ R.T)
+    return out
+
+
+@pytest.mark.parametrize("name", ["elbow6", "baxter_left"])
+def test_no_geom_point_moves_farther_than_the_joint_bound(name: str) -> None:
+    robot = qpmp.Robot.load(name)
+    product = qpmp.Product(0, 1, (0.06, 0.08, 0.05))
+    geoms = [*robot.collision_geoms, product_geom(robot, product)]
+    reach = joint_reach(robot, geoms, product)
+    rng = np.random.default_rng(5)
+    worst = 0.0
+    for _ in range(200):
+        q = rng.uniform(robot.lower, robot.upper)
+        step = rng.normal(size=robot.n) * rng.choice([1e-3, 0.05, 0.5])
+        q2 = np.clip(q + step, robot.lower, robot.upper)
+        before, after = geom_points(robot, q, product), geom_points(robot, q2, product)
+        bound = reach @ np.abs(q2 - q)
+        for g, (a, b) in enumerate(zip(before, after, strict=True)):
+            moved = np.linalg.norm(b - a, axis=1).max()
+            assert moved <= bound[g] + 1e-12, (geoms[g].name, moved, bound[g])
+            if bound[g] > 0:
+                worst = max(worst, moved / bound[g])
+    assert worst > 0.3  # not vacuous: some geom moves a good part of its bound
+    static = [g for g, geom in enumerate(geoms) if geom.static]
+    assert np.all(reach[static] == 0.0)
+
+
+@pytest.mark.parametrize("name", ["elbow6", "baxter_left"])
+def test_a_joint_without_reach_leaves_the_geom_in_place(name: str) -> None:
+    """R[g, j] = 0 says joint j does not move geom g: turning that joint alone moves no point."""
+    robot = qpmp.Robot.load(name)
+    product = qpmp.Product(0, 1)
+    reach = joint_reach(robot, robot.collision_geoms, product)
+    q = np.clip(np.full(robot.n, 0.3), robot.lower, robot.upper)
+    for j in range(robot.n):
+        turned = q.copy()
+        turned[j] = np.clip(turned[j] + 0.4, robot.lower[j], robot.upper[j])
+        before, after = geom_points(robot, q, product), geom_points(robot, turned, product)
+        for g in np.flatnonzero(reach[:, j] == 0.0):
+            np.testing.assert_array_equal(before[g], after[g])
+
+
+@pytest.mark.parametrize("name", ["elbow6", "baxter_left"])
+def test_pair_distances_fall_no_faster_than_the_pair_bound(name: str) -> None:
+    """Along random walks (small steps and jumps), every pair's exact distance at the next
+    configuration is at least its distance less ``PairMotion.fall``: for own pairs (where joints
+    that move both geoms leave out) and for obstacle pairs."""
+    robot = qpmp.Robot.load(name)
+    product = qpmp.Product(0, 1)
+    own = SelfCollisionChecker(robot, product)
+    boxes = [qpmp.Box((0.2, 0.6, 0.4), (0.3, 0.3, 0.3)), qpmp.Box((-0.3, 0.3, 0.9), (0.2, 0.2, 0.2))]
+    obstacles = CollisionChecker(robot, boxes, product, moving_only=True)
+    radius_own = np.array([g.bounding_radius for g in own.geoms])
+    radius_obs = np.array([g.bounding_radius for g in obstacles.geoms])
+    motions = [
+        (
+            own,
+            PairMotion(
+                pair_reach(joint_reach(robot, own.geoms, product), own.a, own.b), radius_own, own.a, own.b
+            ),
+        ),
+        (
+            obstacles,
+            PairMotion(
+                joint_reach(robot, obstacles.geoms, product)[obstacles.geom_index],
+                radius_obs,
+                obstacles.geom_index,
+                np.full(obstacles.n_pairs, -1, dtype=np.intp),
+            ),
+        ),
+    ]
+    rng = np.random.default_rng(11)
+    for checker, motion in motions:
+        q = rng.uniform(robot.lower, robot.upper)
+        assert np.all(np.isinf(motion.fall(q, *checker.geom_poses(q))))  # first call: unknown
+        d = checker.distances(q, carrying=True).distance
+        tight = 0
+        for k in range(150):
+            scale = 0.5 if k % 25 == 0 else 0.01
+            q = np.clip(q + rng.normal(size=robot.n) * scale, robot.lower, robot.upper)
+            fall = motion.fall(q, *checker.geom_poses(q))
+            d_next = checker.distances(q, carrying=True).distance
+            assert np.all(d_next >= d - fall - 1e-12)
+            tight += int(np.any((fall > 0) & (d - d_next > 0.5 * fall)))
+            d = d_next
+        assert tight > 10  # the bound is close on some pairs, not just safe
+
+
+def test_the_pose_bound_is_tighter_than_the_joints_for_a_far_joint(baxter: qpmp.Robot) -> None:
+    """The shoulder joint's reach over the hand is about a metre; for a turn of the shoulder by
+    1e-3 rad the pose bound (the hand's centre displacement plus its size times the angle) is
+    close to the true motion, and smaller than the joints' bound whenever a far joint turns."""
+    geoms = baxter.collision_geoms
+    hand = next(g for g, geom in enumerate(geoms) if geom.link == "left_hand")
+    reach = joint_reach(baxter, geoms)
+    radius = np.array([g.bounding_radius for g in geoms])
+    motion = PairMotion(reach[[hand]], radius, np.array([hand]), np.array([-1]))
+    checker = CollisionChecker(baxter, [qpmp.Box((1.0, 1.0, 1.0), (0.1, 0.1, 0.1))])
+    q = np.zeros(7)
+    motion.fall(q, *checker.geom_poses(q))
+    q2 = q.copy()
+    q2[0] = 1e-3
+    fall = motion.fall(q2, *checker.geom_poses(q2))[0]
+    moved = np.linalg.norm(baxter.geom_poses(q2)[0][hand] - baxter.geom_poses(q)[0][hand])
+    assert moved <= fall < reach[hand, 0] * 1e-3
+    assert fall < moved + radius[hand] * 1e-3 + 1e-9
+
+
+@pytest.mark.parametrize("name", ["report_baxter", "report_elbow"])
+def test_the_cache_reads_what_a_full_query_reads_below_its_threshold(name: str) -> None:
+    """Queries along a walk (steps, jumps, product picked up and put down, repeated and growing
+    thresholds at one configuration): every pair below the threshold is exact and equal to the
+    full query, bitwise; every other pair reads a lower bound at least the threshold."""
+    task = qpmp.Task.load(name)
+    robot = task.robot
+    settings = CollisionSettings(0.02, 0.10, 0.3)
+    rng = np.random.default_rng(2)
+    for rows in (
+        CollisionRows(robot, task.obstacles, settings, task.product),
+        SelfCollisionRows(robot, settings, task.product),
+    ):
+        reference = (
+            CollisionChecker(robot, task.obstacles, task.product, moving_only=True)
+            if isinstance(rows, CollisionRows)
+            else SelfCollisionChecker(robot, task.product)
+        )
+        q, carrying, skipped = task.start.copy(), False, 0
+        for k in range(200):
+            if k % 40 == 39:
+                carrying = not carrying
+            q = q + rng.normal(size=robot.n) * (0.3 if k % 50 == 0 else 0.004)
+            q = np.clip(q, robot.lower, robot.upper)
+            full = reference.distances(q, max_distance=0.1, carrying=carrying)
+            for below in sorted(rng.choice([0.0099, 0.0199, 0.05, 0.1], size=2)):
+                got = rows.distances(q, carrying, below)
+                check = full.exact & (full.distance < below)
+                assert np.all(got.exact[check])
+                np.testing.assert_array_equal(got.distance[check], full.distance[check])
+                np.testing.assert_array_equal(got.normal[check], full.normal[check])
+                # a pair read exactly reads what the full query reads; any other reads a bound
+                np.testing.assert_array_equal(got.distance[got.exact], full.distance[got.exact])
+                assert np.all(got.distance[~got.exact] >= below)
+                truth = reference.distances(q, carrying=carrying).distance
+                assert np.all(got.distance <= truth + 1e-12)
+                skipped += int(np.sum(got.distance < truth - 1e-6))  # read a bound, not measured
+        assert skipped > 0
+
+
+@pytest.mark.parametrize("name", ["report_baxter", "report_elbow"])
+def test_rows_hold_only_when_every_row_holds(name: str) -> None:
+    """rows_hold (no distance query) is never True for a step that breaks a row of the full rows.
+    Configurations from the task's QP plan, which slides along the bench and the body at the
+    safety distances."""
+    task = qpmp.Task.load(name)
+    robot = task.robot
+    path = qpmp.plan(task, method="qp", escape="none").q[::5]
+    settings = CollisionSettings(0.02, 0.10, 0.3)
+    rng = np.random.default_rng(4)
+    certified = broken = 0
+    for make in (
+        lambda: CollisionRows(robot, task.obstacles, settings, task.product),
+        lambda: SelfCollisionRows(robot, settings, task.product),
+    ):
+        rows, reference = make(), make()
+        for q in path:
+            rows.distances(q, False, 0.0099)  # as the guard leaves it
+            for scale in (1e-4, 3e-3, 3e-2, 0.3):
+                x = rng.normal(size=robot.n) * scale
+                holds = rows.holds(q, False, x)
+                C, lo, active = reference.rows(q, False)
+                ok = bool(np.all(C[active] @ x >= lo[active]))
+                assert ok or not holds
+                certified += holds
+                broken += not ok
+    assert certified > 10  # and it does certify steps
+    assert broken > 0  # the check can fail: some steps do break a row
+
+
+def test_a_plan_with_every_pair_measured_every_query_is_the_same_plan() -> None:
+    """With the motion bound switched off (every pair measured at every query, every row computed
+    every step), report_elbow's QP plan is bitwise the same."""
+    task = qpmp.Task.load("report_elbow")
+    entry = qpmp.methods.get("qp")
+    plans = []
+    for bounded in (True, False):
+        loop, options = entry.parse({"escape": "none"})
+        rule, _ = entry.build(task, options, loop)
+        if not bounded:
+            rule.stack.holds = lambda request, dtheta, tol: False
+            for block in rule.stack.row_blocks:
+                motion = block.collisions.cache.motion
+                motion.fall = lambda q, pos, rot, m=motion: np.full(len(m.a), 1e9)
+        plans.append(qpmp.planning.run_task(task, rule, loop))
+    assert plans[0].status is plans[1].status is qpmp.Status.SUCCESS
+    np.testing.assert_array_equal(plans[0].q, plans[1].q)
+
+
+def test_the_reach_bounds_the_distance_from_the_joint_axis(elbow: qpmp.Robot) -> None:
+    """Independent of the chain sum: over many configurations, the flange's points' distance from
+    joint 1's axis (MuJoCo's xanchor, xaxis) stays within R."""
+    geoms = elbow.collision_geoms
+    reach = joint_reach(elbow, geoms)
+    g = next(k for k, geom in enumerate(geoms) if geom.name == "flange")
+    rng = np.random.default_rng(0)
+    far = 0.0
+    for _ in range(300):
+        q = rng.uniform(elbow.lower, elbow.upper)
+        points = geom_points(elbow, q, qpmp.Product(0, 1))[g]
+        anchor, axis = elbow.data.xanchor[0], elbow.data.xaxis[0]
+        rel = points - anchor
+        far = max(far, float(np.max(np.linalg.norm(rel - np.outer(rel @ axis, axis), axis=1))))
+    assert 0.5 * reach[g, 0] < far <= reach[g, 0]
