@@ -48,10 +48,11 @@ class RowBlock:
         """The step to take, given the QP's ``dtheta`` (default: unchanged)."""
         return dtheta
 
-    def holds(self, request: StepRequest, dtheta: Array) -> bool:
-        """Whether every row of this block at ``request`` certainly holds for ``dtheta``, known without
-        computing the rows (default False: cannot say, so the rows are computed and checked). A
-        block that overrides this must never answer True for a step that breaks one of its rows."""
+    def holds(self, request: StepRequest, dtheta: Array, tol: float) -> bool:
+        """Whether every row of this block at ``request`` holds for ``dtheta`` to ``tol``, found more
+        cheaply than by :meth:`fill` (default False: cannot say, so the rows are filled and checked).
+        A block that overrides this must never answer True for a step that breaks one of its rows
+        by more than ``tol``."""
         return False
 
     @property
@@ -183,13 +184,12 @@ class BlockStack:
         return lower, upper
 
     def holds(self, request: StepRequest, dtheta: Array, tol: float) -> bool:
-        """Whether no row at ``request`` binds ``dtheta``: the bound rows computed (:meth:`fill_bounds`)
-        and none broken by more than ``tol``, and every other block sure its rows hold
-        (:meth:`RowBlock.holds`), without computing them."""
+        """Whether no row at ``request`` is broken by ``dtheta`` by more than ``tol``: the bound rows
+        computed (:meth:`fill_bounds`) and checked, every other block by its :meth:`RowBlock.holds`."""
         lower, upper = self.fill_bounds(request)
         if np.any(lower - dtheta > tol) or np.any(dtheta - upper > tol):
             return False
-        return all(block.holds(request, dtheta) for block in self.row_blocks)
+        return all(block.holds(request, dtheta, tol) for block in self.row_blocks)
 
     def fill(self, request: StepRequest) -> NDArray[np.intp]:
         """Every block's rows at ``request`` into the buffers; returns the rows that can bind."""

@@ -90,18 +90,18 @@ class JointRows:
 
 
 class PairDistanceCache(Generic[D]):
-    r"""A checker's ``distances(q, max_distance, carrying, pairs)``, measuring only the pairs that may
-    have come within the distance asked for.
+    r"""A checker's ``distances(q, max_distance, carrying, pairs)``, measuring only the pairs asked for
+    or that may have come within the distance asked for.
 
     Each pair keeps a lower bound on its distance: what it read when last measured (its distance,
     or the checker's own lower bound), less how far it may have closed since, summed query by
     query (:class:`qpmp.motion_bound.PairMotion`). A query ``below`` a distance (at most
     ``max_distance``, the influence distance, which is also the checker's pre-filter cutoff)
-    measures the pairs whose bound is less; the others read their bound (``exact`` False), as
-    pairs the checker's own pre-filter skips do. So every pair below ``below`` reads exactly what a
-    full query would. A change of ``carrying`` measures every pair. Queries at the configuration
-    of the last one only measure what it left out: the guard's check of the next configuration is
-    the start of the next step's rows.
+    measures the pairs whose bound is less, and a query of ``pairs`` those; every other pair reads
+    its bound (``exact`` False), as pairs the checker's own pre-filter skips do. So every pair asked
+    for reads exactly what a full query would. A change of ``carrying`` measures every pair.
+    Queries at one configuration measure each pair once: the guard's check of the next
+    configuration is the start of the next step's rows.
     """
 
     def __init__(
@@ -118,57 +118,104 @@ class PairDistanceCache(Generic[D]):
         self._bound = np.full(len(motion.a), -np.inf)  # nothing measured yet
         self._carrying: bool | None = None
         self._key = b""
-        self._last: D | None = None
-        self._below = -np.inf  # the last result holds every pair below this exactly
+        self._last: D | None = None  # the distances at ``_key``
+        self._measured = np.zeros(len(motion.a), dtype=bool)  # the pairs measured at ``_key``
 
     def bounds(self, q: Array, carrying: bool) -> Array:
-        """Every pair's lower bound at ``q`` (exact where measured there); a buffer, do not keep."""
+        """Every pair's lower bound at ``q`` (what it read where measured there); a buffer, do not keep."""
         q = np.asarray(q, dtype=float)
         key = q.tobytes()
         if key != self._key:
             self._bound -= self.motion.fall(q, *self.poses(q))
-            self._key, self._last, self._below = key, None, -np.inf
+            self._key, self._last = key, None
+            self._measured.fill(False)
         if carrying != self._carrying:
             self._bound.fill(-np.inf)
-            self._carrying, self._last, self._below = carrying, None, -np.inf
+            self._carrying, self._last = carrying, None
+            self._measured.fill(False)
         return self._bound
 
-    def __call__(self, q: Array, carrying: bool, below: float | None = None) -> D:
-        """Distances at ``q``: exact for every pair below ``below`` (default ``max_distance``)."""
-        below = self.max_distance if below is None else min(below, self.max_distance)
+    def __call__(
+        self, q: Array, carrying: bool, below: float | None = None, pairs: NDArray[np.intp] | None = None
+    ) -> D:
+        """Distances at ``q``: exact for ``pairs`` (if given; else every pair below ``below``, default
+        ``max_distance``)."""
         bound = self.bounds(q, carrying)
+        if pairs is None:
+            below = self.max_distance if below is None else min(below, self.max_distance)
+            wanted = bound < below
+        else:
+            wanted = np.zeros(len(bound), dtype=bool)
+            wanted[pairs] = True
+        wanted &= ~self._measured
         last = self._last
-        if last is None:
-            near = np.flatnonzero(bound < below)
-            pairs = None if near.size == len(bound) else near
-            dist = self.measure(q, max_distance=self.max_distance, carrying=carrying, pairs=pairs)
-        else:  # measured here before, below self._below: measure only the pairs between
-            if below <= self._below:
-                return last
-            near = np.flatnonzero((bound >= self._below) & (bound < below))
-            if not near.size:
-                self._below = below
-                return last
-            dist = self.measure(q, max_distance=self.max_distance, carrying=carrying, pairs=near)
-            done = bound < self._below
+        if last is not None and not wanted.any():
+            return last
+        near = np.flatnonzero(wanted)
+        every = near.size == len(bound)
+        dist = self.measure(
+            q, max_distance=self.max_distance, carrying=carrying, pairs=None if every else near
+        )
+        if last is not None:  # the pairs measured here before keep what they read
+            done = self._measured
             for name in ("exact", *_WITNESS_FIELDS):
                 if hasattr(dist, name):
                     getattr(dist, name)[done] = getattr(last, name)[done]
         measured = dist.distance[near]
         dist.distance[:] = bound  # the pairs not measured here read their bound
         dist.distance[near] = bound[near] = measured
-        self._last, self._below = dist, below
+        self._measured[near] = True
+        self._last = dist
         return dist
 
 
 _WITNESS_FIELDS = ("point_robot", "point_obstacle", "point_a", "point_b", "normal")
 
 
-def rows_hold(
+CHECKED_PAIRS = 8  # pairs whose rows PairRows.holds computes before it leaves the check to a full fill
+
+
+class PairRows(Generic[D]):
+    """What the obstacle rows and the own-body rows share: a distance cache over their pairs
+    (``cache``, with ``settings``), and the check that a step keeps every row without computing
+    them all."""
+
+    cache: PairDistanceCache[D]
+    settings: CollisionSettings
+
+    def distances(self, q: Array, carrying: bool = False, below: float | None = None) -> D:
+        """Distances at ``q``, exact below ``below`` (default: the influence distance); the others
+        read a lower bound (:class:`PairDistanceCache`)."""
+        return self.cache(q, carrying, below)
+
+    def rows(
+        self,
+        q: Array,
+        carrying: bool = False,
+        out: tuple[Array, Array] | None = None,
+        pairs: NDArray[np.intp] | None = None,
+    ) -> tuple[Array, Array, NDArray[np.intp]]:
+        """(C, lo, active) at ``q``; with ``pairs``, the rows of those pairs only."""
+        raise NotImplementedError
+
+    def holds(self, q: Array, carrying: bool, dtheta: Array, tol: float) -> bool:
+        """Whether every row at ``q`` holds for ``dtheta`` to ``tol``: the pairs whose lower bound
+        settles it (:func:`uncertain_pairs`) are not measured; the rows of up to CHECKED_PAIRS others
+        are computed and checked."""
+        pairs = uncertain_pairs(self.cache, self.settings, q, carrying, dtheta)
+        if not pairs.size:
+            return True
+        if pairs.size > CHECKED_PAIRS:
+            return False
+        C, lo, active = self.rows(q, carrying, pairs=pairs)
+        return bool(np.all(C[active] @ dtheta >= lo[active] - tol))
+
+
+def uncertain_pairs(
     cache: PairDistanceCache[Any], settings: CollisionSettings, q: Array, carrying: bool, dtheta: Array
-) -> bool:
-    r"""Whether every collision row of the cache's pairs at ``q`` holds for ``dtheta``, decided from the
-    pairs' lower bounds :math:`\ell` alone (no distance query).
+) -> NDArray[np.intp]:
+    r"""The pairs whose collision rows at ``q`` might not hold for ``dtheta``, judged from the pairs'
+    lower bounds :math:`\ell` alone (no distance query).
 
     A row :math:`\hat n^\top J \Delta\theta \ge -\xi (d - d_s)` (witness or axis point, with its
     :math:`d \ge \ell`) holds when :math:`\sum_j R_j \lvert\Delta\theta_j\rvert \le \xi(\ell - d_s)`
@@ -183,10 +230,11 @@ def rows_hold(
     closing = np.vecdot(cache.motion.reach, np.abs(dtheta))
     slack = bound - s.d_safe
     slack *= s.gain
-    return bool(np.all((bound >= s.d_influence) | ((bound > s.d_safe) & (closing <= slack))))
+    sure = (bound >= s.d_influence) | ((bound > s.d_safe) & (closing <= slack))
+    return np.flatnonzero(~sure)
 
 
-class CollisionRows:
+class CollisionRows(PairRows[Distances]):
     """Rows ``C[k] Δθ ≥ lo[k]`` for every (moving geom, obstacle) pair: one for the FCL witness
     point, and for capsules AXIS_SAMPLES more; rows of far pairs get ``lo = -inf``."""
 
@@ -230,20 +278,15 @@ class CollisionRows:
         """Number of rows (fixed for the lifetime of the object)."""
         return len(self.names)
 
-    def distances(self, q: Array, carrying: bool = False, below: float | None = None) -> Distances:
-        """FCL distances at ``q``, exact below ``below`` (default: the influence distance); the others
-        read a lower bound (:class:`PairDistanceCache`)."""
-        return self.cache(q, carrying, below)
-
-    def holds(self, q: Array, carrying: bool, dtheta: Array) -> bool:
-        """Whether every row at ``q`` certainly holds for ``dtheta``, without measuring: :func:`rows_hold`."""
-        return rows_hold(self.cache, self.settings, q, carrying, dtheta)
-
     def rows(
-        self, q: Array, carrying: bool = False, out: tuple[Array, Array] | None = None
+        self,
+        q: Array,
+        carrying: bool = False,
+        out: tuple[Array, Array] | None = None,
+        pairs: NDArray[np.intp] | None = None,
     ) -> tuple[Array, Array, NDArray[np.intp]]:
         """(C, lo, active) at ``q``: ``C`` (n_rows, n), ``lo`` (n_rows,) with ``-inf`` on inactive
-        rows, and the active rows' numbers.
+        rows, and the active rows' numbers; with ``pairs``, only those pairs' rows.
 
         With ``out`` (buffers whose inactive rows already read ``C = 0``, ``lo = -inf``), only the
         active rows are written: no pass over the far pairs. The caller clears them afterwards.
@@ -254,9 +297,9 @@ class CollisionRows:
         else:
             C, lo = out
         active: list[int] = []
-        dist = self.distances(q, carrying)
-        near = (dist.exact & (dist.distance < s.d_influence)).nonzero()[0] if dist.exact.any() else ()
-        for pair in near:
+        dist = self.cache(q, carrying, pairs=pairs)
+        near = _near(dist.exact, dist.distance, s.d_influence, pairs)
+        for pair in near.tolist():
             k, d = int(self._witness_row[pair]), float(dist.distance[pair])
             body = int(self._body[dist.geom[pair]])
             C[k] = dist.normal[pair] @ self.robot.point_jacobian(q, body, dist.point_robot[pair])
@@ -270,6 +313,14 @@ class CollisionRows:
                 lo[k + e] = -s.gain * (d_end - s.d_safe)
                 active.append(k + e)
         return C, lo, np.array(active, dtype=np.intp)
+
+
+def _near(
+    exact: NDArray[np.bool_], distance: Array, d_influence: float, pairs: NDArray[np.intp] | None
+) -> NDArray[np.intp]:
+    """The pairs (of ``pairs``, or all) measured exactly closer than ``d_influence``: those with rows."""
+    near = exact & (distance < d_influence)
+    return np.flatnonzero(near) if pairs is None else pairs[near[pairs]]
 
 
 class JointPositionBlock(BoundBlock):
@@ -318,9 +369,10 @@ class PairBlock(RowBlock):
         """Whether the product is held on this step's segment."""
         return bool(self.product is not None and self.product.carried(request.segment))
 
-    def holds(self, request: StepRequest, dtheta: Array) -> bool:
-        """Whether every row certainly holds for ``dtheta`` (:func:`rows_hold`; no distance query)."""
-        return self.collisions.holds(request.q, self.carrying(request), dtheta)
+    def holds(self, request: StepRequest, dtheta: Array, tol: float) -> bool:
+        """Whether every row holds for ``dtheta`` to ``tol`` (:meth:`PairRows.holds`: the far pairs'
+        bounds, and the rows of the few others)."""
+        return self.collisions.holds(request.q, self.carrying(request), dtheta, tol)
 
     def accept(self, request: StepRequest, dtheta: Array) -> Array:
         """The guard (:func:`guard_step`) on every pair of the block."""
@@ -364,7 +416,7 @@ class CollisionBlock(PairBlock):
         return self._filled
 
 
-class SelfCollisionRows:
+class SelfCollisionRows(PairRows[PairDistances]):
     """Rows ``C[k] Δθ ≥ lo[k]`` for the robot's own pairs (:mod:`qpmp.self_collision`): both witness
     points may move, so ``C[k] = n̂ᵀ (J_a(p_a) - J_b(p_b))``; rows of far pairs get ``lo = -inf``."""
 
@@ -392,17 +444,12 @@ class SelfCollisionRows:
         """Number of rows: one per counted pair."""
         return self.checker.n_pairs
 
-    def distances(self, q: Array, carrying: bool = False, below: float | None = None) -> PairDistances:
-        """Pair distances at ``q``, exact below ``below`` (default: the influence distance); the others
-        read a lower bound (:class:`PairDistanceCache`)."""
-        return self.cache(q, carrying, below)
-
-    def holds(self, q: Array, carrying: bool, dtheta: Array) -> bool:
-        """Whether every row at ``q`` certainly holds for ``dtheta``, without measuring: :func:`rows_hold`."""
-        return rows_hold(self.cache, self.settings, q, carrying, dtheta)
-
     def rows(
-        self, q: Array, carrying: bool = False, out: tuple[Array, Array] | None = None
+        self,
+        q: Array,
+        carrying: bool = False,
+        out: tuple[Array, Array] | None = None,
+        pairs: NDArray[np.intp] | None = None,
     ) -> tuple[Array, Array, NDArray[np.intp]]:
         """(C, lo, active) at ``q``, as :meth:`CollisionRows.rows`."""
         s = self.settings
@@ -410,8 +457,8 @@ class SelfCollisionRows:
             C, lo = np.zeros((self.n_rows, self.robot.n)), np.full(self.n_rows, -np.inf)
         else:
             C, lo = out
-        dist = self.distances(q, carrying)
-        active = np.flatnonzero(dist.exact & (dist.distance < s.d_influence))
+        dist = self.cache(q, carrying, pairs=pairs)
+        active = _near(dist.exact, dist.distance, s.d_influence, pairs)
         for k in active.tolist():
             jac = self.robot.point_jacobian(q, int(self._body_a[k]), dist.point_a[k])
             if not self._static_b[k]:
