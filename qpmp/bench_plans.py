@@ -85,7 +85,10 @@ def timed_plan(task: qpmp.Task, method: str) -> dict[str, Any]:
     for block in stack.row_blocks if stack is not None else []:
         rows = getattr(block, "collisions", None)
         if isinstance(rows, CollisionRows | SelfCollisionRows):
-            rows.distances = clock.wrap(rows.distances, "collision")  # type: ignore[method-assign]
+            cache = rows.cache  # the queries: the checkers, and the motion bounds that spare them
+            cache.measure = clock.wrap(cache.measure, "collision")
+            cache.poses = clock.wrap(cache.poses, "collision")
+            cache.motion.fall = clock.wrap(cache.motion.fall, "collision")  # type: ignore[method-assign]
     backend = getattr(rule, "backend", None)
     if backend is not None:
         backend.solve = clock.wrap(backend.solve, "solver")

@@ -295,7 +295,10 @@ class CollisionChecker:
         """The covering spheres' bound of :meth:`lower_bounds` for ``pairs`` only, shape (len(pairs),)."""
         g, o = self.geom_index[pairs], self.obstacle_index[pairs]
         spheres = self._geom_spheres[g]  # (k, SUB_SPHERES)
-        rel = self._sphere_centres(centres, rotations)[spheres] - self._box_centre[o, None]
+        owner = self._sphere_geom[spheres]
+        rel = rotations[owner, :, 2] * self._sphere_offset[spheres]  # as _sphere_centres, for these
+        rel += centres[owner]
+        rel -= self._box_centre[o, None]
         np.abs(rel, out=rel)
         rel -= self._box_half[o, None]
         np.maximum(rel, 0.0, out=rel)

@@ -1,4 +1,4 @@
-r"""How far a robot's collision geoms can move between two configurations: a bound without FK.
+r"""How far a robot's collision geoms can move between two configurations.
 
 Every point :math:`p` of a geom moves, between configurations :math:`q` and :math:`q'`, by at most
 
@@ -8,11 +8,18 @@ where :math:`R_{gj}` bounds the distance of any point of geom :math:`g` from the
 :math:`j`, over all configurations (0 when the geom does not move with the joint). Change the
 joints one at a time: each change turns the geom about one axis, moving a point at distance
 :math:`\rho` from it along an arc of length :math:`\rho\,\lvert\Delta q_j\rvert`, at least the
-chord. :math:`R_{gj}` follows from the kinematic tree alone (the triangle inequality along the
-chain from the joint's anchor to the geom): the anchor's offset in its body, then for every body
-below, down to the geom's, its offset from its parent plus twice each of its own joints' anchor
-offsets (a hinge off the body origin swings the origin by at most that much), then the geom
-centre's offset in its body and the geom's bounding radius.
+chord. :math:`R_{gj}` follows from the kinematic chain: between joint :math:`j` and the next
+hinge :math:`k` below it on the way to the geom nothing moves, so the distance of :math:`k`'s
+anchor :math:`a_k` from :math:`j`'s axis is the same in every configuration, and (the distance
+from a line being 1-Lipschitz)
+
+.. math:: R_{gj} = \operatorname{dist}(a_k, \text{axis}_j) + A_{gk},\qquad
+    A_{gk} = \lVert a_{k'} - a_k\rVert + A_{gk'},
+
+with :math:`A_{gk}` the farthest any point of the geom gets from :math:`a_k`; for the last hinge
+above the geom, whose body carries it rigidly, both are the exact largest distances of the geom's
+hull (box corners, the ends of a capsule's or sphere's core plus the radius). All of these are
+read off MuJoCo's frames in one configuration.
 
 Where the geoms' poses at both configurations are known (MuJoCo computes them anyway), a point
 at most :math:`\rho_g` (the bounding radius) from its geom's centre :math:`c` moves by at most
@@ -35,6 +42,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
@@ -47,32 +55,61 @@ def joint_reach(robot: Robot, geoms: Sequence[CollisionGeom], product: Product |
     """``R`` of shape (len(geoms), n): ``R[g, j]`` bounds the distance of any point of geom ``g``
     from hinge ``j``'s axis in every configuration (0 where ``g`` does not move with ``j``).
 
-    A geom with ``geom_id`` -1 is the carried ``product`` (centred at ``product.offset`` in the
-    tool frame, on the tool site's body).
+    A geom with ``geom_id`` -1 is the carried ``product`` (a box centred at ``product.offset`` in
+    the tool frame, on the tool site's body).
     """
-    model = robot.model
-    anchor = np.linalg.norm(model.jnt_pos, axis=1)
-    # per body: its origin's largest distance from its parent's, whatever its own joints' angles
-    swing = np.linalg.norm(model.body_pos, axis=1)
-    np.add.at(swing, model.jnt_bodyid, 2.0 * anchor)
+    model, data = robot.model, robot.data
+    robot.forward(np.clip(np.zeros(robot.n), robot.lower, robot.upper))
+    anchor, axis = data.xanchor, data.xaxis
     reach = np.zeros((len(geoms), robot.n))
     for g, geom in enumerate(geoms):
-        if geom.geom_id >= 0:
-            local = float(np.linalg.norm(model.geom_pos[geom.geom_id]))
-        else:
-            if product is None:
-                raise ValueError(f"geom {geom.name!r} is the product, but no product was given")
-            site = robot.tool_site
-            local = float(np.linalg.norm(model.site_pos[site]) + np.linalg.norm(product.offset))
-        tail = local + geom.bounding_radius  # farthest point of the geom from its body's origin
-        body = geom.body_id
-        while body != 0:  # up the chain: every joint on it moves the geom
-            joints = np.flatnonzero(model.jnt_bodyid == body)
-            # the body's other hinges may swing its origin about this one's anchor
-            reach[g, joints] = anchor[joints] + 2.0 * anchor[joints].sum() + tail
-            tail += swing[body]
-            body = int(model.body_parentid[body])
+        points, radius = _hull(robot, geom, product)
+        below: int | None = None  # the next hinge below, on the way from the joint to the geom
+        farthest = 0.0  # A: how far the geom's points get from that hinge's anchor
+        for j in _chain(model, geom.body_id):
+            if below is None:
+                reach[g, j] = np.max(_from_axis(points, anchor[j], axis[j])) + radius
+                farthest = float(np.max(np.linalg.norm(points - anchor[j], axis=1))) + radius
+            else:
+                reach[g, j] = _from_axis(anchor[below][None], anchor[j], axis[j])[0] + farthest
+                farthest += float(np.linalg.norm(anchor[below] - anchor[j]))
+            below = j
     return reach
+
+
+def _chain(model: mujoco.MjModel, body: int) -> list[int]:
+    """The hinges that move ``body``, the last applied first (MuJoCo applies a body's joints in order)."""
+    out: list[int] = []
+    while body != 0:
+        out += np.flatnonzero(model.jnt_bodyid == body)[::-1].tolist()
+        body = int(model.body_parentid[body])
+    return out
+
+
+def _from_axis(points: Array, anchor: Array, axis: Array) -> Array:
+    """Distances of ``points`` (k, 3) from the line through ``anchor`` along the unit ``axis``."""
+    rel = points - anchor
+    return np.asarray(np.linalg.norm(rel - np.outer(rel @ axis, axis), axis=1))
+
+
+_CORNERS = np.array([[x, y, z] for x in (-1.0, 1.0) for y in (-1.0, 1.0) for z in (-1.0, 1.0)])
+
+
+def _hull(robot: Robot, geom: CollisionGeom, product: Product | None) -> tuple[Array, float]:
+    """World points whose ``radius``-balls cover the geom, in the configuration ``robot.data`` holds:
+    a box's corners (radius 0), the ends of a capsule's or sphere's core (its radius)."""
+    data = robot.data
+    if geom.geom_id >= 0:
+        centre, rotation = data.geom_xpos[geom.geom_id], data.geom_xmat[geom.geom_id].reshape(3, 3)
+    else:
+        if product is None:
+            raise ValueError(f"geom {geom.name!r} is the product, but no product was given")
+        rotation = data.site_xmat[robot.tool_site].reshape(3, 3)
+        centre = data.site_xpos[robot.tool_site] + rotation @ product.offset
+    if geom.shape == "box":
+        return centre + (_CORNERS * np.asarray(geom.size)) @ rotation.T, 0.0
+    half = geom.size[1] if geom.shape == "capsule" else 0.0
+    return centre + np.array([[0.0, 0.0, -half], [0.0, 0.0, half]]) @ rotation.T, float(geom.size[0])
 
 
 def pair_reach(reach: Array, a: NDArray[np.intp], b: NDArray[np.intp]) -> Array:
