@@ -27,7 +27,7 @@ import qpmp
 from qpmp import summary
 from qpmp._typing import Array
 from qpmp.bench import MINK_DAQP, mink_step
-from qpmp.methods import METHODS
+from qpmp.methods import METHODS, POSTURE_CACHE
 from qpmp.planners import StepRequest
 from qpmp.planners.limits import CollisionRows, SelfCollisionRows
 from qpmp.planners.loop import LoopOptions
@@ -71,6 +71,7 @@ def timed_plan(task: qpmp.Task, method: str) -> dict[str, Any]:
     status, steps and timing breakdown (seconds)."""
     clock = Stopwatch()
     rule: Any
+    POSTURE_CACHE.clear()  # the set-up of a first plan: its IK posture targets computed, not reused
     t0 = time.perf_counter()
     if method == MINK_DAQP:
         loop_options, rule, ik = LoopOptions(), _MinkRule(task), 0.0

@@ -15,6 +15,7 @@ texts and a ``record()`` method), ``rule`` an object with ``step(request) -> dth
 
 from __future__ import annotations
 
+import collections
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, fields
@@ -23,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from qpmp._options import option_help
+from qpmp._typing import Array
 from qpmp.collision import CollisionChecker
 from qpmp.errors import JointError, OptionError, PoseError
 from qpmp.planners.bmatrix import DAMPING_CONVENTION, BMatrixOptions, BMatrixStep
@@ -104,6 +106,66 @@ def build_bmatrix(
     return rule, {}
 
 
+class PostureCache:
+    """The IK posture targets of the last ``size`` tasks, by what they depend on (:func:`_posture_key`):
+    a second plan of one task (another variant in a sweep, a benchmark round, the escape switched
+    on or off) reuses them. They are a deterministic function of that key, so plans are the same
+    with or without the cache; ``get`` returns copies (an escape replaces a segment's target)."""
+
+    def __init__(self, size: int = 32) -> None:
+        self.size = size
+        self._entries: collections.OrderedDict[tuple[Any, ...], list[Array | None]] = (
+            collections.OrderedDict()
+        )
+        self.hits = 0
+
+    def get(self, key: tuple[Any, ...]) -> list[Array | None] | None:
+        """The cached targets for ``key`` (copies), or None."""
+        found = self._entries.get(key)
+        if found is None:
+            return None
+        self._entries.move_to_end(key)
+        self.hits += 1
+        return [None if t is None else t.copy() for t in found]
+
+    def put(self, key: tuple[Any, ...], targets: list[Array | None]) -> None:
+        """Keep (copies of) ``targets`` for ``key``, dropping the least recently used beyond ``size``."""
+        self._entries[key] = [None if t is None else t.copy() for t in targets]
+        self._entries.move_to_end(key)
+        while len(self._entries) > self.size:
+            self._entries.popitem(last=False)
+
+    def clear(self) -> None:
+        """Forget every entry."""
+        self._entries.clear()
+
+
+POSTURE_CACHE = PostureCache()
+
+
+def _posture_key(task: Task, options: QpOptions) -> tuple[Any, ...] | None:
+    """What the posture targets depend on: the robot (its model file or name, limits and collision
+    geoms), start, waypoints, obstacles, product and the distances and margin they keep; None
+    (no caching) with user constraint blocks, which may judge states in ways a key cannot see."""
+    if options.constraints:
+        return None
+    robot, product = task.robot, task.product
+    return (
+        str(robot.path or robot.name),
+        robot.lower.tobytes(),
+        robot.upper.tobytes(),
+        robot.model.geom_size.tobytes(),
+        robot.model.body_pos.tobytes(),
+        task.start.tobytes(),
+        np.asarray(task.waypoints).tobytes(),
+        tuple((b.center.tobytes(), b.size.tobytes()) for b in task.obstacles),
+        None if product is None else (product.pick, product.place, product.size),
+        options.d_safe,
+        options.d_safe_self if options.self_collision else None,
+        options.limit_margin,
+    )
+
+
 def build_qp(task: Task, options: QpOptions, loop: LoopOptions) -> tuple[QpStep, dict[str, Any]]:
     """The QP step rule for ``task``: refuses a start in collision (obstacles, own body, self) and
     waypoints inside obstacles, computes the IK posture targets when the options ask for them, and
@@ -150,19 +212,24 @@ def build_qp(task: Task, options: QpOptions, loop: LoopOptions) -> tuple[QpStep,
     )
     targets, t_ik = None, time.perf_counter()
     if options.wants_posture(robot):
-        near = [
-            bool(product and (product.carried(k) or product.carried(k + 1)))
-            for k in range(len(task.waypoints))
-        ]
-        targets = posture_targets(
-            robot,
-            task.start,
-            task.waypoints,
-            lambda q, carry: validity.slack(q, carry)[0],
-            near,
-            options.limit_margin,
-            0.0,
-        )
+        key = _posture_key(task, options)
+        targets = POSTURE_CACHE.get(key) if key is not None else None
+        if targets is None:
+            near = [
+                bool(product and (product.carried(k) or product.carried(k + 1)))
+                for k in range(len(task.waypoints))
+            ]
+            targets = posture_targets(
+                robot,
+                task.start,
+                task.waypoints,
+                lambda q, carry: validity.slack(q, carry)[0],
+                near,
+                options.limit_margin,
+                0.0,
+            )
+            if key is not None:
+                POSTURE_CACHE.put(key, targets)
     ik_time = time.perf_counter() - t_ik
     rule = QpStep(robot, default_blocks(robot, task.obstacles, options, product), options, targets)
     rule.ik_time = ik_time

@@ -121,3 +121,61 @@ def test_old_bmatrix_files_keep_the_damping_they_ran_with(tmp_path: Path) -> Non
     old = qpmp.Trajectory.load(traj.save(tmp_path / "old.npz"))
     assert old.options["damping"] == pytest.approx(0.0025)
     assert old.options["damping_convention"] == 2
+
+
+def test_posture_targets_are_reused_across_plans_of_one_task() -> None:
+    """A second QP plan of a task reuses the first's IK posture targets (a sweep's variants, a
+    benchmark's rounds): same targets, same plan, a fraction of the IK time; anything the targets
+    depend on (an obstacle, a safety distance) asks for new ones; user blocks switch reuse off."""
+    from qpmp.methods import POSTURE_CACHE
+
+    task = qpmp.Task.load("report_baxter_direct")
+    POSTURE_CACHE.clear()
+    hits = POSTURE_CACHE.hits
+    first = qpmp.plan(task, method="qp", escape="none")
+    second = qpmp.plan(task, method="qp")  # the escape on: other options, same targets
+    assert POSTURE_CACHE.hits == hits + 1
+    assert second.options["posture_targets"] == first.options["posture_targets"]
+    assert second.ik_time < 0.05 * first.ik_time
+    again = qpmp.plan(task, method="qp", escape="none")
+    np.testing.assert_array_equal(again.q, first.q)
+
+    POSTURE_CACHE.clear()  # cold: the same plan
+    np.testing.assert_array_equal(qpmp.plan(task, method="qp", escape="none").q, first.q)
+
+    moved = qpmp.Task(
+        task.robot,
+        task.start,
+        task.waypoints,
+        [*task.obstacles, qpmp.Box((2.0, 2.0, 2.0), (0.1, 0.1, 0.1))],
+        product=task.product,
+    )
+    for other, options in ((moved, {}), (task, {"d_safe": 0.025}), (task, {"constraints": [ToolAbove(0.0)]})):
+        hits = POSTURE_CACHE.hits
+        qpmp.plan(other, method="qp", escape="none", max_steps=5, **options)
+        assert POSTURE_CACHE.hits == hits
+
+
+def test_the_posture_cache_hands_out_copies() -> None:
+    from qpmp.methods import PostureCache
+
+    cache = PostureCache(size=2)
+    cache.put(("a",), [np.zeros(3), None])
+    got = cache.get(("a",))
+    assert got is not None and got[1] is None
+    got[0][:] = 1.0
+    assert np.all(cache.get(("a",))[0] == 0.0)  # type: ignore[index]
+    cache.put(("b",), [])
+    cache.put(("c",), [])
+    assert cache.get(("a",)) is None  # least recently used, dropped beyond size
+
+
+class ToolAbove(qpmp.RowBlock):
+    """A user block whose one row is never active (only its presence counts here)."""
+
+    def __init__(self, h: float) -> None:
+        self.names = ["tool z"]
+        self.h = h
+
+    def rows(self, request: StepRequest) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return np.zeros((1, len(request.q))), np.array([-np.inf]), np.array([np.inf])
