@@ -188,10 +188,12 @@ def run(args: argparse.Namespace) -> int:
     print(f"\n{SCALING_METHOD} default step against the number of boxes (median µs):")
     print(summary.table(scale_header, scale_rows))
     qp_med = float(np.median(times[QP_DEFAULT]))
+    qp_p95 = float(np.percentile(times[QP_DEFAULT], 95))
     bm_med = float(np.median(times[BMATRIX]))
     targets = (
         f"Targets: QP <= 0.5x mink+daqp: {qp_med / reference:.2f};  QP <= 3x B-matrix: "
-        f"{qp_med / bm_med:.2f};  100 boxes <= 3x 3 boxes: {scaling[100] / scaling[3]:.2f}"
+        f"{qp_med / bm_med:.2f};  100 boxes <= 3x 3 boxes: {scaling[100] / scaling[3]:.2f};  "
+        f"QP p95 (its OSQP steps) <= 1.5x mink+daqp's median: {qp_p95 / reference:.2f}"
     )
     print("\n" + targets)
     if args.out is not None:
