@@ -338,6 +338,7 @@ class QpStep:
         self.escape: OmplEscape | None = None  # the global escape the loop calls when a segment stalls
         self.ik_time = 0.0  # seconds its builder spent on the IK posture targets
         self._last: tuple[StepRequest, Array, NDArray[np.intp] | None] | None = None  # request, A x, rows
+        self._solved = False  # the last step called the solver
 
     @classmethod
     def for_scene(
@@ -375,13 +376,16 @@ class QpStep:
         x = self.objective.minimiser()
         # The unconstrained minimiser is the QP's solution whenever it satisfies every row; where
         # the blocks can tell that without their rows (far pairs), the rows are not computed.
+        # Binding steps come in runs (sliding along an obstacle): after one, the rows are filled
+        # at once rather than first checked without them.
         tol = 1e-3 * self.options.residual_tol
-        if self.options.fast_path and self.stack.holds(request, x, tol):
+        if self.options.fast_path and not self._solved and self.stack.holds(request, x, tol):
             self._last = (request, x, None)
             return self.stack.accept(request, x)
         rows = self.stack.fill(request)  # the rows that can bind: the bounds, the near pairs, ...
         Ax, violation = self._residual(x, rows)
         binds = bool(violation.max() > tol)
+        self._solved = binds
         if binds or not self.options.fast_path:
             stack = self.stack
             try:
