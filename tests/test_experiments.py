@@ -49,3 +49,12 @@ def test_bench_plans_prints_the_breakdown_and_targets() -> None:
         "B-matrix plan",
     ):
         assert text in result.stdout
+
+
+def test_binding_qps_replays_every_solver() -> None:
+    result = run(str(ROOT / "experiments" / "binding_qps.py"), "--task", "report_elbow")
+    assert result.returncode == 0, result.stderr
+    for text in ("binding steps' QPs", "(shipped)", "64 slots", "daqp", "worst row violation"):
+        assert text in result.stdout
+    shipped = next(line for line in result.stdout.splitlines() if "(shipped)" in line)
+    assert float(shipped.split("|")[3]) < 1e-6  # every row holds to residual_tol

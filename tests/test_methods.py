@@ -162,9 +162,10 @@ def test_the_posture_cache_hands_out_copies() -> None:
     cache = PostureCache(size=2)
     cache.put(("a",), [np.zeros(3), None])
     got = cache.get(("a",))
-    assert got is not None and got[1] is None
+    assert got is not None and got[0] is not None and got[1] is None
     got[0][:] = 1.0
-    assert np.all(cache.get(("a",))[0] == 0.0)  # type: ignore[index]
+    again = cache.get(("a",))
+    assert again is not None and np.all(again[0] == 0.0)
     cache.put(("b",), [])
     cache.put(("c",), [])
     assert cache.get(("a",)) is None  # least recently used, dropped beyond size

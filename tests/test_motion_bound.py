@@ -12,7 +12,8 @@ import pytest
 import qpmp
 from qpmp.collision import CollisionChecker, product_geom
 from qpmp.motion_bound import PairMotion, joint_reach, pair_reach
-from qpmp.planners.limits import CollisionRows, CollisionSettings, SelfCollisionRows
+from qpmp.planners.limits import CollisionRows, CollisionSettings, PairBlock, SelfCollisionRows
+from qpmp.planners.qp import QpStep
 from qpmp.self_collision import SelfCollisionChecker
 
 
@@ -91,7 +92,7 @@ def test_pair_distances_fall_no_faster_than_the_pair_bound(name: str) -> None:
     obstacles = CollisionChecker(robot, boxes, product, moving_only=True)
     radius_own = np.array([g.bounding_radius for g in own.geoms])
     radius_obs = np.array([g.bounding_radius for g in obstacles.geoms])
-    motions = [
+    motions: list[tuple[SelfCollisionChecker | CollisionChecker, PairMotion]] = [
         (
             own,
             PairMotion(
@@ -224,11 +225,13 @@ def test_a_plan_with_every_pair_measured_every_query_is_the_same_plan() -> None:
     for bounded in (True, False):
         loop, options = entry.parse({"escape": "none"})
         rule, _ = entry.build(task, options, loop)
+        assert isinstance(rule, QpStep)
         if not bounded:
-            rule.stack.holds = lambda request, dtheta, tol: False
+            rule.stack.holds = lambda request, dtheta, tol: False  # type: ignore[method-assign]
             for block in rule.stack.row_blocks:
+                assert isinstance(block, PairBlock)
                 motion = block.collisions.cache.motion
-                motion.fall = lambda q, pos, rot, m=motion: np.full(len(m.a), 1e9)
+                motion.fall = lambda q, pos, rot, m=motion: np.full(len(m.a), 1e9)  # type: ignore[method-assign,misc]
         plans.append(qpmp.planning.run_task(task, rule, loop))
     assert plans[0].status is plans[1].status is qpmp.Status.SUCCESS
     np.testing.assert_array_equal(plans[0].q, plans[1].q)
