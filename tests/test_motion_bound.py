@@ -6,13 +6,16 @@ kinematics at both configurations, and the checkers' full distance queries.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 import pytest
 
 import qpmp
 from qpmp.collision import CollisionChecker, product_geom
 from qpmp.motion_bound import PairMotion, joint_reach, pair_reach
-from qpmp.planners.limits import CollisionRows, CollisionSettings, PairBlock, SelfCollisionRows
+from qpmp.planners.limits import CULL_PAIRS, CollisionRows, CollisionSettings, PairBlock, SelfCollisionRows
 from qpmp.planners.qp import QpStep
 from qpmp.self_collision import SelfCollisionChecker
 
@@ -146,6 +149,16 @@ def test_the_pose_bound_is_tighter_than_the_joints_for_a_far_joint(baxter: qpmp.
     assert fall < moved + radius[hand] * 1e-3 + 1e-9
 
 
+def counting(measure: Callable[..., Any], n_pairs: int, measured: list[int]) -> Callable[..., Any]:
+    """``measure`` that appends how many pairs each call measures to ``measured``."""
+
+    def counted(*args: Any, pairs: np.ndarray | None = None, **kwargs: Any) -> Any:
+        measured.append(n_pairs if pairs is None else len(pairs))
+        return measure(*args, pairs=pairs, **kwargs)
+
+    return counted
+
+
 @pytest.mark.parametrize("name", ["report_baxter", "report_elbow"])
 def test_the_cache_reads_what_a_full_query_reads_below_its_threshold(name: str) -> None:
     """Queries along a walk (steps, jumps, product picked up and put down, repeated and growing
@@ -164,7 +177,9 @@ def test_the_cache_reads_what_a_full_query_reads_below_its_threshold(name: str) 
             if isinstance(rows, CollisionRows)
             else SelfCollisionChecker(robot, task.product)
         )
-        q, carrying, skipped = task.start.copy(), False, 0
+        measured: list[int] = []
+        rows.cache.measure = counting(rows.cache.measure, len(rows.cache.motion.a), measured)
+        q, carrying = task.start.copy(), False
         for k in range(200):
             if k % 40 == 39:
                 carrying = not carrying
@@ -182,8 +197,11 @@ def test_the_cache_reads_what_a_full_query_reads_below_its_threshold(name: str) 
                 assert np.all(got.distance[~got.exact] >= below)
                 truth = reference.distances(q, carrying=carrying).distance
                 assert np.all(got.distance <= truth + 1e-12)
-                skipped += int(np.sum(got.distance < truth - 1e-6))  # read a bound, not measured
-        assert skipped > 0
+        n_pairs = len(rows.cache.motion.a)
+        if rows.cache.cull:  # Baxter's 452 own pairs: most queries measure a few of them
+            assert np.median(measured) < 0.1 * n_pairs
+        else:  # few pairs: every new configuration is one full query
+            assert n_pairs < CULL_PAIRS and set(measured) == {n_pairs}
 
 
 @pytest.mark.parametrize("name", ["report_baxter", "report_elbow"])

@@ -49,6 +49,10 @@ GUARD_HALVINGS = 6
 # alone cannot bind, and the rows' ambiguity near parallel contact (millimetres) cannot matter.
 AXIS_ROW_BAND = 0.03
 D = TypeVar("D", Distances, PairDistances)
+# Pair counts from which the distance cache measures only the pairs that may be near: below,
+# a full query (about 40 µs for the elbow's 21 obstacle or 22 own pairs) costs no more than the
+# motion bounds that would spare it (two pose updates and a fall, about 25 µs).
+CULL_PAIRS = 100
 OWN_ROW_SLOTS = 48  # rows of the own-body and self block (the nearest active pairs fill them)
 
 
@@ -100,6 +104,9 @@ class PairDistanceCache(Generic[D]):
     measures the pairs whose bound is less, and a query of ``pairs`` those; every other pair reads
     its bound (``exact`` False), as pairs the checker's own pre-filter skips do. So every pair asked
     for reads exactly what a full query would. A change of ``carrying`` measures every pair.
+    Checkers with fewer than CULL_PAIRS pairs measure every pair at every new configuration (their
+    full query costs about what the bounds would; ``cull`` False): the bounds' use there is
+    :func:`uncertain_pairs`, with every distance exact.
     Queries at one configuration measure each pair once: the guard's check of the next
     configuration is the start of the next step's rows.
     """
@@ -115,6 +122,7 @@ class PairDistanceCache(Generic[D]):
         self.poses = poses
         self.motion = motion
         self.max_distance = max_distance
+        self.cull = len(motion.a) >= CULL_PAIRS
         self._bound = np.full(len(motion.a), -np.inf)  # nothing measured yet
         self._carrying: bool | None = None
         self._key = b""
@@ -126,7 +134,10 @@ class PairDistanceCache(Generic[D]):
         q = np.asarray(q, dtype=float)
         key = q.tobytes()
         if key != self._key:
-            self._bound -= self.motion.fall(q, *self.poses(q))
+            if self.cull:
+                self._bound -= self.motion.fall(q, *self.poses(q))
+            else:
+                self._bound.fill(-np.inf)
             self._key, self._last = key, None
             self._measured.fill(False)
         if carrying != self._carrying:
@@ -147,6 +158,8 @@ class PairDistanceCache(Generic[D]):
         else:
             wanted = np.zeros(len(bound), dtype=bool)
             wanted[pairs] = True
+        if not self.cull:
+            wanted.fill(True)
         wanted &= ~self._measured
         last = self._last
         if last is not None and not wanted.any():
