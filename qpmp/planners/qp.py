@@ -23,14 +23,16 @@ reaches the pick pose (with the projection the plan stalls 0.31 m short, ``left_
 With no row active, no posture and :math:`\lambda \to 0` the step is the B-matrix step.
 
 ``E J_s`` is MuJoCo's site Jacobian of the tool, and the objective is kept as its normal equations
-(MuJoCo's Cholesky). Their unconstrained minimiser is the step whenever it satisfies every row;
-otherwise a solver back-end (:mod:`qpmp.planners.backends`) is called: by default one OSQP
-workspace per plan, sized from the blocks' row counts (fixed sparsity: every row present, inactive
-rows with infinite bounds), updated in place and warm-started, never rebuilt, with daqp as its
-fallback. Every returned step is checked against every row to ``residual_tol``; a failed or
-inaccurate solve ends the plan INFEASIBLE, naming what binds. Then every block's ``accept`` sees
-the step (the collision block's FCL guard may shorten it). Other solvers run through qpsolvers for
-comparison (``solver="daqp"``, …).
+(MuJoCo's Cholesky). Their unconstrained minimiser is the step whenever it satisfies every row
+(decided without computing the rows where a block can tell from cheaper facts,
+:meth:`qpmp.planners.blocks.RowBlock.holds`: far collision pairs); otherwise a solver back-end
+(:mod:`qpmp.planners.backends`) is called: by default one OSQP workspace per plan, sized from the
+blocks' row counts (fixed sparsity: every row present, inactive rows with infinite bounds),
+updated in place and warm-started, never rebuilt, with daqp as its fallback. Every returned step
+is checked against every row to ``residual_tol``; a failed or inaccurate solve ends the plan
+INFEASIBLE, naming what binds. Then every block's ``accept`` sees the step (the collision block's
+FCL guard may shorten it). Other solvers run through qpsolvers for comparison
+(``solver="daqp"``, …).
 """
 
 from __future__ import annotations
@@ -337,7 +339,8 @@ class QpStep:
         self._all_rows = np.arange(len(self.stack.names))
         self.escape: OmplEscape | None = None  # the global escape the loop calls when a segment stalls
         self.ik_time = 0.0  # seconds its builder spent on the IK posture targets
-        self._last: tuple[StepRequest, Array, NDArray[np.intp] | None] | None = None  # request, A x, rows
+        # the last request, A x on its rows and the rows (x itself and None until they are computed)
+        self._last: tuple[StepRequest, Array, NDArray[np.intp] | None] | None = None
         self._solved = False  # the last step called the solver
 
     @classmethod
