@@ -204,7 +204,9 @@ def run(args: argparse.Namespace) -> int:
             "interleaved rounds; medians and 95th percentiles in µs). Rows are the registered methods' "
             "default step rules and their variants. The default QP step (`qp`) takes the "
             "closed-form minimiser when it satisfies every row and calls the persistent OSQP "
-            "workspace otherwise (near the workbench): its p95 is those OSQP steps."
+            "workspace otherwise (near the workbench): its p95 is those OSQP steps. Its rows include the "
+            "arm's own-body and self pairs (Baxter: 452 pairs), which mink's rule does not check; "
+            "`self_collision=False` leaves them out."
         )
         scale_intro = (
             "The default QP step against the number of boxes (the workbench plus boxes scattered at "
