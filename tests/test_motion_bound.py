@@ -270,3 +270,19 @@ def test_the_reach_bounds_the_distance_from_the_joint_axis(elbow: qpmp.Robot) ->
         rel = points - anchor
         far = max(far, float(np.max(np.linalg.norm(rel - np.outer(rel @ axis, axis), axis=1))))
     assert 0.5 * reach[g, 0] < far <= reach[g, 0]
+
+
+def test_far_boxes_leave_the_plan_bitwise_the_same() -> None:
+    """Twelve boxes far from the arm take the obstacle checker over CULL_PAIRS (and past the
+    broad-phase threshold): its queries are culled, and the plan is bitwise the plan without them."""
+    task = qpmp.Task.load("report_elbow")
+    far = [qpmp.Box((2.0 + k, 2.0, 2.0), (0.1, 0.1, 0.1)) for k in range(12)]
+    crowded = qpmp.Task(task.robot, task.start, task.waypoints, [*task.obstacles, *far], product=task.product)
+    entry = qpmp.methods.get("qp")
+    loop, options = entry.parse({"escape": "none"})
+    rule, _ = entry.build(crowded, options, loop)
+    assert isinstance(rule, QpStep)
+    pairs = [b.collisions for b in rule.stack.row_blocks if isinstance(b, PairBlock)]
+    assert any(isinstance(rows, CollisionRows) and rows.cache.cull for rows in pairs)
+    plain = qpmp.plan(task, method="qp", escape="none")
+    np.testing.assert_array_equal(qpmp.planning.run_task(crowded, rule, loop).q, plain.q)
