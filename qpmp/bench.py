@@ -38,6 +38,7 @@ from qpmp.errors import OptionError
 from qpmp.methods import METHODS, Method
 from qpmp.planners import StepRequest
 from qpmp.planners.loop import StepRule
+from qpmp.planning import run_task
 
 # the rules the targets are measured against
 BMATRIX = "bmatrix"
@@ -47,19 +48,24 @@ SCALING_METHOD = "qp"  # whose default step is timed against the number of boxes
 
 
 def requests(task: qpmp.Task, count: int) -> list[StepRequest]:
-    """``count`` consecutive states of the QP plan of ``task`` (from its middle; all if 0), with the
-    algorithm-M request at each. Consecutive, so that the QP step's distance cache works as in a plan."""
-    traj = qpmp.plan(task, method="qp")
-    first = max(0, (traj.steps - count) // 2) if count else 0
-    rows = range(first, traj.steps if not count else min(traj.steps, first + count))
-    out = []
-    for i in rows:
-        q, seg = traj.q[i].copy(), int(traj.segment[i])
-        tau, beta = float(traj.tau[i]), float(traj.beta[i])
-        if not np.isfinite(tau):  # the last row: no step left it
-            tau, beta = float(traj.tau[i - 1]), float(traj.beta[i - 1])
-        out.append(StepRequest.toward(q, task.robot.fk(q), task.waypoints[seg], tau, beta, seg, traj.dt))
-    return out
+    """``count`` consecutive requests of the default QP plan of ``task`` (from its middle; all if 0),
+    exactly as algorithm M made them (via passes included). From the plan's start they chain as in
+    the plan (each step leads to the next request's joints), so that the QP step's distance cache
+    works as it does there."""
+    entry = METHODS[QP_DEFAULT]
+    loop, options = entry.parse({})
+    rule, _ = entry.build(task, options, loop)
+    made: list[StepRequest] = []
+    step = rule.step
+
+    def record(request: StepRequest) -> Array:
+        made.append(request)
+        return step(request)
+
+    rule.step = record  # type: ignore[method-assign]
+    run_task(task, rule, loop)
+    first = max(0, (len(made) - count) // 2) if count else 0
+    return made[first : first + count] if count else made
 
 
 def rule_step(method: Method, task: qpmp.Task, **options: object) -> Callable[[StepRequest], Array]:
