@@ -151,7 +151,8 @@ def test_faults_become_rows(monkeypatch: pytest.MonkeyPatch) -> None:
     by = {r["label"]: r for r in rows}
     assert by["qp"]["status"] == "TIMEOUT" and "time limit" in by["qp"]["message"]
     assert by["explode"]["status"] == "ERROR" and "RuntimeError: kaboom" in by["explode"]["message"]
-    assert by["bmatrix"]["status"] in {"SUCCESS", "STALLED", "STEP_BUDGET", "TIMEOUT"}  # went on
+    went_on = {"SUCCESS", "STALLED", "STEP_BUDGET", "TIMEOUT"}
+    assert by["bmatrix"]["status"] in went_on, by["bmatrix"]["message"]  # the sweep went on
     assert not by["qp"]["valid"] and not by["explode"]["valid"]
 
 
