@@ -10,6 +10,8 @@ from hypothesis import settings
 from scipy.spatial.transform import Rotation
 
 import qpmp
+from qpmp.collision import CollisionChecker
+from qpmp.self_collision import SelfCollisionChecker
 
 settings.register_profile("qpmp", deadline=None, max_examples=150, derandomize=True)
 settings.load_profile("qpmp")
@@ -44,3 +46,33 @@ def fd_spatial_jacobian(robot: qpmp.Robot, q: np.ndarray, h: float = 1e-6) -> np
         omega = Rotation.from_matrix(Tp[:3, :3] @ Tm[:3, :3].T).as_rotvec() / (2 * h)
         J[:, i] = np.concatenate([pdot + np.cross(p, omega), omega])
     return J
+
+
+def check_pair_subset_queries(
+    checker: CollisionChecker | SelfCollisionChecker,
+    robot: qpmp.Robot,
+    witnesses: tuple[str, ...],
+    seed: int,
+    cutoff: float = 0.1,
+) -> None:
+    """``checker.distances(..., pairs=)`` at 100 random configurations (product held or not, random
+    subsets): the chosen pairs read bitwise what a full query reads (``exact`` flags; distance and
+    the ``witnesses`` fields of the exact ones; a skipped one a bound at least ``cutoff``), every
+    other pair ``inf`` and not exact; and enough pairs are exact for the check to mean something."""
+    rng = np.random.default_rng(seed)
+    exact = 0
+    for _ in range(100):
+        q = rng.uniform(robot.lower, robot.upper)
+        carrying = bool(rng.integers(2))
+        full = checker.distances(q, cutoff, carrying)
+        pairs = np.sort(rng.choice(checker.n_pairs, size=rng.integers(0, checker.n_pairs + 1), replace=False))
+        part = checker.distances(q, cutoff, carrying, pairs=pairs)
+        np.testing.assert_array_equal(part.exact[pairs], full.exact[pairs])
+        e = pairs[full.exact[pairs]]
+        for name in ("distance", *witnesses):
+            np.testing.assert_array_equal(getattr(part, name)[e], getattr(full, name)[e])
+        assert np.all(part.distance[pairs[~full.exact[pairs]]] >= cutoff)
+        rest = np.setdiff1d(np.arange(checker.n_pairs), pairs)
+        assert np.all(np.isinf(part.distance[rest])) and not part.exact[rest].any()
+        exact += len(e)
+    assert exact > 20

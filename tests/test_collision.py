@@ -9,6 +9,7 @@ import pytest
 import qpmp
 from qpmp.collision import CollisionChecker
 from qpmp.scene import scene_model
+from tests.conftest import check_pair_subset_queries
 
 OBSTACLES = [
     *qpmp.workbench((0.0, 0.5, 0.0)),
@@ -198,22 +199,5 @@ def test_a_query_of_some_pairs_reads_what_the_full_query_reads(task_name: str) -
     """``pairs=``: the chosen pairs read bitwise what a full query reads (exact ones with their
     witnesses; a skipped one a bound at least the cutoff), every other pair ``inf``."""
     task = qpmp.Task.load(task_name)
-    robot = task.robot
-    checker = CollisionChecker(robot, task.obstacles, task.product, moving_only=True)
-    rng = np.random.default_rng(8)
-    exact = 0
-    for _ in range(100):
-        q = rng.uniform(robot.lower, robot.upper)
-        carrying = bool(rng.integers(2))
-        full = checker.distances(q, 0.1, carrying)
-        pairs = np.sort(rng.choice(checker.n_pairs, size=rng.integers(0, checker.n_pairs + 1), replace=False))
-        part = checker.distances(q, 0.1, carrying, pairs=pairs)
-        np.testing.assert_array_equal(part.exact[pairs], full.exact[pairs])
-        e = pairs[full.exact[pairs]]
-        for name in ("distance", "point_robot", "point_obstacle", "normal"):
-            np.testing.assert_array_equal(getattr(part, name)[e], getattr(full, name)[e])
-        assert np.all(part.distance[pairs[~full.exact[pairs]]] >= 0.1)
-        rest = np.setdiff1d(np.arange(checker.n_pairs), pairs)
-        assert np.all(np.isinf(part.distance[rest])) and not part.exact[rest].any()
-        exact += len(e)
-    assert exact > 20
+    checker = CollisionChecker(task.robot, task.obstacles, task.product, moving_only=True)
+    check_pair_subset_queries(checker, task.robot, ("point_robot", "point_obstacle", "normal"), seed=8)

@@ -9,6 +9,7 @@ import pytest
 import qpmp
 from qpmp.planners.limits import CollisionSettings, SelfCollisionRows
 from qpmp.self_collision import SelfCollisionChecker, collision_pairs, segment_distances
+from tests.conftest import check_pair_subset_queries
 
 
 def test_segment_distances_match_a_dense_search() -> None:
@@ -88,20 +89,4 @@ def test_a_query_of_some_pairs_reads_what_the_full_query_reads(name: str) -> Non
     a full query reads, every other pair ``inf``."""
     robot = qpmp.Robot.load(name)
     checker = SelfCollisionChecker(robot, qpmp.Product(0, 1, (0.06, 0.08, 0.05)))
-    rng = np.random.default_rng(9)
-    exact = 0
-    for _ in range(100):
-        q = rng.uniform(robot.lower, robot.upper)
-        carrying = bool(rng.integers(2))
-        full = checker.distances(q, 0.1, carrying)
-        pairs = np.sort(rng.choice(checker.n_pairs, size=rng.integers(0, checker.n_pairs + 1), replace=False))
-        part = checker.distances(q, 0.1, carrying, pairs=pairs)
-        np.testing.assert_array_equal(part.exact[pairs], full.exact[pairs])
-        e = pairs[full.exact[pairs]]
-        for field in ("distance", "point_a", "point_b", "normal"):
-            np.testing.assert_array_equal(getattr(part, field)[e], getattr(full, field)[e])
-        assert np.all(part.distance[pairs[~full.exact[pairs]]] >= 0.1)
-        rest = np.setdiff1d(np.arange(checker.n_pairs), pairs)
-        assert np.all(np.isinf(part.distance[rest])) and not part.exact[rest].any()
-        exact += len(e)
-    assert exact > 20
+    check_pair_subset_queries(checker, robot, ("point_a", "point_b", "normal"), seed=9)
