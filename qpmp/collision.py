@@ -121,6 +121,17 @@ def _sphere_box_gaps(centres: Array, radius: Array, box_centre: Array, box_half:
     return gaps
 
 
+def _gap_outside(rel: Array, half: Array, radius: Array) -> Array:
+    """``‖max(|rel| - h, 0)‖ - r`` over the last axis: a sphere's gap to an axis-aligned box, for
+    ``rel`` its centre less the box's (overwritten), ``half`` the box's half extents."""
+    np.abs(rel, out=rel)  # per axis, how far the centre lies outside the box's slab
+    rel -= half
+    np.maximum(rel, 0.0, out=rel)
+    gap = np.sqrt(np.vecdot(rel, rel))
+    gap -= radius
+    return gap
+
+
 def product_geom(robot: Robot, product: Product) -> CollisionGeom:
     """The carried product as a box geom on the tool's body (``geom_id`` -1: not in the model)."""
     body = int(robot.model.site_bodyid[robot.tool_site])
@@ -280,11 +291,7 @@ class CollisionChecker:
             rel = self._row_gap
             c.take(self._row_sphere, axis=0, out=rel)
             rel -= self._row_box_centre
-            np.abs(rel, out=rel)  # per axis, how far the centre lies outside the box's slab
-            rel -= self._row_box_half
-            np.maximum(rel, 0.0, out=rel)
-            gap = np.sqrt(np.vecdot(rel, rel))
-            gap -= self._row_radius
+            gap = _gap_outside(rel, self._row_box_half, self._row_radius)
             return np.minimum.reduceat(gap, self._row_start)
         gaps = _sphere_box_gaps(c, self._sphere_radius, box_centre, box_half)
         fine = np.minimum.reduceat(gaps, self._sphere_start, axis=0)  # (geoms, near boxes)
@@ -299,11 +306,7 @@ class CollisionChecker:
         rel = rotations[owner, :, 2] * self._sphere_offset[spheres]  # as _sphere_centres, for these
         rel += centres[owner]
         rel -= self._box_centre[o, None]
-        np.abs(rel, out=rel)
-        rel -= self._box_half[o, None]
-        np.maximum(rel, 0.0, out=rel)
-        gap = np.sqrt(np.vecdot(rel, rel))
-        gap -= self._sphere_radius[spheres]
+        gap = _gap_outside(rel, self._box_half[o, None], self._sphere_radius[spheres])
         return np.asarray(gap.min(axis=1))
 
     def _sphere_centres(self, centres: Array, rotations: Array) -> Array:
