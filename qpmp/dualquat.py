@@ -68,6 +68,17 @@ def quat_to_matrix(q: ArrayLike) -> Array:
     return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
 
 
+def quat_tuple_from_matrix(R: Array) -> tuple[float, float, float, float]:
+    """Unit quaternion ``(w, x, y, z)`` of one 3×3 rotation matrix (float64), with ``w >= 0``, as
+    Python floats: MuJoCo's ``mju_mat2Quat``, for scalar code (:mod:`qpmp.planners.target`)."""
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, R.ravel())
+    w, x, y, z = q.tolist()
+    if w < 0.0:
+        return (-w, -x, -y, -z)
+    return (w, x, y, z)
+
+
 def quat_from_matrix(R: ArrayLike) -> Array:
     """Unit quaternion of a rotation matrix, with ``w >= 0``.
 
@@ -76,9 +87,7 @@ def quat_from_matrix(R: ArrayLike) -> Array:
     """
     R = np.asarray(R, dtype=float)
     if R.shape == (3, 3):
-        q1 = np.empty(4)
-        mujoco.mju_mat2Quat(q1, R.ravel())
-        return -q1 if q1[0] < 0.0 else q1
+        return np.array(quat_tuple_from_matrix(R))
     m = R.reshape(-1, 3, 3)
     trace = np.trace(m, axis1=1, axis2=2)
     diag = np.stack([trace, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1)

@@ -88,6 +88,8 @@ class Robot:
         self._q = b""  # bytes of the configuration ``data`` holds (none yet)
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
+        self._identity = np.eye(4)  # copied and filled by site_pose
+        self._identity.setflags(write=False)
         for arr in (self.lower, self.upper, self.velocity_limit, self.acceleration_limit, self.effort_limit):
             if arr is not None:
                 arr.setflags(write=False)
@@ -202,10 +204,9 @@ class Robot:
         """4×4 pose of a site (by name or id) at ``q``."""
         self.forward(q)
         sid = site if isinstance(site, int) else self.model.site(site).id
-        T = np.zeros((4, 4))
+        T = self._identity.copy()
         T[:3, :3] = self.data.site_xmat[sid].reshape(3, 3)
         T[:3, 3] = self.data.site_xpos[sid]
-        T[3, 3] = 1.0
         return T
 
     def spatial_jacobian(self, q: ArrayLike) -> Array:

@@ -274,6 +274,14 @@ def run(
         escape_time += time.perf_counter() - t_escape
     last_request: StepRequest | None = None
     window = options.stall_window
+    schedule, tol_phi, max_steps, stall_rtol, dt = (
+        options.schedule,
+        options.tol_phi,
+        options.max_steps,
+        options.stall_rtol,
+        options.dt,
+    )
+    toward, fk, step = StepRequest.toward, robot.fk, rule.step
     for seg, W in enumerate(waypoints if status is Status.SUCCESS else []):
         target = ScrewTarget(W)
         via = None
@@ -288,15 +296,15 @@ def run(
         first = len(rows_q) - 1  # this segment's first row
         steps = 0
         tol_d = tolerances[seg] if tolerances else options.tol_d
-        while not (d < tol_d and phi < options.tol_phi):
+        while not (d < tol_d and phi < tol_phi):
             failure: StepFailed | None = None
             error = d + phi
-            if steps >= options.max_steps:
+            if steps >= max_steps:
                 failure = StepFailed(
                     Status.STEP_BUDGET,
-                    f"step budget of {options.max_steps} steps used up (d = {d:.4g} m, φ = {phi:.4g})",
+                    f"step budget of {max_steps} steps used up (d = {d:.4g} m, φ = {phi:.4g})",
                 )
-            elif error < best * (1.0 - options.stall_rtol):
+            elif error < best * (1.0 - stall_rtol):
                 best, since_best, q_best = error, 0, q
             else:
                 since_best += 1
@@ -315,9 +323,7 @@ def run(
                     break
                 t_escape = time.perf_counter()
                 try:
-                    path = escape.escape(
-                        np.array(rows_q[first:]), seg, options.dt, failure, np.array(rows_q[:first])
-                    )
+                    path = escape.escape(np.array(rows_q[first:]), seg, dt, failure, np.array(rows_q[:first]))
                 except StepFailed as exc:
                     status, message = exc.status, f"segment {seg}: {exc}"
                     break
@@ -342,20 +348,20 @@ def run(
                 if on_step is not None:
                     on_step(len(rows_q) - 1)
                 continue
-            tau, beta = options.schedule(d)
-            request = StepRequest.toward(q, pose, target, tau, beta, seg, options.dt)
+            tau, beta = schedule(d)
+            request = toward(q, pose, target, tau, beta, seg, dt)
             if via is not None:
                 request = via.shape(request)
             last_request = request
             try:
-                dtheta = rule.step(request)
+                dtheta = step(request)
             except StepFailed as exc:
                 status, message = exc.status, f"segment {seg}: {exc}"
                 break
             rows_tau.append(tau)
             rows_beta.append(beta)
             q = q + dtheta
-            pose = robot.fk(q)
+            pose = fk(q)
             d, phi = target.distance(pose)
             record(q, pose, seg, d, phi)
             steps += 1

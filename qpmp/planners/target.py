@@ -7,7 +7,7 @@ the stop criteria :math:`(d, \phi)` (report Eq. 3.7, 3.8), the ScLERP target
 :mod:`qpmp.dualquat` computes these with vectorised numpy, which on 8-vectors spends most of its
 time creating small arrays. :class:`ScrewTarget` computes them on Python floats, on rotations and
 translations rather than dual parts (:meth:`ScrewTarget.step_target`): the waypoint's quaternion
-once per segment, the current pose's (:func:`qpmp.dualquat.quat_from_matrix`)
+once per segment, the current pose's (:func:`qpmp.dualquat.quat_tuple_from_matrix`)
 once per step, shared by the stop criteria and the next
 target. The results agree with the dual-quaternion library (``sclerp``, ``gamma``,
 ``dq_to_matrix``, ``pose_distance``) to rounding, 1e-15 (tests/test_target.py).
@@ -64,12 +64,6 @@ def _rotate(r: Quat, v: Vec, inverse: bool = False) -> Vec:
     )
 
 
-def _quat(pose: Array) -> Quat:
-    """The rotation's unit quaternion with ``w >= 0`` (:func:`qpmp.dualquat.quat_from_matrix`)."""
-    w, x, y, z = dq.quat_from_matrix(pose[:3, :3]).tolist()
-    return (w, x, y, z)
-
-
 def _pow(r: Quat, t: Vec, tau: float) -> tuple[Quat, Vec]:
     r""":math:`D^\tau = \exp(\tau \log D)` along the shorter screw of the unit DQ with rotation ``r``
     and translation ``t``; the result as (rotation, translation)."""
@@ -120,7 +114,7 @@ class ScrewTarget:
         goal = np.asarray(goal, dtype=float)
         self.goal = dq.dq_to_matrix(goal) if goal.shape == (8,) else goal
         self._pB: Vec = tuple(self.goal[:3, 3].tolist())
-        self._qB = _quat(self.goal)  # the waypoint's rotation (w >= 0, as dq_from_matrix)
+        self._qB = dq.quat_tuple_from_matrix(self.goal[:3, :3])  # w >= 0, as dq_from_matrix
         self._key = b""  # the last pose seen (its bytes), with its quaternion and position
         self._qA: Quat = (1.0, 0.0, 0.0, 0.0)
         self._pA: Vec = (0.0, 0.0, 0.0)
@@ -129,7 +123,8 @@ class ScrewTarget:
         """The quaternion and position of ``pose`` (kept for the next call with the same pose)."""
         key = pose.tobytes()
         if key != self._key:
-            self._key, self._qA, self._pA = key, _quat(pose), tuple(pose[:3, 3].tolist())
+            self._key, self._pA = key, tuple(pose[:3, 3].tolist())
+            self._qA = dq.quat_tuple_from_matrix(pose[:3, :3])
         return self._qA, self._pA
 
     def distance(self, pose: Array) -> tuple[float, float]:
