@@ -5,7 +5,7 @@ r"""QP solver back-ends: ``solve(H, c, A, lower, upper) -> x`` for
 with two-sided rows (``±inf`` where a side is open). Three implementations:
 
 * :class:`OsqpWorkspace`, one OSQP workspace per plan: set up on the first call, then updated in
-  place (fixed sparsity: every entry of ``A`` and the upper triangle of ``H``) and warm-started;
+  place and warm-started, holding only the rows with a finite side;
 * :class:`QpsolversBackend`, any solver of qpsolvers by name (rebuilt every call; for comparison);
 * :class:`Fallback`, a primary back-end with a second one tried once when the first fails.
 
@@ -44,26 +44,39 @@ class QpBackend(Protocol):
 class OsqpWorkspace:
     """One persistent OSQP workspace: ``setup`` on the first call, ``update`` + warm start after.
 
-    The sparsity of ``H`` (upper triangle) and ``A`` (every entry) is fixed by the first call's
-    shapes; later calls must keep them. Polishing is switched on only when a row binds: OSQP prints
-    a line when asked to polish a solution with no active row.
+    Rows open on both sides (``±inf``) say nothing, and the QP step's layout has many of them (a
+    row for every pair, finite only near the pair: on ``report_baxter_executable`` about 22 of 238
+    rows have a finite side). The workspace holds only the rows with a finite side, packed in order
+    into ``slots`` rows (the spare ones open), so its KKT system and its ADMM iterations are as
+    small as the rows that can bind. A call with more such rows sets the workspace up anew with
+    1.5 times as many slots (:attr:`setups` counts the set-ups). The sparsity is fixed per set-up:
+    the upper triangle of ``H`` and every entry of the packed ``A``.
+
+    Polishing is switched on only when a row binds: OSQP prints a line when asked to polish a
+    solution with no active row.
 
     Accuracy in two stages: ADMM runs to ``coarse_eps`` and the solution is polished (OSQP's
     active-set refinement, which solves the reduced KKT system exactly); only when the polish fails
-    (or is not asked for) is ADMM continued, warm-started, to ``eps``. On the shipped tasks the
-    polish succeeded in 587 of 590 binding steps: the median OSQP call fell from 107–325 µs at
-    eps 1e-9 alone to 81–139 µs, with identical plans. When the coarse solution shows no active row
-    OSQP skips the polish and prints "Polishing not needed" (its C library writes to stdout; about
-    one plan in 45 of the stress run), and the solve goes on to ``eps``. ``coarse_eps=None`` runs
-    to ``eps`` at once.
+    (or is not asked for) is ADMM continued, warm-started, to ``eps``. When the coarse solution
+    shows no active row OSQP skips the polish and prints "Polishing not needed" (its C library
+    writes to stdout; about one plan in 45 of the stress run), and the solve goes on to ``eps``.
+    ``coarse_eps=None`` runs to ``eps`` at once. docs/results.md has the timings.
     """
 
-    def __init__(self, eps: float = 1e-9, max_iter: int = 20000, coarse_eps: float | None = 1e-6) -> None:
+    def __init__(
+        self,
+        eps: float = 1e-9,
+        max_iter: int = 20000,
+        coarse_eps: float | None = 1e-6,
+        slots: int = 32,
+    ) -> None:
         self.eps = eps
         self.coarse_eps = coarse_eps if coarse_eps is not None and coarse_eps > eps else None
         self.max_iter = max_iter
+        self.slots = slots
         self.setups = 0
         self._solver: osqp.OSQP | None = None
+        self._n = -1
         self._polishing = True
         self._eps_now = eps
         self._P_index: tuple[NDArray[np.intp], NDArray[np.intp]] | None = None
@@ -76,25 +89,33 @@ class OsqpWorkspace:
 
     def solve(self, H: Array, c: Array, A: Array, lower: Array, upper: Array, polish: bool = True) -> Array:
         n = H.shape[0]
-        if self._P_index is None:
+        if n != self._n:
             rows, cols = np.triu_indices(n)
             order = np.lexsort((rows, cols))  # CSC: column by column
-            self._P_index = (rows[order], cols[order])
+            self._P_index, self._n, self._solver = (rows[order], cols[order]), n, None
+        assert self._P_index is not None
         P_rows, P_cols = self._P_index
         Px = H[P_rows, P_cols]
-        Ax = A.ravel(order="F")
+        live = np.flatnonzero(np.isfinite(lower) | np.isfinite(upper))
+        if len(live) > self.slots:
+            self.slots, self._solver = max(len(live), int(np.ceil(1.5 * self.slots))), None
+        A_packed = np.zeros((self.slots, n))
+        l_packed, u_packed = np.full(self.slots, -np.inf), np.full(self.slots, np.inf)
+        k = len(live)
+        A_packed[:k], l_packed[:k], u_packed[:k] = A[live], lower[live], upper[live]
+        Ax = A_packed.ravel(order="F")
         first = self.coarse_eps if polish and self.coarse_eps is not None else self.eps
         if self._solver is None:
             P_csc = sp.csc_matrix((Px, (P_rows, P_cols)), shape=(n, n))
-            A_csc = sp.csc_matrix(np.ones_like(A))
+            A_csc = sp.csc_matrix(np.ones_like(A_packed))
             A_csc.data[:] = Ax
             self._solver = osqp.OSQP()
             self._solver.setup(
                 P=P_csc,
                 q=c,
                 A=A_csc,
-                l=lower,
-                u=upper,
+                l=l_packed,
+                u=u_packed,
                 verbose=False,
                 polishing=polish,
                 eps_abs=first,
@@ -105,7 +126,7 @@ class OsqpWorkspace:
             self._polishing, self._eps_now = polish, first
             self.setups += 1
         else:
-            self._solver.update(q=c, l=lower, u=upper, Px=Px, Ax=Ax)
+            self._solver.update(q=c, l=l_packed, u=u_packed, Px=Px, Ax=Ax)
             if polish != self._polishing:
                 self._solver.update_settings(polishing=polish)
                 self._polishing = polish
