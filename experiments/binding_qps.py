@@ -3,15 +3,14 @@
 Plans a task with the default QP rule and keeps every QP its OSQP workspace was asked to solve
 (the steps where a row binds), then solves them again, in the plan's order, with
 
-* the persistent OSQP workspace as shipped (the fixed layout: every row of every block);
-* a persistent OSQP workspace holding only the rows that can bind, padded to ``--slots`` rows
-  (what a smaller fixed layout would cost; its solutions are not the shipped ones);
+* the persistent OSQP workspace as shipped (the rows with a finite side, packed into slots), with
+  its solves split into those whose polish succeeded and those that went on to ``eps``;
 * daqp through qpsolvers (an active-set method).
 
 and prints per solver the median and 95th-percentile time, the worst row violation and the
 largest distance to daqp's solution.
 
-    python experiments/binding_qps.py [--task report_baxter_executable] [--slots 64]
+    python experiments/binding_qps.py [--task report_baxter_executable]
 """
 
 from __future__ import annotations
@@ -54,19 +53,6 @@ def binding_qps(task: qpmp.Task) -> list[Problem]:
     return kept
 
 
-def compact(problem: Problem, slots: int) -> Problem:
-    """``problem`` with the bound rows and only the other rows that can bind, padded to ``slots``."""
-    H, c, A, lower, upper, polish = problem
-    n = H.shape[0]
-    rows = n + np.flatnonzero(np.isfinite(lower[n:]) | np.isfinite(upper[n:]))
-    if len(rows) > slots:
-        raise qpmp.QpmpError(f"{len(rows)} rows can bind, more than --slots {slots}")
-    A_k, lo, up = np.zeros((n + slots, n)), np.full(n + slots, -np.inf), np.full(n + slots, np.inf)
-    A_k[:n], lo[:n], up[:n] = A[:n], lower[:n], upper[:n]
-    A_k[n : n + len(rows)], lo[n : n + len(rows)], up[n : n + len(rows)] = A[rows], lower[rows], upper[rows]
-    return H, c, A_k, lo, up, polish
-
-
 def daqp(problem: Problem) -> Array:
     """``problem`` solved by daqp (the first n rows are bounds, the rest one-sided ``A x >= lower``)."""
     H, c, A, lower, upper, _ = problem
@@ -91,37 +77,55 @@ def replay(problems: list[Problem], solve: Callable[[Problem], Array]) -> tuple[
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="report_baxter_executable", help="a shipped task or a TOML file")
-    parser.add_argument("--slots", type=int, default=64, help="rows of the compact layout beyond the bounds")
     args = parser.parse_args(argv)
     problems = binding_qps(qpmp.Task.load(args.task))
     if not problems:
         print(f"{args.task}: no step called the solver")
         return 0
-    shipped, small = OsqpWorkspace(), OsqpWorkspace()
-    solvers: dict[str, Callable[[Problem], Array]] = {
-        f"OSQP, persistent, all {problems[0][2].shape[0]} rows (shipped)": lambda p: shipped.solve(*p),
-        f"OSQP, persistent, {args.slots} slots": lambda p: small.solve(*compact(p, args.slots)),
-        "daqp (qpsolvers)": daqp,
+    shipped = OsqpWorkspace()
+    continued: list[bool] = []
+
+    def osqp_shipped(problem: Problem) -> Array:
+        before = shipped.continued
+        x = shipped.solve(*problem)
+        continued.append(shipped.continued > before)
+        return x
+
+    results = {
+        "OSQP workspace (shipped)": replay(problems, osqp_shipped),
+        "daqp (qpsolvers)": replay(problems, daqp),
     }
-    results = {name: replay(problems, solve) for name, solve in solvers.items()}
     reference = results["daqp (qpsolvers)"][0]
+    went_on = np.array(continued)
     rows = []
     for name, (xs, seconds) in results.items():
         worst = max(
             float(max(np.max(lo - A @ x), np.max(A @ x - up)))
             for (_, _, A, lo, up, _), x in zip(problems, xs, strict=True)
         )
-        rows.append(
-            [
-                name,
-                f"{np.median(seconds) * 1e6:.0f}",
-                f"{np.percentile(seconds, 95) * 1e6:.0f}",
-                f"{worst:.1e}",
-                f"{np.abs(xs - reference).max():.1e}",
-            ]
-        )
-    print(f"{args.task}: {len(problems)} binding steps' QPs, replayed in order\n")
-    header = ["solver", "median (µs)", "p95 (µs)", "worst row violation", "max |x - x_daqp|"]
+        groups = [(name, slice(None))]
+        if name.startswith("OSQP"):
+            groups += [("  polished", ~went_on), ("  polish failed: ADMM on to eps", went_on)]
+        for label, which in groups:
+            part = seconds[which]
+            if len(part) == 0:
+                continue
+            rows.append(
+                [
+                    label,
+                    str(len(part)),
+                    f"{np.median(part) * 1e6:.0f}",
+                    f"{np.percentile(part, 95) * 1e6:.0f}",
+                    f"{worst:.1e}" if label == name else "",
+                    f"{np.abs(xs - reference).max():.1e}" if label == name else "",
+                ]
+            )
+    n_rows = problems[0][2].shape[0]
+    print(f"{args.task}: {len(problems)} binding steps' QPs ({n_rows} rows each, about ", end="")
+    finite = [np.count_nonzero(np.isfinite(p[3]) | np.isfinite(p[4])) for p in problems]
+    slots = f"the workspace ended with {shipped.slots} slots"
+    print(f"{np.median(finite):.0f} with a finite side; {slots}), in order\n")
+    header = ["solver", "QPs", "median (µs)", "p95 (µs)", "worst row violation", "max |x - x_daqp|"]
     print(summary.table(header, rows))
     return 0
 

@@ -181,3 +181,29 @@ def test_coarse_then_polished_solves_match_the_tight_ones() -> None:
         np.testing.assert_allclose(x, y, atol=1e-8)
         assert np.all(A @ x >= lower - 1e-9) and np.all(A @ x <= upper + 1e-9)
     assert two_stage.coarse_eps == 1e-6 and tight.coarse_eps is None
+
+
+def test_open_rows_are_left_out_and_the_slots_grow() -> None:
+    """Rows open on both sides change nothing; a QP with more finite rows than slots sets the
+    workspace up anew with more slots, and the solutions still match scipy's."""
+    rng = np.random.default_rng(8)
+    workspace, bare = OsqpWorkspace(slots=10), OsqpWorkspace(slots=10)
+    H, c, A, lower, upper = random_qp(rng)  # 6 bounds + 8 rows: 14 rows with a finite side
+    padded_A = np.vstack([A[:3], rng.normal(size=(40, 6)), A[3:]])
+    padded_lower = np.concatenate([lower[:3], np.full(40, -np.inf), lower[3:]])
+    padded_upper = np.concatenate([upper[:3], np.full(40, np.inf), upper[3:]])
+    x = workspace.solve(H, c, padded_A, padded_lower, padded_upper)
+    np.testing.assert_allclose(x, bare.solve(H, c, A, lower, upper), atol=1e-12)
+    np.testing.assert_allclose(x, reference(H, c, A, lower, upper), atol=1e-5)
+    assert workspace.slots == 15 and workspace.setups == 1  # 14 > 10 rows: 1.5 × 10
+    for _ in range(3):  # fewer rows later: the same workspace, updated
+        H, c, A, lower, upper = random_qp(rng, k=5)
+        np.testing.assert_allclose(
+            workspace.solve(H, c, A, lower, upper), reference(H, c, A, lower, upper), atol=1e-5
+        )
+    assert workspace.setups == 1 and workspace.solves == 4
+    H, c, A, lower, upper = random_qp(rng, k=30)  # 36 rows with a finite side
+    np.testing.assert_allclose(
+        workspace.solve(H, c, A, lower, upper), reference(H, c, A, lower, upper), atol=1e-5
+    )
+    assert workspace.slots == 36 and workspace.setups == 2

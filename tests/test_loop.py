@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -29,6 +31,21 @@ def test_request_toward_is_the_report_eq_3_1_target(robot: qpmp.Robot) -> None:
         assert (request.tau, request.beta, request.segment, request.dt) == (0.05, 0.9, 2, 0.02)
         same = StepRequest.toward(q, T, B, 0.05, 0.9, 2, 0.02)  # the goal as a DQ
         np.testing.assert_allclose(same.delta_gamma, request.delta_gamma, rtol=0, atol=1e-15)
+
+
+def test_request_toward_builds_what_the_constructor_builds(robot: qpmp.Robot) -> None:
+    """toward fills the frozen dataclass's fields without its __init__: the same fields and values,
+    still frozen, and dataclasses.replace works on it."""
+    q = robot.lower * 0.3 + robot.upper * 0.2
+    request = StepRequest.toward(q, robot.fk(q), robot.fk(0.9 * q), 0.05, 0.9, 1, 0.02)
+    built = StepRequest(request.q, request.gamma, request.delta_gamma, request.target, 0.05, 0.9, 1, 0.02)
+    assert vars(request).keys() == vars(built).keys() == {f.name for f in dataclasses.fields(StepRequest)}
+    for name, value in vars(built).items():
+        np.testing.assert_array_equal(getattr(request, name), value)
+    assert request.blend == 1.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        request.tau = 0.1  # type: ignore[misc]
+    assert dataclasses.replace(request, tau=0.2).tau == 0.2
 
 
 class Scripted:

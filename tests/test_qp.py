@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from typing import Any
 
 import numpy as np
@@ -124,11 +125,14 @@ def test_every_step_satisfies_every_row_to_1e_6() -> None:
 
 
 def test_one_osqp_workspace_per_plan(monkeypatch: pytest.MonkeyPatch) -> None:
-    calls = {"setup": 0, "update": 0}
+    """One workspace, updated in place; set up again only to grow its slots (the rows with a finite
+    side outgrew them), so the layouts it was set up with grow strictly."""
+    layouts: list[int] = []
+    calls = {"update": 0}
     setup, update = osqp.OSQP.setup, osqp.OSQP.update
 
     def counting_setup(self: osqp.OSQP, *args: Any, **kwargs: Any) -> Any:
-        calls["setup"] += 1
+        layouts.append(len(kwargs["l"]))
         return setup(self, *args, **kwargs)
 
     def counting_update(self: osqp.OSQP, *args: Any, **kwargs: Any) -> Any:
@@ -137,10 +141,12 @@ def test_one_osqp_workspace_per_plan(monkeypatch: pytest.MonkeyPatch) -> None:
 
     monkeypatch.setattr(osqp.OSQP, "setup", counting_setup)
     monkeypatch.setattr(osqp.OSQP, "update", counting_update)
-    traj = qpmp.plan(qpmp.Task.load("report_elbow_direct"), method="qp")
-    assert calls["setup"] == 1
+    task = qpmp.Task.load("report_elbow_direct")
+    traj = qpmp.plan(task, method="qp")
+    assert layouts and all(a < b for a, b in itertools.pairwise(layouts))
+    assert layouts[-1] < len(QpStep.for_scene(task.robot, task.obstacles).stack.names)  # fewer than every row
     assert calls["update"] > 20
-    assert traj.steps > calls["update"]  # steps where no row binds skip the solver
+    assert traj.steps > calls["update"] + len(layouts)  # steps where no row binds skip the solver
 
 
 @pytest.mark.parametrize("robot_name", ["elbow6", "baxter_left"])

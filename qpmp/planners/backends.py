@@ -75,6 +75,8 @@ class OsqpWorkspace:
         self.max_iter = max_iter
         self.slots = slots
         self.setups = 0
+        self.solves = 0  # calls that returned a solution
+        self.continued = 0  # of them, those whose polish failed (or was not asked for): ADMM on to eps
         self._solver: osqp.OSQP | None = None
         self._n = -1
         self._polishing = True
@@ -135,8 +137,10 @@ class OsqpWorkspace:
         if first != self.eps and (not _solved(result) or result.info.status_polish != 1):
             self._tolerance(self.eps)  # the polish failed: ADMM on to eps, from where it stopped
             result = self._solver.solve(raise_error=False)
+            self.continued += 1
         if not _solved(result):
             raise SolverError(f"OSQP: {result.info.status}")
+        self.solves += 1
         return np.asarray(result.x, dtype=float)
 
 

@@ -83,7 +83,33 @@ class StepRequest:
         :math:`\Delta\gamma = \gamma(C) - \gamma(A)` with C's quaternion in A's hemisphere."""
         target = goal if isinstance(goal, ScrewTarget) else ScrewTarget(goal)
         gamma_a, delta, C = target.step_target(pose, tau)
-        return cls(q, gamma_a, delta, C, tau, beta, segment, dt)
+        return cls._made(
+            q=q,
+            gamma=gamma_a,
+            delta_gamma=delta,
+            target=C,
+            tau=tau,
+            beta=beta,
+            segment=segment,
+            dt=dt,
+            blend=1.0,
+        )
+
+    def replace(self, **changes: Any) -> StepRequest:
+        """This request with ``changes`` to its fields (as :func:`dataclasses.replace`)."""
+        unknown = changes.keys() - self.__dict__.keys()
+        if unknown:
+            raise TypeError(f"StepRequest has no field {sorted(unknown)}")
+        return self._made(**{**self.__dict__, **changes})
+
+    @classmethod
+    def _made(cls, **fields: Any) -> StepRequest:
+        """The request with ``fields`` (every one), as ``cls(**fields)`` makes it, but faster: a frozen
+        dataclass's ``__init__`` sets each field through ``object.__setattr__``, most of a
+        microsecond on every step of the loop."""
+        request = object.__new__(cls)
+        request.__dict__.update(fields)
+        return request
 
 
 class StepRule(Protocol):

@@ -64,6 +64,30 @@ def _rotate(r: Quat, v: Vec, inverse: bool = False) -> Vec:
     )
 
 
+def pose_entries(r: Quat, p: Vec) -> tuple[float, ...]:
+    """The 16 entries, row by row, of the 4×4 pose with unit quaternion ``r`` and position ``p``
+    (the formula of :func:`qpmp.dualquat.quat_to_matrix`)."""
+    w, x, y, z = r
+    return (
+        1 - 2 * (y * y + z * z),
+        2 * (x * y - w * z),
+        2 * (x * z + w * y),
+        p[0],
+        2 * (x * y + w * z),
+        1 - 2 * (x * x + z * z),
+        2 * (y * z - w * x),
+        p[1],
+        2 * (x * z - w * y),
+        2 * (y * z + w * x),
+        1 - 2 * (x * x + y * y),
+        p[2],
+        0.0,
+        0.0,
+        0.0,
+        1.0,
+    )
+
+
 def _pow(r: Quat, t: Vec, tau: float) -> tuple[Quat, Vec]:
     r""":math:`D^\tau = \exp(\tau \log D)` along the shorter screw of the unit DQ with rotation ``r``
     and translation ``t``; the result as (rotation, translation)."""
@@ -168,22 +192,7 @@ class ScrewTarget:
                 sign * x - ra[1],
                 sign * y - ra[2],
                 sign * z - ra[3],
-                1 - 2 * (y * y + z * z),
-                2 * (x * y - w * z),
-                2 * (x * z + w * y),
-                pc[0],
-                2 * (x * y + w * z),
-                1 - 2 * (x * x + z * z),
-                2 * (y * z - w * x),
-                pc[1],
-                2 * (x * z - w * y),
-                2 * (y * z + w * x),
-                1 - 2 * (x * x + y * y),
-                pc[2],
-                0.0,
-                0.0,
-                0.0,
-                1.0,
+                *pose_entries(rc, pc),
             ]
         )
         gamma_a, delta, target = out[:7], out[7:14], out[14:].reshape(4, 4)

@@ -25,13 +25,13 @@ the quaternion renormalised).
 
 from __future__ import annotations
 
-import dataclasses
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from qpmp import dualquat as dq
 from qpmp._typing import Array
+from qpmp.planners.target import pose_entries
 
 if TYPE_CHECKING:
     from qpmp.planners.loop import StepRequest
@@ -56,7 +56,8 @@ class ViaPass:
         if request.gamma[3:] @ self.last_quat < 0.0:  # the pose's quaternion changed sign
             last[3:] *= -1.0
         u = request.beta * request.delta_gamma
-        size, cap = float(np.linalg.norm(u)), float(np.linalg.norm(last)) * self.growth ** (self.j + 1)
+        size, last_size = _norm(u), _norm(last)
+        cap = last_size * self.growth ** (self.j + 1)
         shorten = 1.0
         if size > cap:
             shorten = cap / size
@@ -66,7 +67,7 @@ class ViaPass:
             self.done = True
             return request
         w = min(1.0, (self.j + 1) / (self.steps + 1))
-        step = (1.0 - w) * size * last / np.linalg.norm(last) + w * u
+        step = (1.0 - w) * size * last / last_size + w * u
         self.j += 1
         return _with_increment(request, step / request.beta, request.tau * shorten, w)
 
@@ -76,6 +77,13 @@ def _with_increment(request: StepRequest, delta_gamma: Array, tau: float, blend:
     :math:`\gamma(A) + \Delta\gamma`, ``tau`` and the weight ``blend`` of the new segment's
     posture pull against the last step's (:attr:`StepRequest.blend`)."""
     g = request.gamma + delta_gamma
-    Q = g[3:] / np.linalg.norm(g[3:])
-    target = dq.pose(dq.quat_to_matrix(Q), g[:3])
-    return dataclasses.replace(request, delta_gamma=delta_gamma, target=target, tau=tau, blend=blend)
+    w, x, y, z = (g[3:] / _norm(g[3:])).tolist()
+    px, py, pz = g[:3].tolist()
+    target = np.array(pose_entries((w, x, y, z), (px, py, pz))).reshape(4, 4)
+    return request.replace(delta_gamma=delta_gamma, target=target, tau=tau, blend=blend)
+
+
+def _norm(v: Array) -> float:
+    r""":math:`\lVert v\rVert_2` as ``np.linalg.norm`` computes it (the root of ``v.dot(v)``), without
+    its dispatch."""
+    return math.sqrt(v.dot(v))
