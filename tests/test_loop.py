@@ -45,7 +45,10 @@ def test_request_toward_builds_what_the_constructor_builds(robot: qpmp.Robot) ->
     assert request.blend == 1.0
     with pytest.raises(dataclasses.FrozenInstanceError):
         request.tau = 0.1  # type: ignore[misc]
-    assert dataclasses.replace(request, tau=0.2).tau == 0.2
+    assert dataclasses.replace(request, tau=0.2).tau == request.replace(tau=0.2).tau == 0.2
+    assert request.replace(blend=0.5).blend == 0.5 and request.blend == 1.0
+    with pytest.raises(TypeError, match="no field"):
+        request.replace(gama=request.gamma)
 
 
 class Scripted:
