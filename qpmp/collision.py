@@ -197,6 +197,10 @@ class CollisionChecker:
         self._shape_objects = [fcl.CollisionObject(prim, fcl.Transform()) for _, prim, _ in cores]
         self._inflation = np.array([radius for _, _, radius in cores])
         self._axis_sphere = [fcl.CollisionObject(fcl.Sphere(g.size[0]), fcl.Transform()) for g in self.geoms]
+        # the axis spheres' offsets from a capsule's centre along its axis, t · half-length
+        self._axis_offsets = [
+            [t * g.size[1] for t in np.linspace(-1.0, 1.0, AXIS_SAMPLES)] for g in self.geoms
+        ]
         self._core_half = np.array([g.size[1] if g.shape == "capsule" else 0.0 for g in self.geoms])
         self._is_box = np.array([g.shape == "box" for g in self.geoms], dtype=bool)
         self._box_geom_half = np.array(
@@ -449,12 +453,12 @@ class CollisionChecker:
         if geom.shape != "capsule":
             return []
         pos, rot = self.geom_poses(q)
+        middle, axis, sphere, box = pos[g], rot[g][:, 2], self._axis_sphere[g], self._obstacle_shapes[o]
         out = []
-        for t in np.linspace(-1.0, 1.0, AXIS_SAMPLES):
-            centre = pos[g] + t * geom.size[1] * rot[g][:, 2]
-            self._axis_sphere[g].setTranslation(centre)
+        for offset in self._axis_offsets[g]:
+            sphere.setTranslation(middle + offset * axis)
             result = fcl.DistanceResult()
-            d = fcl.distance(self._axis_sphere[g], self._obstacle_shapes[o], self._signed_request, result)
+            d = fcl.distance(sphere, box, self._signed_request, result)
             a, b = (np.asarray(x, dtype=float) for x in result.nearest_points)
             n = (a - b) / d if abs(d) > _TOUCH else box_face_normal(self.obstacles[o], b)
             out.append((float(d), a, n))
