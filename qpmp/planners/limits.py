@@ -486,7 +486,7 @@ class SelfCollisionBlock(PairBlock):
     the guard of :func:`guard_step`.
 
     The block has ``slots`` rows, not one per pair (Baxter has about 470 pairs, and OSQP's cost
-    grows with every row of its fixed layout): each step the nearest active pairs fill the slots,
+    grows with every row it holds): each step the nearest active pairs fill the slots,
     named after their pair (``"self (a, b)"``, ``"body (a, b)"``; :meth:`row_names`). Pairs beyond
     the slots are still held by the guard, which checks every pair.
     """
