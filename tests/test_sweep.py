@@ -156,6 +156,30 @@ def test_faults_become_rows(monkeypatch: pytest.MonkeyPatch) -> None:
     assert not by["qp"]["valid"] and not by["explode"]["valid"]
 
 
+def test_a_timeout_wrapped_in_another_error_is_still_a_timeout(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Code that turns the alarm's PlanTimeout into another error (as a library catching broad
+    exceptions may) does not make the row an ERROR: the plan did run past its time limit."""
+
+    def wraps_everything(task: Any, options: Any, loop: Any) -> Any:
+        try:
+            time.sleep(5.0)  # the alarm interrupts the sleep
+        except Exception as exc:
+            raise RuntimeError("something inside failed") from exc
+        raise AssertionError("the time limit did not interrupt the plan")
+
+    monkeypatch.setitem(METHODS, "wraps", Method("wraps", "wraps errors", BMatrixOptions, wraps_everything))
+    part = Part(
+        robots=("elbow6",), families=("open",), variants=(Variant("wraps", "wraps"),), n=1, time_limit=0.05
+    )
+    t0 = time.monotonic()
+    (row,) = qpmp.sweep(part, workers=1, progress=False)
+    assert time.monotonic() - t0 < 4.0
+    assert row["status"] == "TIMEOUT" and not row["valid"]
+    assert (
+        "time limit of 0.05 s" in row["message"] and "RuntimeError: something inside failed" in row["message"]
+    )
+
+
 def crash_on_index_1(part: Part, unit: Unit) -> list[dict[str, Any]]:
     """A unit function whose worker dies on every task of index 1 (run in spawned workers)."""
     if unit.index == 1:

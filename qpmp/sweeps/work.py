@@ -19,6 +19,7 @@ import signal
 import threading
 import time
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -53,6 +54,13 @@ RESULT_COLUMNS = (
 
 class PlanTimeout(QpmpError):
     """A plan ran past the sweep's time limit."""
+
+
+@dataclass
+class Deadline:
+    """What :func:`deadline` yields: whether its time ran out (its alarm went off)."""
+
+    expired: bool = False
 
 
 def generate(part: Part, unit: Unit) -> GeneratedTask:
@@ -127,16 +135,21 @@ def _plan_row(
 ) -> dict[str, Any]:
     options = {**part.options, **variant.options, **combo}
     t0 = time.perf_counter()
+    clock = Deadline()
     try:
-        with deadline(part.time_limit):
+        with deadline(part.time_limit) as clock:
             traj = plan(generated.task, method=variant.method, **options)
             report = evaluate(traj, generated.task)
     except PlanTimeout as exc:
         return _fault("TIMEOUT", str(exc), time.perf_counter() - t0)
-    except SingularityError as exc:
-        return _fault("SINGULAR_START", str(exc), time.perf_counter() - t0)
     except Exception as exc:  # one plan's fault becomes its row; the sweep goes on
-        return _fault("ERROR", f"{type(exc).__name__}: {exc}", time.perf_counter() - t0)
+        fault = f"{type(exc).__name__}: {exc}"
+        if clock.expired:  # the alarm's PlanTimeout came out as another error (code that wraps them)
+            message = f"the plan ran past the time limit of {part.time_limit} s (and then {fault})"
+            return _fault("TIMEOUT", message, time.perf_counter() - t0)
+        if isinstance(exc, SingularityError):
+            return _fault("SINGULAR_START", str(exc), time.perf_counter() - t0)
+        return _fault("ERROR", fault, time.perf_counter() - t0)
     return {
         "status": traj.status.name,
         "message": traj.message,
@@ -167,22 +180,25 @@ def _fault(status: str, message: str, wall_time: float = 0.0) -> dict[str, Any]:
 
 
 @contextlib.contextmanager
-def deadline(seconds: float | None) -> Iterator[None]:
+def deadline(seconds: float | None) -> Iterator[Deadline]:
     """Raise :class:`PlanTimeout` in the block after ``seconds`` of wall time (``SIGALRM``; only in a
-    process's main thread, which is where every back-end runs a unit; elsewhere unbounded)."""
+    process's main thread, which is where every back-end runs a unit; elsewhere unbounded). The
+    :class:`Deadline` it yields says whether the time ran out, whatever the block then raised."""
+    clock = Deadline()
     usable = seconds is not None and hasattr(signal, "setitimer")
     usable = usable and threading.current_thread() is threading.main_thread()
     if not usable:
-        yield
+        yield clock
         return
 
     def expire(signum: int, frame: Any) -> None:
+        clock.expired = True
         raise PlanTimeout(f"the plan ran past the time limit of {seconds} s")
 
     previous = signal.signal(signal.SIGALRM, expire)
     signal.setitimer(signal.ITIMER_REAL, float(seconds))  # type: ignore[arg-type]
     try:
-        yield
+        yield clock
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0.0)
         signal.signal(signal.SIGALRM, previous)
