@@ -26,9 +26,11 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import mink
 import numpy as np
+from numpy.typing import NDArray
 from qpsolvers.warnings import SparseConversionWarning
 
 import qpmp
@@ -38,6 +40,7 @@ from qpmp.errors import OptionError
 from qpmp.methods import METHODS, Method
 from qpmp.planners import StepRequest
 from qpmp.planners.loop import StepRule
+from qpmp.planners.qp import QpStep
 from qpmp.planning import run_task
 
 # the rules the targets are measured against
@@ -47,25 +50,37 @@ MINK_DAQP = "mink.solve_ik + daqp"
 SCALING_METHOD = "qp"  # whose default step is timed against the number of boxes
 
 
-def requests(task: qpmp.Task, count: int) -> list[StepRequest]:
+def requests(task: qpmp.Task, count: int) -> tuple[list[StepRequest], NDArray[np.bool_]]:
     """``count`` consecutive requests of the default QP plan of ``task`` (from its middle; all if 0),
-    exactly as algorithm M made them (via passes included). From the plan's start they chain as in
-    the plan (each step leads to the next request's joints), so that the QP step's distance cache
-    works as it does there."""
+    exactly as algorithm M made them (via passes included), and which of them the plan's QP step
+    solved with its back-end (a row bound). From the plan's start they chain as in the plan (each
+    step leads to the next request's joints), so that the QP step's distance cache works as it
+    does there."""
     entry = METHODS[QP_DEFAULT]
     loop, options = entry.parse({})
     rule, _ = entry.build(task, options, loop)
     made: list[StepRequest] = []
-    step = rule.step
+    solved: list[bool] = []
+    if not isinstance(rule, QpStep):
+        raise qpmp.QpmpError(f"the {QP_DEFAULT!r} method's rule is a {type(rule).__name__}, not a QpStep")
+    step, backend = rule.step, rule.backend
+    solve = backend.solve
 
     def record(request: StepRequest) -> Array:
         made.append(request)
+        solved.append(False)
         return step(request)
 
+    def flag(*args: Any, **kwargs: Any) -> Array:
+        solved[-1] = True
+        return solve(*args, **kwargs)
+
     rule.step = record  # type: ignore[method-assign]
+    backend.solve = flag  # type: ignore[method-assign]
     run_task(task, rule, loop)
     first = max(0, (len(made) - count) // 2) if count else 0
-    return made[first : first + count] if count else made
+    last = first + count if count else len(made)
+    return made[first:last], np.array(solved[first:last], dtype=bool)
 
 
 def rule_step(method: Method, task: qpmp.Task, **options: object) -> Callable[[StepRequest], Array]:
@@ -159,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
     warnings.filterwarnings("ignore", category=SparseConversionWarning)
     task = qpmp.Task.load("report_baxter")
     task = qpmp.Task(task.robot, task.start, task.waypoints, task.obstacles, task.name, task.waypoint_names)
-    states = requests(task, args.states)
+    states, binding = requests(task, args.states)
     rules: dict[str, Callable[[StepRequest], Array]] = {}
     for method in METHODS.values():
         rules[method.name] = rule_step(method, task)
@@ -194,14 +209,23 @@ def run(args: argparse.Namespace) -> int:
     print(f"\n{SCALING_METHOD} default step against the number of boxes (median µs):")
     print(summary.table(scale_header, scale_rows))
     qp_med = float(np.median(times[QP_DEFAULT]))
-    qp_p95 = float(np.percentile(times[QP_DEFAULT], 95))
     bm_med = float(np.median(times[BMATRIX]))
+    solver_steps = times[QP_DEFAULT].reshape(args.rounds, len(states))[:, binding].ravel()
+    binding_note = (
+        f"The default QP step's {int(binding.sum())} binding steps (those where the plan called its "
+        f"OSQP workspace): median {np.median(solver_steps):.0f} µs, "
+        f"p95 {np.percentile(solver_steps, 95):.0f} µs."
+        if binding.any()
+        else "No step of the plan called the QP step's OSQP workspace."
+    )
+    binding_target = np.percentile(solver_steps, 95) / reference if binding.any() else float("nan")
     targets = (
         f"Targets: QP <= 0.5x mink+daqp: {qp_med / reference:.2f};  QP <= 3x B-matrix: "
         f"{qp_med / bm_med:.2f};  100 boxes <= 3x 3 boxes: {scaling[100] / scaling[3]:.2f};  "
-        f"QP p95 (its OSQP steps) <= 1.5x mink+daqp's median: {qp_p95 / reference:.2f}"
+        f"QP binding steps' p95 <= 1.5x mink+daqp's median: {binding_target:.2f}"
     )
-    print("\n" + targets)
+    print("\n" + binding_note)
+    print(targets)
     if args.out is not None:
         machine = platform.processor() or platform.machine()
         intro = (
@@ -210,7 +234,8 @@ def run(args: argparse.Namespace) -> int:
             "interleaved rounds; medians and 95th percentiles in µs). Rows are the registered methods' "
             "default step rules and their variants. The default QP step (`qp`) takes the "
             "closed-form minimiser when it satisfies every row and calls the persistent OSQP "
-            "workspace otherwise (near the workbench): its p95 is those OSQP steps. Its rows include the "
+            "workspace otherwise (near the workbench; its binding steps are timed apart below). "
+            "Its rows include the "
             "arm's own-body and self pairs (Baxter: 452 pairs), which mink's rule does not check; "
             "`self_collision=False` leaves them out."
         )
@@ -220,7 +245,7 @@ def run(args: argparse.Namespace) -> int:
         )
         args.out.write_text(
             f"{intro}\n\n{summary.markdown(header, rows)}\n\n{scale_intro}\n\n"
-            f"{summary.markdown(scale_header, scale_rows)}\n\n{targets}.\n"
+            f"{summary.markdown(scale_header, scale_rows)}\n\n{binding_note}\n\n{targets}.\n"
         )
         print(f"wrote {args.out}")
     return 0

@@ -6,7 +6,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 import qpmp
+from qpmp.bench import requests
+from qpmp.methods import METHODS
+from qpmp.planners.qp import QpStep
+from qpmp.planning import run_task
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -21,6 +27,21 @@ def test_bench_prints_ratios() -> None:
     for text in (*qpmp.METHODS, "mink.solve_ik + daqp", "ratio to mink+daqp", "100", "Targets:"):
         assert text in result.stdout
     assert "qp, persistent OSQP every step" in result.stdout  # the registry's bench variants
+
+
+def test_bench_flags_the_requests_the_plan_solved_with_osqp() -> None:
+    """bench.requests marks as binding exactly as many requests as the plan's OSQP workspace counts
+    solves, and the requests chain as the plan's steps did."""
+    task = qpmp.Task.load("report_elbow")
+    states, binding = requests(task, 0)
+    loop, options = METHODS["qp"].parse({})
+    rule, _ = METHODS["qp"].build(task, options, loop)
+    assert isinstance(rule, QpStep)
+    result = run_task(task, rule, loop)
+    workspace = rule.backend.primary  # type: ignore[attr-defined]
+    assert len(states) == len(binding) == len(result.q) - 1
+    assert 0 < binding.sum() == workspace.solves + rule.backend.fallbacks  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(np.array([s.q for s in states]), result.q[:-1])
 
 
 def test_step_size_study_small_grid(tmp_path: Path) -> None:
@@ -54,7 +75,18 @@ def test_bench_plans_prints_the_breakdown_and_targets() -> None:
 def test_binding_qps_replays_every_solver() -> None:
     result = run(str(ROOT / "experiments" / "binding_qps.py"), "--task", "report_elbow")
     assert result.returncode == 0, result.stderr
-    for text in ("binding steps' QPs", "(shipped)", "64 slots", "daqp", "worst row violation"):
+    for text in (
+        "binding steps' QPs",
+        "(shipped)",
+        "with a finite side",
+        "slots",
+        "daqp",
+        "worst row violation",
+    ):
         assert text in result.stdout
     shipped = next(line for line in result.stdout.splitlines() if "(shipped)" in line)
-    assert float(shipped.split("|")[3]) < 1e-6  # every row holds to residual_tol
+    assert float(shipped.split("|")[4]) < 1e-6  # every row holds to residual_tol
+    polished = [line for line in result.stdout.splitlines() if line.startswith("  polish")]
+    assert sum(int(line.split("|")[1]) for line in polished) == int(
+        shipped.split("|")[1]
+    )  # the split adds up
