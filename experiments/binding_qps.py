@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
             float(max(np.max(lo - A @ x), np.max(A @ x - up)))
             for (_, _, A, lo, up, _), x in zip(problems, xs, strict=True)
         )
-        groups = [(name, slice(None))]
+        groups: list[tuple[str, Array]] = [(name, np.ones(len(problems), dtype=bool))]
         if name.startswith("OSQP"):
             groups += [("  polished", ~went_on), ("  polish failed: ADMM on to eps", went_on)]
         for label, which in groups:
