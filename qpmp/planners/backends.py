@@ -45,12 +45,13 @@ class OsqpWorkspace:
     """One persistent OSQP workspace: ``setup`` on the first call, ``update`` + warm start after.
 
     Rows open on both sides (``±inf``) say nothing, and the QP step's layout has many of them (a
-    row for every pair, finite only near the pair: on ``report_baxter_executable`` about 22 of 238
-    rows have a finite side). The workspace holds only the rows with a finite side, packed in order
-    into ``slots`` rows (the spare ones open), so its KKT system and its ADMM iterations are as
-    small as the rows that can bind. A call with more such rows sets the workspace up anew with
-    1.5 times as many slots (:attr:`setups` counts the set-ups). The sparsity is fixed per set-up:
-    the upper triangle of ``H`` and every entry of the packed ``A``.
+    row for every pair, finite only near the pair: at a binding step of ``report_baxter_executable``
+    about 29 of 238 rows have a finite side, the 7 joint bounds among them). The workspace holds
+    only the rows with a finite side, packed in order into ``slots`` rows (the spare ones open), so
+    its KKT system and its ADMM iterations are as small as the rows that can bind. A call with more
+    such rows sets the workspace up anew with 1.5 times as many slots (:attr:`setups` counts the
+    set-ups). The sparsity is fixed per set-up: the upper triangle of ``H`` and every entry of the
+    packed ``A``.
 
     Polishing is switched on only when a row binds: OSQP prints a line when asked to polish a
     solution with no active row.
@@ -60,7 +61,7 @@ class OsqpWorkspace:
     (or is not asked for) is ADMM continued, warm-started, to ``eps``. When the coarse solution
     shows no active row OSQP skips the polish and prints "Polishing not needed" (its C library
     writes to stdout; about one plan in 45 of the stress run), and the solve goes on to ``eps``.
-    ``coarse_eps=None`` runs to ``eps`` at once. docs/results.md has the timings.
+    ``coarse_eps=None`` runs to ``eps`` at once. ``experiments/binding_qps.py`` times a plan's solves.
     """
 
     def __init__(

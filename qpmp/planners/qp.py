@@ -26,12 +26,12 @@ With no row active, no posture and :math:`\lambda \to 0` the step is the B-matri
 (MuJoCo's Cholesky). Their unconstrained minimiser is the step whenever it satisfies every row
 (decided without computing the rows where a block can tell from cheaper facts,
 :meth:`qpmp.planners.blocks.RowBlock.holds`: far collision pairs); otherwise a solver back-end
-(:mod:`qpmp.planners.backends`) is called: by default one OSQP workspace per plan, sized from the
-blocks' row counts (fixed sparsity: every row present, inactive rows with infinite bounds),
-updated in place and warm-started, never rebuilt, with daqp as its fallback. Every returned step
-is checked against every row to ``residual_tol``; a failed or inaccurate solve ends the plan
-INFEASIBLE, naming what binds. Then every block's ``accept`` sees the step (the collision block's
-FCL guard may shorten it). Other solvers run through qpsolvers for comparison
+(:mod:`qpmp.planners.backends`) is called: by default one OSQP workspace per plan, holding only
+the rows with a finite side (an inactive row has infinite bounds), updated in place and
+warm-started, set up anew only when those rows outgrow its slots, with daqp as its fallback.
+Every returned step is checked against every row to ``residual_tol``; a failed or inaccurate solve
+ends the plan INFEASIBLE, naming what binds. Then every block's ``accept`` sees the step (the
+collision block's FCL guard may shorten it). Other solvers run through qpsolvers for comparison
 (``solver="daqp"``, …).
 """
 
