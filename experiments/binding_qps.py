@@ -20,13 +20,12 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-import qpsolvers
 
 import qpmp
 from qpmp import summary
 from qpmp._typing import Array
 from qpmp.methods import METHODS
-from qpmp.planners.backends import Fallback, OsqpWorkspace
+from qpmp.planners.backends import Fallback, OsqpWorkspace, QpsolversBackend
 from qpmp.planners.qp import QpStep
 from qpmp.planning import run_task
 
@@ -54,14 +53,10 @@ def binding_qps(task: qpmp.Task) -> list[Problem]:
 
 
 def daqp(problem: Problem) -> Array:
-    """``problem`` solved by daqp (the first n rows are bounds, the rest one-sided ``A x >= lower``)."""
-    H, c, A, lower, upper, _ = problem
-    n = H.shape[0]
-    rows = n + np.flatnonzero(np.isfinite(lower[n:]))
-    x = qpsolvers.solve_qp(H, c, G=-A[rows], h=-lower[rows], lb=lower[:n], ub=upper[:n], solver="daqp")
-    if x is None:
-        raise qpmp.QpmpError("daqp found no solution")
-    return np.asarray(x)
+    """``problem`` solved by daqp through the QP step's own qpsolvers back-end (the first n rows are
+    the joint bounds)."""
+    H, c, A, lower, upper, polish = problem
+    return QpsolversBackend("daqp", bound_rows=H.shape[0]).solve(H, c, A, lower, upper, polish)
 
 
 def replay(problems: list[Problem], solve: Callable[[Problem], Array]) -> tuple[Array, Array]:
