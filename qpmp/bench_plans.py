@@ -90,6 +90,8 @@ def timed_plan(task: qpmp.Task, method: str) -> dict[str, Any]:
             cache.measure = clock.wrap(cache.measure, "collision")
             cache.poses = clock.wrap(cache.poses, "collision")
             cache.motion.fall = clock.wrap(cache.motion.fall, "collision")  # type: ignore[method-assign]
+            if cache.lower is not None:
+                cache.lower = clock.wrap(cache.lower, "collision")
     backend = getattr(rule, "backend", None)
     if backend is not None:
         backend.solve = clock.wrap(backend.solve, "solver")

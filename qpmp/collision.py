@@ -192,6 +192,7 @@ class CollisionChecker:
         self._pos = np.zeros((len(geoms), 3))
         self._mat = np.zeros((len(geoms), 9))
         self._rot = self._mat.reshape(-1, 3, 3)  # a view of _mat
+        self._pose_key = b""  # the configuration (its bytes) whose poses the buffers hold
         cores = [core_shapes(g) for g in self.geoms]
         self._core_objects = [fcl.CollisionObject(mesh, fcl.Transform()) for mesh, _, _ in cores]
         self._shape_objects = [fcl.CollisionObject(prim, fcl.Transform()) for _, prim, _ in cores]
@@ -339,13 +340,18 @@ class CollisionChecker:
 
     def geom_poses(self, q: ArrayLike) -> tuple[Array, Array]:
         """World positions (k, 3) and rotations (k, 3, 3) of every geom, the product's last, in buffers
-        that the next call overwrites."""
-        self.robot.forward(q)
+        that a call at another configuration overwrites (read them, do not write them)."""
+        arr = np.asarray(q, dtype=float)
+        key = arr.tobytes()
+        if key == self._pose_key:
+            return self._pos, self._rot
+        self.robot.forward(arr)
         data = self.robot.data
         data.geom_xpos.take(self._geom_ids, axis=0, out=self._pos[: self._n_robot])
         data.geom_xmat.take(self._geom_ids, axis=0, out=self._mat[: self._n_robot])
         if self.product is not None:
             self._pos[-1], self._rot[-1] = product_pose(self.robot, self.product)
+        self._pose_key = key
         return self._pos, self._rot
 
     def distances(
@@ -364,6 +370,31 @@ class CollisionChecker:
         if pairs is not None and not len(pairs):  # nothing to measure: no forward kinematics
             return self._distances(self._pos, self._rot, max_distance, carrying, pairs=pairs)
         pos, rot = self.geom_poses(q)
+        return self._distances(pos, rot, max_distance, carrying, pairs=pairs)
+
+    def pair_bounds(self, q: ArrayLike, carrying: bool, pairs: NDArray[np.intp]) -> Array:
+        """Lower bounds, where positive, on the distances of ``pairs`` at ``q`` (len(pairs),), from
+        the pre-filter alone (:meth:`pair_lower_bounds`): no FCL query. Pairs that
+        :meth:`distances` does not measure (the product's while not ``carrying``, skipped pairs)
+        read ``inf``, as they do there."""
+        pos, rot = self.geom_poses(q)
+        bound = self.pair_lower_bounds(pos, rot, pairs)
+        unmeasured = np.isin(pairs, self._skip)
+        if self._product_pairs is not None and not carrying:
+            unmeasured |= self._product_pairs[pairs]
+        bound[unmeasured] = np.inf
+        return bound
+
+    def distances_from_poses(
+        self,
+        pos: Array,
+        rot: Array,
+        max_distance: float = np.inf,
+        carrying: bool = False,
+        pairs: NDArray[np.intp] | None = None,
+    ) -> Distances:
+        """:meth:`distances` with the geoms at ``pos`` (k, 3), ``rot`` (k, 3, 3), ordered as
+        :attr:`geoms` (a caller that has the poses already)."""
         return self._distances(pos, rot, max_distance, carrying, pairs=pairs)
 
     def tool_rigid(self) -> NDArray[np.bool_]:
@@ -385,7 +416,7 @@ class CollisionChecker:
         """Distances of the geoms rigid with the tool (:meth:`tool_rigid`) with the tool at ``pose``
         (4×4); every other pair reads ``inf``. They hold for every configuration that puts the tool
         there, so no IK is needed: where one is in collision, no IK solution of ``pose`` is free."""
-        pos, rot = self.geom_poses(np.zeros(self.robot.n))
+        pos, rot = (x.copy() for x in self.geom_poses(np.zeros(self.robot.n)))
         tool = self.robot.fk(np.zeros(self.robot.n))
         move = pose @ np.linalg.inv(tool)  # carries the tool frame at zero onto ``pose``
         rigid = self.tool_rigid()

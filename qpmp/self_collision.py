@@ -147,6 +147,7 @@ class SelfCollisionChecker:
         self._bound_radius = np.array(
             [g.size[0] if g.shape != "box" else g.bounding_radius for g in self.geoms]
         )
+        self._sphere_radius = np.array([g.bounding_radius for g in self.geoms])  # about the centre
         is_box = np.array([g.shape == "box" for g in self.geoms])
         self._is_box = is_box
         # Own-body pairs with an axis-aligned static box go to a CollisionChecker whose obstacles are
@@ -184,6 +185,7 @@ class SelfCollisionChecker:
         skip = np.ones(len(moving) * len(aligned), dtype=bool)
         skip[self._box_index] = False
         self._boxes = CollisionChecker(robot, boxes, product, moving_only=True, skip=skip)
+        self._moving = np.array(moving, dtype=np.intp)  # the box checker's geoms among ours
         self._fcl_pairs = (is_box[self.a] | is_box[self.b]) & ~box_pairs
         cores = [core_shapes(g) for g in self.geoms]
         self._core_objects = [fcl.CollisionObject(mesh, fcl.Transform()) for mesh, _, _ in cores]
@@ -192,6 +194,7 @@ class SelfCollisionChecker:
         self._signed_request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
         self._pos = np.zeros((len(geoms), 3))
         self._rot = np.zeros((len(geoms), 3, 3))
+        self._pose_key = b""  # the configuration (its bytes) whose poses the buffers hold
 
     @property
     def n_pairs(self) -> int:
@@ -199,14 +202,20 @@ class SelfCollisionChecker:
         return len(self.a)
 
     def geom_poses(self, q: ArrayLike) -> tuple[Array, Array]:
-        """World positions (k, 3) and rotations (k, 3, 3) of every geom, the product's last (buffers)."""
-        self.robot.forward(q)
+        """World positions (k, 3) and rotations (k, 3, 3) of every geom, the product's last, in buffers
+        that a call at another configuration overwrites (read them, do not write them)."""
+        arr = np.asarray(q, dtype=float)
+        key = arr.tobytes()
+        if key == self._pose_key:
+            return self._pos, self._rot
+        self.robot.forward(arr)
         data = self.robot.data
         n = len(self._geom_ids)
         self._pos[:n] = data.geom_xpos[self._geom_ids]
         self._rot[:n] = data.geom_xmat[self._geom_ids].reshape(-1, 3, 3)
         if self.product is not None:
             self._pos[-1], self._rot[-1] = product_pose(self.robot, self.product)
+        self._pose_key = key
         return self._pos, self._rot
 
     def distances(
@@ -235,7 +244,9 @@ class SelfCollisionChecker:
             box_pairs = i
             pairs = pairs[(slot < 0) & (carrying | ~self._product_pairs[pairs])]
         if k.size:
-            boxes = self._boxes.distances(q, max_distance, carrying, pairs=box_pairs)
+            boxes = self._boxes.distances_from_poses(
+                pos[self._moving], rot[self._moving], max_distance, carrying, pairs=box_pairs
+            )
             distance[k], exact[k] = boxes.distance[i], boxes.exact[i]
             point_a[k], point_b[k], normal[k] = boxes.point_robot[i], boxes.point_obstacle[i], boxes.normal[i]
         if not pairs.size:
@@ -270,6 +281,28 @@ class SelfCollisionChecker:
                 int(self.a[k]), int(self.b[k]), pos, rot
             )
         return PairDistances(distance, exact, point_a, point_b, normal)
+
+    def pair_bounds(self, q: ArrayLike, carrying: bool, pairs: NDArray[np.intp]) -> Array:
+        """Lower bounds, where positive, on the distances of ``pairs`` at ``q`` (len(pairs),), without
+        exact distances: the box checker's pre-filter for pairs with a static box, else the bounding
+        spheres' ``‖c_a - c_b‖ - ρ_a - ρ_b``. The product's pairs read ``inf`` while not
+        ``carrying``, as in :meth:`distances`."""
+        pos, rot = self.geom_poses(q)
+        bound = np.empty(len(pairs))
+        slot = self._box_slot[pairs]
+        boxed = slot >= 0
+        if boxed.any():
+            bound[boxed] = self._boxes.pair_lower_bounds(
+                pos[self._moving], rot[self._moving], self._box_index[slot[boxed]]
+            )
+        free = ~boxed
+        if free.any():
+            a, b = self.a[pairs[free]], self.b[pairs[free]]
+            gap = pos[a] - pos[b]
+            bound[free] = np.sqrt(np.vecdot(gap, gap)) - self._sphere_radius[a] - self._sphere_radius[b]
+        if not carrying:
+            bound[self._product_pairs[pairs]] = np.inf
+        return bound
 
     def _holds(self, box: int, other: int, pos: Array, rot: Array) -> bool:
         """Whether box geom ``box`` holds the centre of geom ``other`` (surface meshes miss that)."""

@@ -286,3 +286,57 @@ def test_far_boxes_leave_the_plan_bitwise_the_same() -> None:
     assert any(isinstance(rows, CollisionRows) and rows.cache.cull for rows in pairs)
     plain = qpmp.plan(task, method="qp", escape="none")
     np.testing.assert_array_equal(qpmp.planning.run_task(crowded, rule, loop).q, plain.q)
+
+
+@pytest.mark.parametrize("name", ["report_baxter_executable", "report_elbow"])
+def test_pair_bounds_stay_below_the_distances(name: str) -> None:
+    """Both checkers' cheap ``pair_bounds`` (pre-filter only), where positive, never exceed the
+    distances a full FCL query measures; they read ``inf`` exactly where that query does (the
+    product's pairs while not carried), and are not vacuous: some pairs' bounds lie within 5 mm of
+    their distance."""
+    task = qpmp.Task.load(name)
+    robot = task.robot
+    rng = np.random.default_rng(5)
+    for checker in (
+        CollisionChecker(robot, task.obstacles, task.product, moving_only=True),
+        SelfCollisionChecker(robot, task.product),
+    ):
+        pairs = np.arange(checker.n_pairs)
+        close = 0
+        for k in range(60):
+            q, carrying = rng.uniform(robot.lower, robot.upper), bool(k % 2)
+            truth = checker.distances(q, carrying=carrying).distance
+            bound = checker.pair_bounds(q, carrying, pairs)
+            np.testing.assert_array_equal(np.isinf(bound), np.isinf(truth))
+            finite = np.isfinite(truth)
+            positive = finite & (bound > 0.0)
+            assert np.all(bound[positive] <= truth[positive] + 1e-12)
+            some = rng.choice(checker.n_pairs, size=5, replace=False)
+            np.testing.assert_array_equal(checker.pair_bounds(q, carrying, some), bound[some])
+            close += int(np.sum(truth[finite] - bound[finite] < 0.005))
+        assert close > 0
+
+
+def test_tightening_the_bounds_leaves_the_plan_bitwise_the_same() -> None:
+    """report_baxter's QP plan (own-body cache culled: 452 pairs) with the pre-filter's tightening
+    of the uncertain pairs' bounds and without it: the same plan, bitwise, and with the tightening
+    fewer pairs are measured exactly."""
+    task = qpmp.Task.load("report_baxter")
+    entry = qpmp.methods.get("qp")
+    plans, counts = [], []
+    for tighten in (True, False):
+        loop, options = entry.parse({"escape": "none"})
+        rule, _ = entry.build(task, options, loop)
+        assert isinstance(rule, QpStep)
+        measured: list[int] = []
+        for block in rule.stack.row_blocks:
+            assert isinstance(block, PairBlock)
+            cache = block.collisions.cache
+            if not tighten:
+                cache.lower = None
+            cache.measure = counting(cache.measure, len(cache.motion.a), measured)
+        plans.append(qpmp.planning.run_task(task, rule, loop))
+        counts.append(sum(measured))
+    assert plans[0].status is plans[1].status is qpmp.Status.SUCCESS
+    np.testing.assert_array_equal(plans[0].q, plans[1].q)
+    assert counts[0] < counts[1]

@@ -108,7 +108,8 @@ class PairDistanceCache(Generic[D]):
     full query costs about what the bounds would; ``cull`` False): the bounds' use there is
     :func:`uncertain_pairs`, with every distance exact.
     Queries at one configuration measure each pair once: the guard's check of the next
-    configuration is the start of the next step's rows.
+    configuration is the start of the next step's rows. :meth:`tighten` raises bounds from the
+    checker's cheap pre-filter (``lower``) without measuring.
     """
 
     def __init__(
@@ -117,9 +118,11 @@ class PairDistanceCache(Generic[D]):
         poses: Callable[[Array], tuple[Array, Array]],
         motion: PairMotion,
         max_distance: float,
+        lower: Callable[[Array, bool, NDArray[np.intp]], Array] | None = None,
     ) -> None:
         self.measure: Callable[..., D] = measure
         self.poses = poses
+        self.lower = lower  # the checker's cheap lower bounds of some pairs (for :meth:`tighten`)
         self.motion = motion
         self.max_distance = max_distance
         self.cull = len(motion.a) >= CULL_PAIRS
@@ -145,6 +148,28 @@ class PairDistanceCache(Generic[D]):
             self._carrying, self._last = carrying, None
             self._measured.fill(False)
         return self._bound
+
+    def tighten(self, q: Array, carrying: bool, pairs: NDArray[np.intp]) -> bool:
+        """Raise the bounds of those of ``pairs`` not measured at ``q`` to the checker's cheap lower
+        bound (``lower``; its pre-filter, no exact distance) where that is higher; whether any rose.
+
+        A pair whose bound has fallen below the influence distance over many steps is mostly still
+        far: the pre-filter settles it for a fraction of a measurement's cost."""
+        bound = self.bounds(q, carrying)
+        if self.lower is None:
+            return False
+        pairs = pairs[~self._measured[pairs]]
+        if not pairs.size:
+            return False
+        fresh = self.lower(q, carrying, pairs)
+        rose = (fresh > bound[pairs]) & (fresh > 0.0)  # a negative pre-filter value bounds nothing
+        if not rose.any():
+            return False
+        risen = pairs[rose]
+        bound[risen] = fresh[rose]
+        if self._last is not None:  # the distances at ``q`` read the bounds of unmeasured pairs
+            self._last.distance[risen] = fresh[rose]
+        return True
 
     def __call__(
         self, q: Array, carrying: bool, below: float | None = None, pairs: NDArray[np.intp] | None = None
@@ -213,11 +238,16 @@ class PairRows(Generic[D]):
 
     def holds(self, q: Array, carrying: bool, dtheta: Array, tol: float) -> bool:
         """Whether every row at ``q`` holds for ``dtheta`` to ``tol``: the pairs whose lower bound
-        settles it (:func:`uncertain_pairs`) are not measured; the rows of up to CHECKED_PAIRS others
-        are computed and checked."""
+        settles it (:func:`uncertain_pairs`) are not measured; the others' bounds are first tightened
+        by the checker's pre-filter (:meth:`PairDistanceCache.tighten`), and the rows of up to
+        CHECKED_PAIRS pairs still uncertain are computed and checked."""
         pairs = uncertain_pairs(self.cache, self.settings, q, carrying, dtheta)
         if not pairs.size:
             return True
+        if self.cache.tighten(q, carrying, pairs):
+            pairs = uncertain_pairs(self.cache, self.settings, q, carrying, dtheta, pairs)
+            if not pairs.size:
+                return True
         if pairs.size > CHECKED_PAIRS:
             return False
         C, lo, active = self.rows(q, carrying, pairs=pairs)
@@ -225,7 +255,12 @@ class PairRows(Generic[D]):
 
 
 def uncertain_pairs(
-    cache: PairDistanceCache[Any], settings: CollisionSettings, q: Array, carrying: bool, dtheta: Array
+    cache: PairDistanceCache[Any],
+    settings: CollisionSettings,
+    q: Array,
+    carrying: bool,
+    dtheta: Array,
+    pairs: NDArray[np.intp] | None = None,
 ) -> NDArray[np.intp]:
     r"""The pairs whose collision rows at ``q`` might not hold for ``dtheta``, judged from the pairs'
     lower bounds :math:`\ell` alone (no distance query).
@@ -236,15 +271,18 @@ def uncertain_pairs(
     no longer than the point's distance from the axis, at most :math:`R_j`; for two moving geoms a
     joint that moves both gives :math:`\hat n^\top(\omega_j \times (p_a - p_b)) = 0`, the witness
     points lying along :math:`\hat n` (``PairMotion.reach``). A pair with :math:`\ell \ge d_i` has
-    no row.
+    no row. With ``pairs``, only those are judged (and returned).
     """
     s = settings
-    bound = cache.bounds(q, carrying)
-    closing = np.vecdot(cache.motion.reach, np.abs(dtheta))
+    bound, reach = cache.bounds(q, carrying), cache.motion.reach
+    if pairs is not None:
+        bound, reach = bound[pairs], reach[pairs]
+    closing = np.vecdot(reach, np.abs(dtheta))
     slack = bound - s.d_safe
     slack *= s.gain
     sure = (bound >= s.d_influence) | ((bound > s.d_safe) & (closing <= slack))
-    return np.flatnonzero(~sure)
+    uncertain = np.flatnonzero(~sure)
+    return uncertain if pairs is None else pairs[uncertain]
 
 
 class CollisionRows(PairRows[Distances]):
@@ -284,7 +322,9 @@ class CollisionRows(PairRows[Distances]):
             c.geom_index,
             np.full(c.n_pairs, -1, dtype=np.intp),
         )
-        self.cache = PairDistanceCache(c.distances, c.geom_poses, motion, self.settings.d_influence)
+        self.cache = PairDistanceCache(
+            c.distances, c.geom_poses, motion, self.settings.d_influence, c.pair_bounds
+        )
 
     @property
     def n_rows(self) -> int:
@@ -450,7 +490,9 @@ class SelfCollisionRows(PairRows[PairDistances]):
             c.a,
             c.b,
         )
-        self.cache = PairDistanceCache(c.distances, c.geom_poses, motion, self.settings.d_influence)
+        self.cache = PairDistanceCache(
+            c.distances, c.geom_poses, motion, self.settings.d_influence, c.pair_bounds
+        )
 
     @property
     def n_rows(self) -> int:
