@@ -123,9 +123,13 @@ class Product:
         return np.asarray(waypoints[self.pick])[:3, :3].T @ np.array([0.0, 0.0, 1.0])
 
     def carried(self, segment: int | NDArray[np.intp]) -> NDArray[np.bool_]:
-        """Whether the product is held while approaching waypoint ``segment``."""
+        """Whether the product is held while approaching waypoint ``segment`` (elementwise)."""
         seg = np.asarray(segment)
         return np.asarray((seg > self.pick) & (seg <= self.place))
+
+    def carried_on(self, segment: int) -> bool:
+        """:meth:`carried` for one segment, as a Python bool (the planners ask at every step)."""
+        return bool(self.pick < segment <= self.place)
 
 
 def workbench(base_center: ArrayLike = (0.0, 0.5, 0.0)) -> list[Box]:

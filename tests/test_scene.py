@@ -54,3 +54,15 @@ def test_scene_model_adds_every_obstacle(elbow: qpmp.Robot) -> None:
         np.testing.assert_allclose(model.geom_size[gid], box.half)
         np.testing.assert_allclose(model.geom_pos[gid], box.center)
     assert model.nq == elbow.n
+
+
+def test_carried_on_one_segment_agrees_with_the_elementwise_answer() -> None:
+    """``carried_on`` (one segment, a Python bool) reads what ``carried`` reads for every segment:
+    held after the pick waypoint up to and including the place waypoint."""
+    product = qpmp.Product(1, 3)
+    segments = np.arange(6)
+    np.testing.assert_array_equal(
+        [product.carried_on(int(k)) for k in segments], product.carried(segments)
+    )
+    assert [product.carried_on(k) for k in range(6)] == [False, False, True, True, False, False]
+    assert all(type(product.carried_on(k)) is bool for k in range(6))

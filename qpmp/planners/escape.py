@@ -222,7 +222,7 @@ class OmplEscape:
 
     def carrying(self, segment: int) -> bool:
         """Whether the product is held on ``segment``."""
-        return bool(self.product is not None and self.product.carried(segment))
+        return self.product is not None and self.product.carried_on(segment)
 
     def tilt_bound(self, segment: int, q_start: Array) -> float:
         """The tilt bound of a carried segment (``inf`` when nothing is carried)."""

@@ -420,7 +420,7 @@ class PairBlock(RowBlock):
 
     def carrying(self, request: StepRequest) -> bool:
         """Whether the product is held on this step's segment."""
-        return bool(self.product is not None and self.product.carried(request.segment))
+        return self.product is not None and self.product.carried_on(request.segment)
 
     def holds(self, request: StepRequest, dtheta: Array, tol: float) -> bool:
         """Whether every row holds for ``dtheta`` to ``tol`` (:meth:`PairRows.holds`: the far pairs'
