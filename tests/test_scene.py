@@ -61,8 +61,6 @@ def test_carried_on_one_segment_agrees_with_the_elementwise_answer() -> None:
     held after the pick waypoint up to and including the place waypoint."""
     product = qpmp.Product(1, 3)
     segments = np.arange(6)
-    np.testing.assert_array_equal(
-        [product.carried_on(int(k)) for k in segments], product.carried(segments)
-    )
+    np.testing.assert_array_equal([product.carried_on(int(k)) for k in segments], product.carried(segments))
     assert [product.carried_on(k) for k in range(6)] == [False, False, True, True, False, False]
     assert all(type(product.carried_on(k)) is bool for k in range(6))
