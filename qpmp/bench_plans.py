@@ -66,9 +66,15 @@ class _MinkRule:
         )
 
 
+QP_OBSTACLES_ONLY = "qp, obstacle rows only"
+"""The QP rule without its own-body and self rows (``self_collision=False``): the rows mink's limits
+have (joint position, velocity, robot against obstacles), for a like-for-like ratio."""
+VARIANTS = {QP_OBSTACLES_ONLY: ("qp", {"self_collision": False})}
+
+
 def timed_plan(task: qpmp.Task, method: str) -> dict[str, Any]:
-    """Plan ``task`` with ``method`` (a registered one, or :data:`MINK_DAQP`) at its defaults; its
-    status, steps and timing breakdown (seconds)."""
+    """Plan ``task`` with ``method`` (a registered one, one of :data:`VARIANTS`, or
+    :data:`MINK_DAQP`) at its defaults; its status, steps and timing breakdown (seconds)."""
     clock = Stopwatch()
     rule: Any
     POSTURE_CACHE.clear()  # the set-up of a first plan: its IK posture targets computed, not reused
@@ -76,8 +82,9 @@ def timed_plan(task: qpmp.Task, method: str) -> dict[str, Any]:
     if method == MINK_DAQP:
         loop_options, rule, ik = LoopOptions(), _MinkRule(task), 0.0
     else:
-        entry = METHODS[method]
-        loop_options, rule_options = entry.parse({})
+        name, options = VARIANTS.get(method, (method, {}))
+        entry = METHODS[name]
+        loop_options, rule_options = entry.parse(dict(options))
         rule, _ = entry.build(task, rule_options, loop_options)
         ik = float(getattr(rule, "ik_time", 0.0))
     setup = time.perf_counter() - t0
@@ -182,16 +189,23 @@ def targets(results: dict[tuple[str, str], dict[str, Any]]) -> str:
     B-matrix plan's per-step time against its own step rule's."""
     qp, mink = results["report_baxter", "qp"], results["report_baxter", MINK_DAQP]
     bm = [r["per_step"] / r["step rule"] for (_, m), r in results.items() if m == "bmatrix"]
+    alike = results.get(("report_baxter", QP_OBSTACLES_ONLY))
     return (
-        f"Targets: report_baxter QP per step <= 0.5x mink's: {qp['per_step'] / mink['per_step']:.2f};  "
-        f"B-matrix plan per step <= 1.5x its step rule: {min(bm):.2f}–{max(bm):.2f}"
+        f"Targets: report_baxter QP per step <= 0.5x mink's: {qp['per_step'] / mink['per_step']:.2f}"
+        + (
+            ""
+            if alike is None
+            else f" (with the rows mink's limits have, {QP_OBSTACLES_ONLY}: "
+            f"{alike['per_step'] / mink['per_step']:.2f})"
+        )
+        + f";  B-matrix plan per step <= 1.5x its step rule: {min(bm):.2f}–{max(bm):.2f}"
     )
 
 
 def run_plans(rounds: int, out: Path | None = None) -> int:
     """Print (and with ``out``, write as Markdown) the whole-plan table and the targets."""
     tasks = [qpmp.Task.load(name) for name in COMPARE_TASKS]
-    methods = [*METHODS, MINK_DAQP]
+    methods = [*METHODS, *VARIANTS, MINK_DAQP]
     results = measure(tasks, methods, rounds)
     print(f"Whole plans, {rounds} interleaved rounds, medians\n")
     print(summary.table(HEADER, table_rows(results)))

@@ -65,6 +65,8 @@ def test_bench_plans_prints_the_breakdown_and_targets() -> None:
     for text in (
         "report_baxter_direct",
         "mink.solve_ik + daqp",
+        "qp, obstacle rows only",
+        "with the rows mink's limits have",
         "of which collision",
         "Targets:",
         "B-matrix plan",
