@@ -7,7 +7,11 @@ alike; medians over rounds. Per plan the time is broken down (per step, µs): th
 ``step()`` and, inside it, the collision-distance queries (obstacles, own body and self) and the
 QP solver calls; the loop around the rule (ScLERP targets, stop criteria, forward kinematics,
 bookkeeping); and per plan (ms) the set-up before the first step, of which the IK posture targets,
-and the escape. The breakdown wraps the plan's own objects with timers (a few hundred ns a call).
+and the escape. The breakdown wraps the plan's own objects with timers, which cost the plan time of
+their own (about 3 µs a step for the step rule's timer, more than the timer's own 0.4 µs a call:
+the plan runs slower around it). So each round plans every task three times: without timers (the
+plan's cost), timing only the step rule (its share; the loop is the rest), and timing the queries
+and solver calls inside the rule too (:func:`measure`).
 
     qpmp bench --plans [--rounds 5]
 """
@@ -72,9 +76,19 @@ have (joint position, velocity, robot against obstacles), for a like-for-like ra
 VARIANTS = {QP_OBSTACLES_ONLY: ("qp", {"self_collision": False})}
 
 
-def timed_plan(task: qpmp.Task, method: str) -> dict[str, Any]:
+TIMERS = ("none", "rule", "inside")
+"""What :func:`timed_plan` times: nothing (the plan's own cost), the step rule's ``step()`` (its
+share against the loop's), or also the collision queries and solver calls inside it."""
+
+
+def timed_plan(task: qpmp.Task, method: str, timers: str = "inside") -> dict[str, Any]:
     """Plan ``task`` with ``method`` (a registered one, one of :data:`VARIANTS`, or
-    :data:`MINK_DAQP`) at its defaults; its status, steps and timing breakdown (seconds)."""
+    :data:`MINK_DAQP`) at its defaults; its status, steps and timing breakdown (seconds) with the
+    ``timers`` of :data:`TIMERS`. Every timer costs the plan time of its own (about 3 µs a step for
+    the step rule's), so a plan's cost is read without them and a share with the fewest that
+    measure it (:func:`measure`)."""
+    if timers not in TIMERS:
+        raise ValueError(f"timers must be one of {TIMERS}, not {timers!r}")
     clock = Stopwatch()
     rule: Any
     POSTURE_CACHE.clear()  # the set-up of a first plan: its IK posture targets computed, not reused
@@ -88,20 +102,9 @@ def timed_plan(task: qpmp.Task, method: str) -> dict[str, Any]:
         rule, _ = entry.build(task, rule_options, loop_options)
         ik = float(getattr(rule, "ik_time", 0.0))
     setup = time.perf_counter() - t0
-    rule.step = clock.wrap(rule.step, "step rule")
-    stack = getattr(rule, "stack", None)
-    for block in stack.row_blocks if stack is not None else []:
-        rows = getattr(block, "collisions", None)
-        if isinstance(rows, CollisionRows | SelfCollisionRows):
-            cache = rows.cache  # the queries: the checkers, and the motion bounds that spare them
-            cache.measure = clock.wrap(cache.measure, "collision")
-            cache.poses = clock.wrap(cache.poses, "collision")
-            cache.motion.fall = clock.wrap(cache.motion.fall, "collision")  # type: ignore[method-assign]
-            if cache.lower is not None:
-                cache.lower = clock.wrap(cache.lower, "collision")
-    backend = getattr(rule, "backend", None)
-    if backend is not None:
-        backend.solve = clock.wrap(backend.solve, "solver")
+    if timers != "none":
+        rule.step = clock.wrap(rule.step, "step rule")
+    inside = _time_inside(rule, clock) if timers == "inside" else _has_inside(rule)
     result = run_task(task, rule, loop_options)
     steps = len(result.q) - 1
     loop = result.compute_time - clock.seconds["step rule"] - result.escape_time
@@ -118,23 +121,67 @@ def timed_plan(task: qpmp.Task, method: str) -> dict[str, Any]:
         "setup": setup,
         "ik": ik,
         "escape": result.escape_time,
+        "inside": inside,
     }
 
 
+def _collision_caches(rule: Any) -> list[Any]:
+    """The distance caches of ``rule``'s collision blocks (none for a rule without a block stack)."""
+    stack = getattr(rule, "stack", None)
+    blocks = stack.row_blocks if stack is not None else []
+    rows = [getattr(block, "collisions", None) for block in blocks]
+    return [r.cache for r in rows if isinstance(r, CollisionRows | SelfCollisionRows)]
+
+
+def _has_inside(rule: Any) -> bool:
+    """Whether ``rule`` has collision queries or solver calls to time."""
+    return bool(_collision_caches(rule)) or getattr(rule, "backend", None) is not None
+
+
+def _time_inside(rule: Any, clock: Stopwatch) -> bool:
+    """Wrap ``rule``'s collision queries (the checkers, and the motion bounds that spare them) and
+    solver calls with ``clock``; whether there were any."""
+    for cache in _collision_caches(rule):
+        cache.measure = clock.wrap(cache.measure, "collision")
+        cache.poses = clock.wrap(cache.poses, "collision")
+        cache.motion.fall = clock.wrap(cache.motion.fall, "collision")
+        if cache.lower is not None:
+            cache.lower = clock.wrap(cache.lower, "collision")
+    backend = getattr(rule, "backend", None)
+    if backend is not None:
+        backend.solve = clock.wrap(backend.solve, "solver")
+    return _has_inside(rule)
+
+
 def measure(tasks: list[qpmp.Task], methods: list[str], rounds: int) -> dict[tuple[str, str], dict[str, Any]]:
-    """Medians over ``rounds`` interleaved rounds of :func:`timed_plan` per (task, method)."""
+    """Medians over ``rounds`` interleaved rounds per (task, method): the plan's cost (per step,
+    set-up, IK, escape) from a run without timers, the step rule's share (and the loop's, the
+    rest) from a run that times only the rule, and the collision queries and solver calls from a
+    run that times them too (only for rules that have them)."""
     samples: dict[tuple[str, str], list[dict[str, Any]]] = collections.defaultdict(list)
     for _ in range(rounds):
         for task in tasks:
             for method in methods:
-                samples[task.name, method].append(timed_plan(task, method))
+                plain = timed_plan(task, method, "none")
+                ruled = timed_plan(task, method, "rule")
+                runs = [plain, ruled]
+                sample = {**plain, "step rule": ruled["step rule"]}
+                sample["loop"] = plain["per_step"] - ruled["step rule"]
+                if plain["inside"]:
+                    inside = timed_plan(task, method, "inside")
+                    runs.append(inside)
+                    sample.update({k: inside[k] for k in ("collision", "solver", "solver calls")})
+                plans = {(r["status"], r["steps"]) for r in runs}
+                if len(plans) > 1:
+                    raise qpmp.QpmpError(f"{task.name}, {method}: the timed runs differ: {sorted(plans)}")
+                samples[task.name, method].append(sample)
     out = {}
     for key, runs in samples.items():
         statuses = {(r["status"], r["steps"]) for r in runs}
         if len(statuses) > 1:
             raise qpmp.QpmpError(f"{key}: plans differ between rounds: {sorted(statuses)}")
         out[key] = {
-            k: (runs[0][k] if isinstance(runs[0][k], str) else float(np.median([r[k] for r in runs])))
+            k: (runs[0][k] if isinstance(runs[0][k], str | bool) else float(np.median([r[k] for r in runs])))
             for k in runs[0]
         }
     return out
@@ -217,8 +264,9 @@ def run_plans(rounds: int, out: Path | None = None) -> int:
             f"`qpmp bench --plans --rounds {rounds}` on {machine}: every shipped task with every method and "
             "with mink.solve_ik + daqp (mink's ConfigurationLimit, VelocityLimit, CollisionAvoidanceLimit) "
             "as the step rule of the same loop; interleaved rounds, medians. Per step in µs: the plan "
-            "(set-up and escape excluded), the step rule and inside it the collision queries and the QP "
-            "solver calls, the loop around the rule; per plan in ms: the set-up (IK posture targets "
+            "(set-up and escape excluded; planned without timers), the step rule (timed alone) and "
+            "inside it the collision queries and the QP solver calls (timed in a third plan), the loop "
+            "around the rule (the plan less the rule); per plan in ms: the set-up (IK posture targets "
             "and checkers) and the escape."
         )
         out.write_text(f"{intro}\n\n{summary.markdown(HEADER, table_rows(results))}\n\n{line}.\n")
