@@ -7,9 +7,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import qpmp
 from qpmp.bench import requests
+from qpmp.bench_plans import TIMERS, timed_plan
 from qpmp.methods import METHODS
 from qpmp.planners.qp import QpStep
 from qpmp.planning import run_task
@@ -72,6 +74,22 @@ def test_bench_plans_prints_the_breakdown_and_targets() -> None:
         "B-matrix plan",
     ):
         assert text in result.stdout
+
+
+def test_plan_timers_time_what_they_say_and_leave_the_plan_alone() -> None:
+    """``timed_plan``'s three timer settings plan the same steps; without timers nothing inside the
+    plan is timed, with the rule's only the rule, and with the inside ones the collision queries
+    and solver calls too (the QP rule has them, the B-matrix rule not)."""
+    task = qpmp.Task.load("report_elbow")
+    runs = {timers: timed_plan(task, "qp", timers) for timers in TIMERS}
+    assert len({(r["status"], r["steps"]) for r in runs.values()}) == 1
+    assert runs["none"]["step rule"] == runs["none"]["collision"] == 0.0
+    assert runs["rule"]["step rule"] > 0.0 and runs["rule"]["collision"] == 0.0
+    inside = runs["inside"]
+    assert 0.0 < inside["collision"] + inside["solver"] < inside["step rule"] < inside["per_step"]
+    assert inside["inside"] and not timed_plan(task, "bmatrix", "none")["inside"]
+    with pytest.raises(ValueError, match="timers"):
+        timed_plan(task, "qp", "all")
 
 
 def test_binding_qps_replays_every_solver() -> None:
