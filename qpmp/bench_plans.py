@@ -157,11 +157,14 @@ def measure(tasks: list[qpmp.Task], methods: list[str], rounds: int) -> dict[tup
     """Medians over ``rounds`` interleaved rounds per (task, method): the plan's cost (per step,
     set-up, IK, escape) from a run without timers, the step rule's share (and the loop's, the
     rest) from a run that times only the rule, and the collision queries and solver calls from a
-    run that times them too (only for rules that have them)."""
+    run that times them too (only for rules that have them). An untimed plan of the same task and
+    method goes first, so that each of these runs follows the same plan (the first run after
+    another task's plan was a few µs a step slower)."""
     samples: dict[tuple[str, str], list[dict[str, Any]]] = collections.defaultdict(list)
     for _ in range(rounds):
         for task in tasks:
             for method in methods:
+                timed_plan(task, method, "none")  # warm-up: every timed plan follows the same plan
                 plain = timed_plan(task, method, "none")
                 ruled = timed_plan(task, method, "rule")
                 runs = [plain, ruled]
