@@ -266,7 +266,8 @@ def run_plans(rounds: int, out: Path | None = None) -> int:
         intro = (
             f"`qpmp bench --plans --rounds {rounds}` on {machine}: every shipped task with every method and "
             "with mink.solve_ik + daqp (mink's ConfigurationLimit, VelocityLimit, CollisionAvoidanceLimit) "
-            "as the step rule of the same loop; interleaved rounds, medians. Per step in µs: the plan "
+            "as the step rule of the same loop; interleaved rounds, medians, every timed plan after an "
+            "untimed one of the same task and method. Per step in µs: the plan "
             "(set-up and escape excluded; planned without timers), the step rule (timed alone) and "
             "inside it the collision queries and the QP solver calls (timed in a third plan), the loop "
             "around the rule (the plan less the rule); per plan in ms: the set-up (IK posture targets "
