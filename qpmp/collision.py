@@ -265,6 +265,8 @@ class CollisionChecker:
         self.obstacle_index = np.tile(np.arange(n_obs), n_geom)
         self._product_pairs = self.geom_index == len(geoms) - 1 if product is not None else None
         self._skip = np.flatnonzero(skip) if skip is not None else np.zeros(0, dtype=np.intp)
+        self._skipped = np.zeros(self.n_pairs, dtype=bool)
+        self._skipped[self._skip] = True
         self._mesh_request = fcl.DistanceRequest(enable_nearest_points=True)
         self._signed_request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
 
@@ -379,7 +381,7 @@ class CollisionChecker:
         read ``inf``, as they do there."""
         pos, rot = self.geom_poses(q)
         bound = self.pair_lower_bounds(pos, rot, pairs)
-        unmeasured = np.isin(pairs, self._skip)
+        unmeasured = self._skipped[pairs]
         if self._product_pairs is not None and not carrying:
             unmeasured |= self._product_pairs[pairs]
         bound[unmeasured] = np.inf

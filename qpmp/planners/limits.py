@@ -167,7 +167,7 @@ class PairDistanceCache(Generic[D]):
             return False
         risen = pairs[rose]
         bound[risen] = fresh[rose]
-        if self._last is not None:  # the distances at ``q`` read the bounds of unmeasured pairs
+        if self._last is not None:  # the distances at ``q`` (as returned) read the raised bounds
             self._last.distance[risen] = fresh[rose]
         return True
 
