@@ -154,6 +154,38 @@ def product_pose(robot: Robot, product: Product) -> tuple[Array, Array]:
     return robot.data.site_xpos[tool] + R @ product.offset, R
 
 
+class GeomPoses:
+    """World positions (k, 3) and rotations (k, 3, 3) of the robot geoms ``geom_ids``, then the
+    carried ``product``'s (if given), kept for the last configuration asked: the checkers and their
+    motion bounds ask at one configuration several times a step."""
+
+    def __init__(self, robot: Robot, geom_ids: Sequence[int], product: Product | None = None) -> None:
+        self.robot = robot
+        self.product = product
+        self._geom_ids = np.array(geom_ids, dtype=np.intp)
+        k = len(self._geom_ids) + (product is not None)
+        self.pos = np.zeros((k, 3))
+        self._mat = np.zeros((k, 9))
+        self.rot = self._mat.reshape(-1, 3, 3)  # a view of _mat
+        self._key = b""  # the configuration (its bytes) whose poses the buffers hold
+
+    def __call__(self, q: ArrayLike) -> tuple[Array, Array]:
+        """``(pos, rot)`` at ``q``: buffers that a call at another configuration overwrites (read
+        them, do not write them)."""
+        arr = np.asarray(q, dtype=float)
+        key = arr.tobytes()
+        if key == self._key:
+            return self.pos, self.rot
+        self.robot.forward(arr)
+        data, n = self.robot.data, len(self._geom_ids)
+        data.geom_xpos.take(self._geom_ids, axis=0, out=self.pos[:n])
+        data.geom_xmat.take(self._geom_ids, axis=0, out=self._mat[:n])
+        if self.product is not None:
+            self.pos[-1], self.rot[-1] = product_pose(self.robot, self.product)
+        self._key = key
+        return self.pos, self.rot
+
+
 def box_face_normal(box: Box, point: ArrayLike) -> Array:
     """Outward unit normal of the face of ``box`` nearest to ``point``."""
     local = (np.asarray(point, dtype=float) - box.center) / box.half
@@ -188,11 +220,7 @@ class CollisionChecker:
         geoms = [*robot_geoms, *([product_geom(robot, product)] if product is not None else [])]
         self.geoms = tuple(geoms)
         self._n_robot = len(robot_geoms)
-        self._geom_ids = np.array([g.geom_id for g in robot_geoms], dtype=np.intp)
-        self._pos = np.zeros((len(geoms), 3))
-        self._mat = np.zeros((len(geoms), 9))
-        self._rot = self._mat.reshape(-1, 3, 3)  # a view of _mat
-        self._pose_key = b""  # the configuration (its bytes) whose poses the buffers hold
+        self._poses = GeomPoses(robot, [g.geom_id for g in robot_geoms], product)
         cores = [core_shapes(g) for g in self.geoms]
         self._core_objects = [fcl.CollisionObject(mesh, fcl.Transform()) for mesh, _, _ in cores]
         self._shape_objects = [fcl.CollisionObject(prim, fcl.Transform()) for _, prim, _ in cores]
@@ -341,20 +369,9 @@ class CollisionChecker:
         return np.where(self._is_box[g], centre_in | holds, tip_in)
 
     def geom_poses(self, q: ArrayLike) -> tuple[Array, Array]:
-        """World positions (k, 3) and rotations (k, 3, 3) of every geom, the product's last, in buffers
-        that a call at another configuration overwrites (read them, do not write them)."""
-        arr = np.asarray(q, dtype=float)
-        key = arr.tobytes()
-        if key == self._pose_key:
-            return self._pos, self._rot
-        self.robot.forward(arr)
-        data = self.robot.data
-        data.geom_xpos.take(self._geom_ids, axis=0, out=self._pos[: self._n_robot])
-        data.geom_xmat.take(self._geom_ids, axis=0, out=self._mat[: self._n_robot])
-        if self.product is not None:
-            self._pos[-1], self._rot[-1] = product_pose(self.robot, self.product)
-        self._pose_key = key
-        return self._pos, self._rot
+        """World positions (k, 3) and rotations (k, 3, 3) of every geom, the product's last
+        (:class:`GeomPoses`' buffers: read them, do not write them)."""
+        return self._poses(q)
 
     def distances(
         self,
@@ -370,7 +387,7 @@ class CollisionChecker:
         ``pairs`` (indices), only those are measured; the others read ``inf`` (``exact`` False).
         """
         if pairs is not None and not len(pairs):  # nothing to measure: no forward kinematics
-            return self._distances(self._pos, self._rot, max_distance, carrying, pairs=pairs)
+            return self._distances(self._poses.pos, self._poses.rot, max_distance, carrying, pairs=pairs)
         pos, rot = self.geom_poses(q)
         return self._distances(pos, rot, max_distance, carrying, pairs=pairs)
 

@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from qpmp._typing import Array
 from qpmp.allowed_collisions import adjacent, excluded_body_pairs
-from qpmp.collision import CollisionChecker, core_shapes, product_geom, product_pose
+from qpmp.collision import CollisionChecker, GeomPoses, core_shapes, product_geom
 from qpmp.robot import Robot
 from qpmp.scene import Box, Product
 
@@ -141,7 +141,6 @@ class SelfCollisionChecker:
         self._product_pairs = (
             (self.a == len(geoms) - 1) if product is not None else np.zeros(len(pairs), bool)
         )
-        self._geom_ids = np.array([g.geom_id for g in robot.collision_geoms], dtype=np.intp)
         self._half = np.array([g.size[1] if g.shape == "capsule" else 0.0 for g in self.geoms])
         self._radius = np.array([0.0 if g.shape == "box" else g.size[0] for g in self.geoms])
         self._bound_radius = np.array(
@@ -192,9 +191,7 @@ class SelfCollisionChecker:
         self._shape_objects = [fcl.CollisionObject(prim, fcl.Transform()) for _, prim, _ in cores]
         self._mesh_request = fcl.DistanceRequest(enable_nearest_points=True)
         self._signed_request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
-        self._pos = np.zeros((len(geoms), 3))
-        self._rot = np.zeros((len(geoms), 3, 3))
-        self._pose_key = b""  # the configuration (its bytes) whose poses the buffers hold
+        self._poses = GeomPoses(robot, [g.geom_id for g in robot.collision_geoms], product)
 
     @property
     def n_pairs(self) -> int:
@@ -202,21 +199,9 @@ class SelfCollisionChecker:
         return len(self.a)
 
     def geom_poses(self, q: ArrayLike) -> tuple[Array, Array]:
-        """World positions (k, 3) and rotations (k, 3, 3) of every geom, the product's last, in buffers
-        that a call at another configuration overwrites (read them, do not write them)."""
-        arr = np.asarray(q, dtype=float)
-        key = arr.tobytes()
-        if key == self._pose_key:
-            return self._pos, self._rot
-        self.robot.forward(arr)
-        data = self.robot.data
-        n = len(self._geom_ids)
-        self._pos[:n] = data.geom_xpos[self._geom_ids]
-        self._rot[:n] = data.geom_xmat[self._geom_ids].reshape(-1, 3, 3)
-        if self.product is not None:
-            self._pos[-1], self._rot[-1] = product_pose(self.robot, self.product)
-        self._pose_key = key
-        return self._pos, self._rot
+        """World positions (k, 3) and rotations (k, 3, 3) of every geom, the product's last
+        (:class:`qpmp.collision.GeomPoses`' buffers: read them, do not write them)."""
+        return self._poses(q)
 
     def distances(
         self,
@@ -228,7 +213,8 @@ class SelfCollisionChecker:
         """Signed distance, witness points and normal of every counted pair at ``q``; the product's
         pairs only when ``carrying`` (``inf`` otherwise). With ``pairs`` (indices), only those are
         measured; the others read ``inf`` (``exact`` False)."""
-        pos, rot = (self._pos, self._rot) if pairs is not None and not len(pairs) else self.geom_poses(q)
+        no_pairs = pairs is not None and not len(pairs)
+        pos, rot = (self._poses.pos, self._poses.rot) if no_pairs else self.geom_poses(q)
         P = len(self.a)
         distance, exact = np.full(P, np.inf), np.zeros(P, dtype=bool)
         witness = np.full((3, P, 3), np.nan)
