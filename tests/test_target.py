@@ -3,12 +3,13 @@ the ScLERP target, Δγ with the hemisphere choice, and the stop criteria, to ro
 
 from __future__ import annotations
 
+import mpmath as mp
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from qpmp import dualquat as dq
-from qpmp.planners.target import ScrewTarget
+from qpmp.planners.target import ScrewTarget, screw_step
 
 
 def _pose(R: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -73,3 +74,88 @@ def test_ends_and_memo() -> None:
     A[:3, 3] += 0.1
     assert target.distance(A)[0] == pytest.approx(np.linalg.norm(A[:3, 3] - W[:3, 3]), abs=1e-15)
     assert target.distance(A)[0] != d_before
+
+
+def _screw_step_50_digits(A: np.ndarray, W: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """:math:`r_C` and :math:`p_C - p_A` of :math:`C = A (A^* B)^\\tau`, by the log and the exp of
+    :math:`A^* B` in :math:`A`'s frame (Eq. 3.1 as :mod:`qpmp.dualquat` reads it), in 50-digit
+    arithmetic from the poses' quaternions."""
+    mp.mp.dps = 50
+
+    def mul(a: tuple, b: tuple) -> tuple:
+        aw, ax, ay, az = a
+        bw, bx, by, bz = b
+        return (
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        )
+
+    def conj(a: tuple) -> tuple:
+        return (a[0], -a[1], -a[2], -a[3])
+
+    def rotate(r: tuple, v: tuple) -> tuple:
+        return mul(mul(r, (0, *v)), conj(r))[1:]
+
+    def cross(a: tuple, b: tuple) -> tuple:
+        return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+    def unit(a: np.ndarray) -> tuple:
+        v = [mp.mpf(float(c)) for c in a]
+        n = mp.sqrt(sum(c * c for c in v))
+        return tuple(c / n for c in v)
+
+    ra, rb = unit(dq.quat_from_matrix(A[:3, :3])), unit(dq.quat_from_matrix(W[:3, :3]))
+    pa, pb = [mp.mpf(float(c)) for c in A[:3, 3]], [mp.mpf(float(c)) for c in W[:3, 3]]
+    t = mp.mpf(tau)
+    rd = mul(conj(ra), rb)
+    if rd[0] < 0:
+        rd = tuple(-c for c in rd)
+    td = rotate(conj(ra), tuple(b - a for a, b in zip(pa, pb, strict=True)))
+    s = mp.sqrt(sum(c * c for c in rd[1:]))
+    theta = 2 * mp.atan2(s, rd[0])
+    omega = tuple(theta / s * c for c in rd[1:]) if s > 0 else (mp.mpf(0),) * 3
+    alpha = (1 - theta / 2 * mp.cot(theta / 2)) / theta**2 if theta > 0 else mp.mpf(1) / 12
+    wxt = cross(omega, td)
+    v = tuple(t * (a - b / 2 + alpha * c) for a, b, c in zip(td, wxt, cross(omega, wxt), strict=True))
+    w = tuple(t * c for c in omega)
+    phi = t * theta
+    if phi > 0:
+        beta1, beta2 = (1 - mp.cos(phi)) / phi**2, (phi - mp.sin(phi)) / phi**3
+        half_sinc = mp.sin(phi / 2) / phi
+    else:
+        beta1, beta2, half_sinc = mp.mpf(1) / 2, mp.mpf(1) / 6, mp.mpf(1) / 2
+    wxv = cross(w, v)
+    p_tau = tuple(a + beta1 * b + beta2 * c for a, b, c in zip(v, wxv, cross(w, wxv), strict=True))
+    r_c = mul(ra, (mp.cos(phi / 2), *(half_sinc * c for c in w)))
+    return np.array([float(c) for c in r_c]), np.array([float(c) for c in rotate(ra, p_tau)])
+
+
+@pytest.mark.parametrize(("A", "W", "tau"), _cases(200, seed=7))
+def test_screw_step_is_accurate_to_a_few_ulps(A: np.ndarray, W: np.ndarray, tau: float) -> None:
+    """The closed form against a 50-digit log and exp: within 1e-15 of the scale of the poses
+    (a few ulps)."""
+    target = ScrewTarget(W)
+    ra, pa = target._see(A)
+    r_c, dp = screw_step(ra, pa, target._qB, target._pB, tau)
+    ref_r, ref_dp = _screw_step_50_digits(A, W, tau)
+    scale = max(1.0, float(np.abs(W[:3, 3] - A[:3, 3]).max()))
+    np.testing.assert_allclose(r_c, ref_r, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(dp, ref_dp, rtol=0, atol=1e-15 * scale)
+
+
+def test_see_takes_the_callers_frame_for_that_pose_only() -> None:
+    A, W, _ = _cases(1, seed=4)[0]
+    target, fresh = ScrewTarget(W), ScrewTarget(W)
+    quat = tuple(dq.quat_from_matrix(A[:3, :3]).tolist())
+    position = tuple(A[:3, 3].tolist())
+    target.see(A, quat, position)
+    assert target.distance(A) == fresh.distance(A)
+    for got, want in zip(target.step_target(A, 0.3), fresh.step_target(A, 0.3), strict=True):
+        np.testing.assert_array_equal(got, want)
+    target.see(A, quat, (position[0] + 1.0, position[1], position[2]))  # used as given ...
+    assert target.distance(A)[0] != fresh.distance(A)[0]
+    B = A.copy()
+    B[:3, 3] += 1e-3  # ... for that pose only
+    assert target.distance(B) == fresh.distance(B)

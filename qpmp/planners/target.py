@@ -5,12 +5,12 @@ the stop criteria :math:`(d, \phi)` (report Eq. 3.7, 3.8), the ScLERP target
 :math:`C = A \otimes (A^* \otimes B)^\tau` (Eq. 3.1) as a pose, and
 :math:`\Delta\gamma = \gamma(C) - \gamma(A)` with :math:`C`'s quaternion in :math:`A`'s hemisphere.
 :mod:`qpmp.dualquat` computes these with vectorised numpy, which on 8-vectors spends most of its
-time creating small arrays. :class:`ScrewTarget` computes them on Python floats, on rotations and
-translations rather than dual parts (:meth:`ScrewTarget.step_target`): the waypoint's quaternion
-once per segment, the current pose's (:func:`qpmp.dualquat.quat_tuple_from_matrix`)
-once per step, shared by the stop criteria and the next
-target. The results agree with the dual-quaternion library (``sclerp``, ``gamma``,
-``dq_to_matrix``, ``pose_distance``) to rounding, 1e-15 (tests/test_target.py).
+time creating small arrays. :class:`ScrewTarget` computes them on Python floats, in the world
+frame and in closed form (:func:`screw_step`): the waypoint's quaternion once per segment, the
+current pose's (:func:`qpmp.dualquat.quat_tuple_from_matrix`) once per step, shared by the stop
+criteria and the next target. The results agree with the dual-quaternion library (``sclerp``,
+``gamma``, ``dq_to_matrix``, ``pose_distance``) to rounding, and with a 50-digit evaluation of
+:math:`\log` and :math:`\exp` to a few ulps (tests/test_target.py).
 
 :math:`\log` and :math:`\exp` are :func:`qpmp.dualquat.dq_log` and :func:`qpmp.dualquat.dq_exp`
 (the shorter screw, series below ``1e-3`` rad).
@@ -28,40 +28,6 @@ from qpmp._typing import Array
 Quat = tuple[float, float, float, float]
 Vec = tuple[float, float, float]
 SMALL_ANGLE = dq._SMALL_ANGLE
-
-
-def _mul(a: Quat, b: Quat) -> Quat:
-    """Hamilton product (the formula of :func:`qpmp.dualquat.quat_mul`)."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
-
-
-def _conj(a: Quat) -> Quat:
-    return (a[0], -a[1], -a[2], -a[3])
-
-
-def _cross(a: Vec, b: Vec) -> Vec:
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _rotate(r: Quat, v: Vec, inverse: bool = False) -> Vec:
-    r""":math:`R(r)\,v` (or :math:`R(r)^T v`): :math:`v + 2w\,u\times v + 2\,u\times(u\times v)` for
-    :math:`r = (w, u)` (:math:`-w` for the inverse)."""
-    w = -r[0] if inverse else r[0]
-    ux, uy, uz = r[1], r[2], r[3]
-    vx, vy, vz = v
-    cx, cy, cz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx  # u × v
-    return (
-        vx + 2.0 * (w * cx + uy * cz - uz * cy),
-        vy + 2.0 * (w * cy + uz * cx - ux * cz),
-        vz + 2.0 * (w * cz + ux * cy - uy * cx),
-    )
 
 
 def pose_entries(r: Quat, p: Vec) -> tuple[float, ...]:
@@ -88,46 +54,72 @@ def pose_entries(r: Quat, p: Vec) -> tuple[float, ...]:
     )
 
 
-def _pow(r: Quat, t: Vec, tau: float) -> tuple[Quat, Vec]:
-    r""":math:`D^\tau = \exp(\tau \log D)` along the shorter screw of the unit DQ with rotation ``r``
-    and translation ``t``; the result as (rotation, translation)."""
-    if r[0] < 0.0:  # the shorter screw: -D (the translation is the same)
-        r = (-r[0], -r[1], -r[2], -r[3])
-    s = math.sqrt(r[1] * r[1] + r[2] * r[2] + r[3] * r[3])
-    theta = 2.0 * math.atan2(s, r[0])
-    theta_over_s = theta / s if s > 0.0 else 2.0 / max(r[0], 1e-300)
-    omega = (theta_over_s * r[1], theta_over_s * r[2], theta_over_s * r[3])
+def screw_step(ra: Quat, pa: Vec, rb: Quat, pb: Vec, tau: float) -> tuple[Quat, Vec]:
+    r"""The rotation :math:`r_C` and the displacement :math:`p_C - p_A` of
+    :math:`C = A (A^* B)^\tau` for poses :math:`A = (r_A, p_A)`, :math:`B = (r_B, p_B)`, in
+    closed form in the world frame.
+
+    :math:`(A^* B)^\tau = \exp(\tau \log A^* B)` along the shorter screw, written out: with
+    :math:`r = r_B r_A^*` (:math:`w \ge 0`) of angle :math:`\theta` and vector part :math:`u`,
+    :math:`\omega = (\theta / |u|)\,u` the world-frame rotation vector, :math:`e = p_B - p_A` and
+    :math:`\varphi = \tau\theta`,
+
+    .. math:: r_C = (\cos\tfrac\varphi2,\ \sin\tfrac\varphi2\,u/|u|)\, r_A,\qquad
+              p_C - p_A = \tau e + c_1\,\omega\times e + c_2\,\omega\times(\omega\times e),
+
+    :math:`c_1 = -\tfrac\tau2 + \beta_1\tau^2 g + \tfrac12\beta_2\tau^3\theta^2`,
+    :math:`c_2 = \alpha\tau - \tfrac12\beta_1\tau^2 + \beta_2\tau^3 g`, where
+    :math:`g = 1 - \alpha\theta^2`, :math:`\alpha(\theta)` is :func:`qpmp.dualquat.dq_log`'s and
+    :math:`\beta_{1,2}(\varphi)` are :func:`qpmp.dualquat.dq_exp`'s: the log's
+    :math:`v = e - \tfrac12\omega\times e + \alpha\,\omega\times(\omega\times e)`, scaled by
+    :math:`\tau` and mapped by the exp, stays in the span of :math:`e`, :math:`\omega\times e` and
+    :math:`\omega\times(\omega\times e)`, since :math:`\omega\times(\omega\times(\omega\times e))
+    = -\theta^2\,\omega\times e`. Two cross products instead of the log's and the exp's four, and no
+    change of frame."""
+    aw, ax, ay, az = ra
+    bw, bx, by, bz = rb
+    w = bw * aw + bx * ax + by * ay + bz * az  # r = r_B r_A^*
+    x = bx * aw - bw * ax - by * az + bz * ay
+    y = by * aw - bw * ay + bx * az - bz * ax
+    z = bz * aw - bw * az - bx * ay + by * ax
+    if w < 0.0:  # the shorter screw
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    theta = 2.0 * math.atan2(s, w)
+    k = theta / s if s > 0.0 else 2.0 / max(w, 1e-300)  # |ω| / |u|
+    phi = tau * theta
+    p2 = phi * phi
     if theta < SMALL_ANGLE:
         alpha = 1.0 / 12.0 + theta**2 / 720.0 + theta**4 / 30240.0
     else:
         alpha = (1.0 - 0.5 * theta / math.tan(0.5 * theta)) / theta**2
-    wxt = _cross(omega, t)
-    wwxt = _cross(omega, wxt)
-    v = (
-        tau * (t[0] - 0.5 * wxt[0] + alpha * wwxt[0]),
-        tau * (t[1] - 0.5 * wxt[1] + alpha * wwxt[1]),
-        tau * (t[2] - 0.5 * wxt[2] + alpha * wwxt[2]),
-    )
-    w = (tau * omega[0], tau * omega[1], tau * omega[2])
-    th = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-    t2 = th**2
-    if th < SMALL_ANGLE:
-        half_sinc = 0.5 - t2 / 48.0 + t2**2 / 3840.0
-        beta1 = 0.5 - t2 / 24.0 + t2**2 / 720.0
-        beta2 = 1.0 / 6.0 - t2 / 120.0 + t2**2 / 5040.0
+    cos_half = math.cos(0.5 * phi)
+    if phi < SMALL_ANGLE:
+        half_sinc = 0.5 - p2 / 48.0 + p2**2 / 3840.0  # sin(φ/2) / φ
+        beta1 = 0.5 - p2 / 24.0 + p2**2 / 720.0
+        beta2 = 1.0 / 6.0 - p2 / 120.0 + p2**2 / 5040.0
     else:
-        half_sinc = math.sin(0.5 * th) / th
-        beta1 = (1.0 - math.cos(th)) / t2
-        beta2 = (th - math.sin(th)) / th**3
-    r_tau = (math.cos(0.5 * th), half_sinc * w[0], half_sinc * w[1], half_sinc * w[2])
-    wxv = _cross(w, v)
-    wwxv = _cross(w, wxv)
-    p_tau = (
-        v[0] + beta1 * wxv[0] + beta2 * wwxv[0],
-        v[1] + beta1 * wxv[1] + beta2 * wwxv[1],
-        v[2] + beta1 * wxv[2] + beta2 * wwxv[2],
+        sin_half = math.sin(0.5 * phi)
+        half_sinc = sin_half / phi
+        beta1 = 2.0 * sin_half * sin_half / p2  # (1 - cos φ) / φ²
+        beta2 = (phi - 2.0 * sin_half * cos_half) / (p2 * phi)  # (φ - sin φ) / φ³
+    g = 1.0 - alpha * theta * theta
+    tau2 = tau * tau
+    c1 = (-0.5 * tau + beta1 * tau2 * g + 0.5 * beta2 * tau2 * tau * theta * theta) * k
+    c2 = (alpha * tau - 0.5 * beta1 * tau2 + beta2 * tau2 * tau * g) * k * k
+    ex, ey, ez = pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]
+    ux, uy, uz = y * ez - z * ey, z * ex - x * ez, x * ey - y * ex  # u × e
+    vx, vy, vz = y * uz - z * uy, z * ux - x * uz, x * uy - y * ux  # u × (u × e)
+    dp = (tau * ex + c1 * ux + c2 * vx, tau * ey + c1 * uy + c2 * vy, tau * ez + c1 * uz + c2 * vz)
+    f = tau * k * half_sinc  # sin(φ/2) / |u|
+    qw, qx, qy, qz = cos_half, f * x, f * y, f * z
+    rc = (
+        qw * aw - qx * ax - qy * ay - qz * az,
+        qw * ax + qx * aw + qy * az - qz * ay,
+        qw * ay - qx * az + qy * aw + qz * ax,
+        qw * az + qx * ay - qy * ax + qz * aw,
     )
-    return r_tau, p_tau
+    return rc, dp
 
 
 class ScrewTarget:
@@ -151,6 +143,11 @@ class ScrewTarget:
             self._qA = dq.quat_tuple_from_matrix(pose[:3, :3])
         return self._qA, self._pA
 
+    def see(self, pose: Array, quat: Quat, position: Vec) -> None:
+        """Take ``quat`` and ``position`` (:meth:`qpmp.Robot.tool_frame`) as those of ``pose`` for the
+        calls that follow with the same pose, instead of computing them from it."""
+        self._key, self._qA, self._pA = pose.tobytes(), quat, position
+
     def distance(self, pose: Array) -> tuple[float, float]:
         r""":math:`(d, \phi)` of ``pose`` to the waypoint (:func:`qpmp.dualquat.pose_distance`)."""
         qa, pa = self._see(pose)
@@ -168,31 +165,24 @@ class ScrewTarget:
         r"""For the tool at ``pose``: :math:`\gamma(A)`, :math:`\Delta\gamma` and :math:`C(\tau)` as a
         4×4 pose (what :meth:`qpmp.planners.loop.StepRequest.toward` returns).
 
-        With :math:`A = (r_A, p_A)`: :math:`A^* B` has rotation :math:`r_A^* r_B` and translation
-        :math:`R_A^T (p_B - p_A)`; :math:`C` has rotation :math:`r_A r_\tau` and translation
-        :math:`p_A + R_A p_\tau` for :math:`(A^* B)^\tau = (r_\tau, p_\tau)`."""
+        :math:`C` in closed form (:func:`screw_step`); :math:`\Delta\gamma` is its displacement and
+        :math:`r_C - r_A`, :math:`r_C` taken in :math:`r_A`'s hemisphere."""
         ra, pa = self._see(pose)
-        pb = self._pB
-        rd = _mul(_conj(ra), self._qB)
-        td = _rotate(ra, (pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]), inverse=True)
-        r_tau, p_tau = _pow(rd, td, tau)
-        rc = _mul(ra, r_tau)
-        moved = _rotate(ra, p_tau)
-        pc = (pa[0] + moved[0], pa[1] + moved[1], pa[2] + moved[2])
+        rc, (dx, dy, dz) = screw_step(ra, pa, self._qB, self._pB, tau)
         sign = -1.0 if rc[0] * ra[0] + rc[1] * ra[1] + rc[2] * ra[2] + rc[3] * ra[3] < 0.0 else 1.0
         w, x, y, z = rc
         out = np.array(
             [
                 *pa,
                 *ra,
-                pc[0] - pa[0],
-                pc[1] - pa[1],
-                pc[2] - pa[2],
+                dx,
+                dy,
+                dz,
                 sign * w - ra[0],
                 sign * x - ra[1],
                 sign * y - ra[2],
                 sign * z - ra[3],
-                *pose_entries(rc, pc),
+                *pose_entries(rc, (pa[0] + dx, pa[1] + dy, pa[2] + dz)),
             ]
         )
         gamma_a, delta, target = out[:7], out[7:14], out[14:].reshape(4, 4)
