@@ -69,8 +69,9 @@ def quat_to_matrix(q: ArrayLike) -> Array:
 
 
 def quat_tuple_from_matrix(R: Array) -> tuple[float, float, float, float]:
-    """Unit quaternion ``(w, x, y, z)`` of one 3×3 rotation matrix (float64), with ``w >= 0``, as
-    Python floats: MuJoCo's ``mju_mat2Quat``, for scalar code (:mod:`qpmp.planners.target`)."""
+    """Unit quaternion ``(w, x, y, z)`` of one 3×3 rotation matrix (float64; or its 9 entries row by
+    row), with ``w >= 0``, as Python floats: MuJoCo's ``mju_mat2Quat``, for scalar code
+    (:mod:`qpmp.planners.target`)."""
     q = np.empty(4)
     mujoco.mju_mat2Quat(q, R.ravel())
     w, x, y, z = q.tolist()

@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike
 
 from qpmp._paths import robots_dir
 from qpmp._typing import Array
-from qpmp.dualquat import skew
+from qpmp.dualquat import quat_tuple_from_matrix, skew
 from qpmp.errors import JointError, ModelError, RobotNotFoundError
 
 SHIPPED_ROBOTS = ("elbow6", "baxter_left")
@@ -90,6 +90,8 @@ class Robot:
         self._jacr = np.zeros((3, model.nv))
         self._identity = np.eye(4)  # copied and filled by site_pose
         self._identity.setflags(write=False)
+        self._tool_xmat = self.data.site_xmat[self.tool_site]  # views into data: kept up to date
+        self._tool_xpos = self.data.site_xpos[self.tool_site]
         for arr in (self.lower, self.upper, self.velocity_limit, self.acceleration_limit, self.effort_limit):
             if arr is not None:
                 arr.setflags(write=False)
@@ -199,6 +201,21 @@ class Robot:
     def fk(self, q: ArrayLike) -> Array:
         """4×4 pose of the tool frame at ``q``."""
         return self.site_pose(q, self.tool_site)
+
+    def tool_frame(
+        self, q: ArrayLike
+    ) -> tuple[Array, tuple[float, float, float, float], tuple[float, float, float]]:
+        """The tool's 4×4 pose at ``q`` (as :meth:`fk`), with its unit quaternion ``(w, x, y, z)``,
+        ``w >= 0``, and its position as Python floats, read from MuJoCo's frame rather than from
+        the pose (:func:`qpmp.dualquat.quat_tuple_from_matrix` of the same matrix): for the loop's
+        scalar code (:meth:`qpmp.planners.target.ScrewTarget.see`)."""
+        self.forward(q)
+        xmat, xpos = self._tool_xmat, self._tool_xpos
+        T = self._identity.copy()
+        T[:3, :3] = xmat.reshape(3, 3)
+        T[:3, 3] = xpos
+        x, y, z = xpos.tolist()
+        return T, quat_tuple_from_matrix(xmat), (x, y, z)
 
     def site_pose(self, q: ArrayLike, site: str | int) -> Array:
         """4×4 pose of a site (by name or id) at ``q``."""

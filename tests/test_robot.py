@@ -154,6 +154,21 @@ def test_elbow_upper_arm_cannot_point_down_through_its_column(elbow: qpmp.Robot)
         assert (checker.distances(q).distance[pair] < 0.0) == inside
 
 
+def test_tool_frame_is_the_pose_with_its_quaternion_and_position(robot: qpmp.Robot) -> None:
+    """The loop's tool frame: fk's pose, scipy's quaternion of it (w >= 0) and its position."""
+    for q in random_configs(robot, 20, seed=4):
+        pose, quat, position = robot.tool_frame(q)
+        np.testing.assert_array_equal(pose, robot.fk(q))
+        x, y, z, w = Rotation.from_matrix(pose[:3, :3]).as_quat()
+        expected = np.array([w, x, y, z]) * (1.0 if w >= 0.0 else -1.0)
+        np.testing.assert_allclose(quat, expected, rtol=0, atol=1e-14)
+        assert quat[0] >= 0.0
+        assert position == tuple(pose[:3, 3])
+        assert all(type(v) is float for v in (*quat, *position))
+    pose[0, 3] += 1.0  # a fresh pose each call, not a view of the model's
+    np.testing.assert_array_equal(robot.tool_frame(q)[0], robot.fk(q))
+
+
 # ----------------------------------------------------------------------- Jacobians
 
 

@@ -307,7 +307,7 @@ def run(
         options.stall_rtol,
         options.dt,
     )
-    toward, fk, step = StepRequest.toward, robot.fk, rule.step
+    toward, tool_frame, step = StepRequest.toward, robot.tool_frame, rule.step
     for seg, W in enumerate(waypoints if status is Status.SUCCESS else []):
         target = ScrewTarget(W)
         via = None
@@ -387,7 +387,8 @@ def run(
             rows_tau.append(tau)
             rows_beta.append(beta)
             q = q + dtheta
-            pose = fk(q)
+            pose, quat, position = tool_frame(q)
+            target.see(pose, quat, position)
             d, phi = target.distance(pose)
             record(q, pose, seg, d, phi)
             steps += 1
