@@ -11,7 +11,9 @@ and the escape. The breakdown wraps the plan's own objects with timers, which co
 their own (about 3 µs a step for the step rule's timer, more than the timer's own 0.4 µs a call:
 the plan runs slower around it). So each round plans every task three times: without timers (the
 plan's cost), timing only the step rule (its share; the loop is the rest), and timing the queries
-and solver calls inside the rule too (:func:`measure`).
+and solver calls inside the rule too (:func:`measure`). A fourth run replays the plan's steps with
+a rule that only returns them (:func:`loop_alone`): the loop's own cost, without the slowdown of
+running next to the rule that the loop column carries.
 
     qpmp bench --plans [--rounds 5]
 """
@@ -34,7 +36,7 @@ from qpmp.bench import MINK_DAQP, mink_step
 from qpmp.methods import METHODS, POSTURE_CACHE
 from qpmp.planners import StepRequest
 from qpmp.planners.limits import CollisionRows, SelfCollisionRows
-from qpmp.planners.loop import LoopOptions
+from qpmp.planners.loop import LoopOptions, Status, StepFailed
 from qpmp.planning import run_task
 from qpmp.results import COMPARE_TASKS
 
@@ -76,17 +78,34 @@ have (joint position, velocity, robot against obstacles), for a like-for-like ra
 VARIANTS = {QP_OBSTACLES_ONLY: ("qp", {"self_collision": False})}
 
 
+class _Replay:
+    """A step rule that returns, in order, the steps another run's rule took, and then ends the plan
+    with that run's ``status`` (which the rule raised, if the loop did not end the plan first)."""
+
+    def __init__(self, steps: list[Array], status: Status) -> None:
+        self._steps = iter(steps)
+        self._status = status
+
+    def step(self, request: StepRequest) -> Array:
+        dtheta = next(self._steps, None)
+        if dtheta is None:
+            raise StepFailed(self._status, "the replayed steps end here")
+        return dtheta
+
+
 TIMERS = ("none", "rule", "inside")
 """What :func:`timed_plan` times: nothing (the plan's own cost), the step rule's ``step()`` (its
 share against the loop's), or also the collision queries and solver calls inside it."""
 
 
-def timed_plan(task: qpmp.Task, method: str, timers: str = "inside") -> dict[str, Any]:
+def timed_plan(
+    task: qpmp.Task, method: str, timers: str = "inside", record: list[Array] | None = None
+) -> dict[str, Any]:
     """Plan ``task`` with ``method`` (a registered one, one of :data:`VARIANTS`, or
     :data:`MINK_DAQP`) at its defaults; its status, steps and timing breakdown (seconds) with the
     ``timers`` of :data:`TIMERS`. Every timer costs the plan time of its own (about 3 µs a step for
     the step rule's), so a plan's cost is read without them and a share with the fewest that
-    measure it (:func:`measure`)."""
+    measure it (:func:`measure`). With ``record``, the rule's steps are appended to it."""
     if timers not in TIMERS:
         raise ValueError(f"timers must be one of {TIMERS}, not {timers!r}")
     clock = Stopwatch()
@@ -104,6 +123,8 @@ def timed_plan(task: qpmp.Task, method: str, timers: str = "inside") -> dict[str
     setup = time.perf_counter() - t0
     if timers != "none":
         rule.step = clock.wrap(rule.step, "step rule")
+    if record is not None:
+        rule.step = _recording(rule.step, record)
     inside = _time_inside(rule, clock) if timers == "inside" else _has_inside(rule)
     result = run_task(task, rule, loop_options)
     steps = len(result.q) - 1
@@ -121,8 +142,27 @@ def timed_plan(task: qpmp.Task, method: str, timers: str = "inside") -> dict[str
         "setup": setup,
         "ik": ik,
         "escape": result.escape_time,
+        "escapes": len(result.escapes),
         "inside": inside,
     }
+
+
+def _recording(step: Callable[[StepRequest], Array], steps: list[Array]) -> Callable[[StepRequest], Array]:
+    def recorded(request: StepRequest) -> Array:
+        dtheta = step(request)
+        steps.append(dtheta)
+        return dtheta
+
+    return recorded
+
+
+def loop_alone(task: qpmp.Task, steps: list[Array], status: str) -> dict[str, Any]:
+    """The loop's own cost: ``task`` planned at the loop's defaults with a rule that returns
+    ``steps`` (another run's, without an escape, that ended with ``status``) in order; its status,
+    steps and seconds a step."""
+    result = run_task(task, _Replay(steps, Status[status]), LoopOptions())
+    count = len(result.q) - 1
+    return {"status": result.status.name, "steps": count, "per_step": result.compute_time / count}
 
 
 def _collision_caches(rule: Any) -> list[Any]:
@@ -164,7 +204,8 @@ def measure(tasks: list[qpmp.Task], methods: list[str], rounds: int) -> dict[tup
     for _ in range(rounds):
         for task in tasks:
             for method in methods:
-                timed_plan(task, method, "none")  # warm-up: every timed plan follows the same plan
+                steps: list[Array] = []
+                warm = timed_plan(task, method, "none", steps)  # every timed plan follows the same plan
                 plain = timed_plan(task, method, "none")
                 ruled = timed_plan(task, method, "rule")
                 runs = [plain, ruled]
@@ -174,6 +215,11 @@ def measure(tasks: list[qpmp.Task], methods: list[str], rounds: int) -> dict[tup
                     inside = timed_plan(task, method, "inside")
                     runs.append(inside)
                     sample.update({k: inside[k] for k in ("collision", "solver", "solver calls")})
+                sample["loop alone"] = np.nan  # an escape's configurations are not the rule's steps
+                if warm["escapes"] == 0:
+                    replayed = loop_alone(task, steps, warm["status"])
+                    runs.append(replayed)
+                    sample["loop alone"] = replayed["per_step"]
                 plans = {(r["status"], r["steps"]) for r in runs}
                 if len(plans) > 1:
                     raise qpmp.QpmpError(f"{task.name}, {method}: the timed runs differ: {sorted(plans)}")
@@ -201,6 +247,7 @@ HEADER = [
     "of which collision",
     "of which solver (calls)",
     "loop",
+    "loop alone",
     "set-up (ms)",
     "of which IK",
     "escape (ms)",
@@ -225,6 +272,7 @@ def table_rows(results: dict[tuple[str, str], dict[str, Any]]) -> list[list[str]
                 f"{r['collision'] * 1e6:.0f}",
                 f"{r['solver'] * 1e6:.0f} ({r['solver calls']:.0f})",
                 f"{r['loop'] * 1e6:.0f}",
+                "–" if np.isnan(r["loop alone"]) else f"{r['loop alone'] * 1e6:.0f}",
                 f"{r['setup'] * 1e3:.0f}",
                 f"{r['ik'] * 1e3:.0f}",
                 f"{r['escape'] * 1e3:.0f}",
@@ -270,8 +318,9 @@ def run_plans(rounds: int, out: Path | None = None) -> int:
             "untimed one of the same task and method. Per step in µs: the plan "
             "(set-up and escape excluded; planned without timers), the step rule (timed alone) and "
             "inside it the collision queries and the QP solver calls (timed in a third plan), the loop "
-            "around the rule (the plan less the rule); per plan in ms: the set-up (IK posture targets "
-            "and checkers) and the escape."
+            "around the rule (the plan less the rule) and the loop alone (the plan's steps replayed by "
+            "a rule that only returns them; not for plans that escape); per plan in ms: the set-up (IK "
+            "posture targets and checkers) and the escape."
         )
         out.write_text(f"{intro}\n\n{summary.markdown(HEADER, table_rows(results))}\n\n{line}.\n")
         print(f"wrote {out}")

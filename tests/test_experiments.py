@@ -11,7 +11,7 @@ import pytest
 
 import qpmp
 from qpmp.bench import requests
-from qpmp.bench_plans import TIMERS, timed_plan
+from qpmp.bench_plans import TIMERS, loop_alone, timed_plan
 from qpmp.methods import METHODS
 from qpmp.planners.qp import QpStep
 from qpmp.planning import run_task
@@ -90,6 +90,20 @@ def test_plan_timers_time_what_they_say_and_leave_the_plan_alone() -> None:
     assert inside["inside"] and not timed_plan(task, "bmatrix", "none")["inside"]
     with pytest.raises(ValueError, match="timers"):
         timed_plan(task, "qp", "all")
+
+
+def test_loop_alone_replays_the_plans_steps() -> None:
+    """The replayed plan takes the recorded steps to the same end, costs less a step than the plan
+    with its rule, and ends with the given status where the steps run out first."""
+    task = qpmp.Task.load("report_elbow")
+    steps: list[np.ndarray] = []
+    planned = timed_plan(task, "bmatrix", "none", steps)
+    assert len(steps) == planned["steps"] and planned["escapes"] == 0
+    replayed = loop_alone(task, steps, planned["status"])
+    assert (replayed["status"], replayed["steps"]) == (planned["status"], planned["steps"])
+    assert 0.0 < replayed["per_step"] < planned["per_step"]
+    cut = loop_alone(task, steps[:100], "INFEASIBLE")
+    assert (cut["status"], cut["steps"]) == ("INFEASIBLE", 100)
 
 
 def test_binding_qps_replays_every_solver() -> None:
