@@ -183,11 +183,17 @@ class Robot:
         return bool(np.all(arr >= self.lower - tol) and np.all(arr <= self.upper + tol))
 
     def forward(self, q: ArrayLike) -> None:
-        """Update ``data`` (frames and the quantities Jacobians need) to configuration ``q``."""
-        arr = np.asarray(q, dtype=float)
+        """Update ``data`` (frames and the quantities Jacobians need) to configuration ``q``
+        (a :class:`JointError` for a ``q`` that is not ``n`` numbers)."""
+        try:
+            arr = np.asarray(q, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise JointError("q", q, "not a numeric vector") from exc
         key = arr.tobytes()
         if key == self._q:
             return
+        if arr.shape != (self.n,):
+            raise JointError("q", q, f"expected {self.n} joint values for {self.name}")
         self.data.qpos[:] = arr
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_comPos(self.model, self.data)

@@ -66,6 +66,12 @@ CASES: dict[str, tuple[Callable[[Path], object], type[Exception], str]] = {
     "waypoint of wrong shape": (lambda _: task(waypoints=[np.eye(3)]), qpmp.PoseError, "4x4"),
     "bottom row": (lambda _: task(waypoints=[with_entry(3, 0, 0.5)]), qpmp.PoseError, "bottom row"),
     "start of wrong length": (lambda _: task(start=np.zeros(7)), qpmp.JointError, "expected 6"),
+    "fk of wrong length": (lambda _: qpmp.Robot.load("elbow6").fk([0.1, 0.2]), qpmp.JointError, "expected 6"),
+    "tool frame of text": (
+        lambda _: qpmp.Robot.load("baxter_left").tool_frame("home"),
+        qpmp.JointError,
+        "numeric",
+    ),
     "start outside the limits": (
         lambda _: task(start=[4.0, 0, 0, 0, 0, 0]),
         qpmp.JointError,
