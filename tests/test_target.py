@@ -136,9 +136,9 @@ def _screw_step_50_digits(A: np.ndarray, W: np.ndarray, tau: float) -> tuple[np.
 def test_screw_step_is_accurate_to_a_few_ulps(A: np.ndarray, W: np.ndarray, tau: float) -> None:
     """The closed form against a 50-digit log and exp: within 1e-15 of the scale of the poses
     (a few ulps)."""
-    target = ScrewTarget(W)
-    ra, pa = target._see(A)
-    r_c, dp = screw_step(ra, pa, target._qB, target._pB, tau)
+    ra, rb = dq.quat_tuple_from_matrix(A[:3, :3]), dq.quat_tuple_from_matrix(W[:3, :3])
+    (ax, ay, az), (bx, by, bz) = A[:3, 3].tolist(), W[:3, 3].tolist()
+    r_c, dp = screw_step(ra, (ax, ay, az), rb, (bx, by, bz), tau)
     ref_r, ref_dp = _screw_step_50_digits(A, W, tau)
     scale = max(1.0, float(np.abs(W[:3, 3] - A[:3, 3]).max()))
     np.testing.assert_allclose(r_c, ref_r, rtol=0, atol=1e-15)
