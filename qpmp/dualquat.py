@@ -229,7 +229,8 @@ def dq_exp(xi: ArrayLike) -> Array:
     th = np.where(small, 1.0, theta)
     t2 = theta**2
     half_sinc = np.where(small, 0.5 - t2 / 48.0 + t2**2 / 3840.0, np.sin(0.5 * th) / th)
-    beta1 = np.where(small, 0.5 - t2 / 24.0 + t2**2 / 720.0, (1.0 - np.cos(th)) / th**2)
+    # β₁ = (1 - cos θ)/θ² = 2 (sin(θ/2)/θ)²: the second form has no cancellation near the switch
+    beta1 = np.where(small, 0.5 - t2 / 24.0 + t2**2 / 720.0, 2.0 * half_sinc**2)
     beta2 = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2**2 / 5040.0, (th - np.sin(th)) / th**3)
     r = np.concatenate([np.cos(0.5 * theta)[..., None], half_sinc[..., None] * omega], axis=-1)
     wxv = _cross(omega, v)

@@ -76,6 +76,20 @@ def test_ends_and_memo() -> None:
     assert target.distance(A)[0] != d_before
 
 
+def _small_turns(count: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """Pose pairs turned by 1e-3 to 3e-2 rad (just above the series switch) over a metre or so."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        R1 = Rotation.random(random_state=int(rng.integers(2**31))).as_matrix()
+        axis = rng.normal(size=3)
+        turn = axis / np.linalg.norm(axis) * 10 ** rng.uniform(-3.0, -1.5)
+        p1 = rng.normal(size=3)
+        W = _pose(R1 @ Rotation.from_rotvec(turn).as_matrix(), p1 + rng.normal(size=3))
+        out.append((_pose(R1, p1), W, float(rng.uniform(0.3, 1.0))))
+    return out
+
+
 def _screw_step_50_digits(A: np.ndarray, W: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
     """:math:`r_C` and :math:`p_C - p_A` of :math:`C = A (A^* B)^\\tau`, by the log and the exp of
     :math:`A^* B` in :math:`A`'s frame (Eq. 3.1 as :mod:`qpmp.dualquat` reads it), in 50-digit
@@ -132,7 +146,7 @@ def _screw_step_50_digits(A: np.ndarray, W: np.ndarray, tau: float) -> tuple[np.
     return np.array([float(c) for c in r_c]), np.array([float(c) for c in rotate(ra, p_tau)])
 
 
-@pytest.mark.parametrize(("A", "W", "tau"), _cases(200, seed=7))
+@pytest.mark.parametrize(("A", "W", "tau"), _cases(200, seed=7) + _small_turns(100, seed=1))
 def test_screw_step_is_accurate_to_a_few_ulps(A: np.ndarray, W: np.ndarray, tau: float) -> None:
     """The closed form against a 50-digit log and exp: within 1e-15 of the scale of the poses
     (a few ulps)."""
@@ -159,3 +173,14 @@ def test_see_takes_the_callers_frame_for_that_pose_only() -> None:
     B = A.copy()
     B[:3, 3] += 1e-3  # ... for that pose only
     assert target.distance(B) == fresh.distance(B)
+
+
+@pytest.mark.parametrize(("A", "W", "tau"), _cases(100, seed=5) + _small_turns(100))
+def test_dual_quaternion_sclerp_is_accurate_to_a_few_ulps(A: np.ndarray, W: np.ndarray, tau: float) -> None:
+    """The library's ScLERP (``dq_log``, ``dq_exp``, ``dq_to_matrix``) against the 50-digit log and
+    exp: within 4e-15 of the poses' scale (``dq_exp``'s β₁ without the cancellation of 1 - cos θ,
+    which cost up to 1.2e-14 just above the series switch)."""
+    C = dq.dq_to_matrix(dq.sclerp(dq.dq_from_matrix(A), dq.dq_from_matrix(W), tau))
+    _, ref_dp = _screw_step_50_digits(A, W, tau)
+    scale = max(1.0, float(np.abs(W[:3, 3] - A[:3, 3]).max()))
+    np.testing.assert_allclose(C[:3, 3] - A[:3, 3], ref_dp, rtol=0, atol=4e-15 * scale)
