@@ -187,13 +187,13 @@ class Robot:
         (a :class:`JointError` for a ``q`` that is not ``n`` numbers)."""
         try:
             arr = np.asarray(q, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise JointError("q", q, "not a numeric vector") from exc
+        except (TypeError, ValueError):
+            arr = self.check_joints(q)  # raises: not numeric
         key = arr.tobytes()
         if key == self._q:
             return
         if arr.shape != (self.n,):
-            raise JointError("q", q, f"expected {self.n} joint values for {self.name}")
+            self.check_joints(q)  # raises: the wrong length (the finite check is left to callers)
         self.data.qpos[:] = arr
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_comPos(self.model, self.data)
@@ -215,13 +215,9 @@ class Robot:
         ``w >= 0``, and its position as Python floats, read from MuJoCo's frame rather than from
         the pose (:func:`qpmp.dualquat.quat_tuple_from_matrix` of the same matrix): for the loop's
         scalar code (:meth:`qpmp.planners.target.ScrewTarget.see`)."""
-        self.forward(q)
-        xmat, xpos = self._tool_xmat, self._tool_xpos
-        T = self._identity.copy()
-        T[:3, :3] = xmat.reshape(3, 3)
-        T[:3, 3] = xpos
-        x, y, z = xpos.tolist()
-        return T, quat_tuple_from_matrix(xmat), (x, y, z)
+        T = self.fk(q)
+        x, y, z = self._tool_xpos.tolist()
+        return T, quat_tuple_from_matrix(self._tool_xmat), (x, y, z)
 
     def site_pose(self, q: ArrayLike, site: str | int) -> Array:
         """4×4 pose of a site (by name or id) at ``q``."""
