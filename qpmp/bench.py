@@ -8,7 +8,9 @@ the ScLERP target algorithm M would give there), the same robot, scene and limit
   OSQP workspace), and each method's ``bench_variants`` (the QP with the solver called every
   step: persistent OSQP; qpsolvers' osqp, daqp, proxqp);
 * ``mink.solve_ik`` with mink's own ``CollisionAvoidanceLimit``, ``ConfigurationLimit`` and
-  ``VelocityLimit`` (daqp, osqp) and a ``FrameTask`` on the tool at the same target;
+  ``VelocityLimit`` (daqp, osqp) and a ``FrameTask`` on the tool at the same target; with daqp
+  also with a second ``CollisionAvoidanceLimit`` on the own-body and self pairs the QP step checks
+  (:data:`MINK_OWN`);
 
 then the default QP step against the number of boxes (3, 10, 30, 100). Rounds are interleaved so
 that machine noise hits every rule alike; medians and 95th percentiles; ratios to mink + daqp.
@@ -29,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import mink
+import mujoco
 import numpy as np
 from numpy.typing import NDArray
 from qpsolvers.warnings import SparseConversionWarning
@@ -42,11 +45,15 @@ from qpmp.planners import StepRequest
 from qpmp.planners.loop import StepRule
 from qpmp.planners.qp import QpStep
 from qpmp.planning import run_task
+from qpmp.self_collision import collision_pairs
 
 # the rules the targets are measured against
 BMATRIX = "bmatrix"
 QP_DEFAULT = "qp"
 MINK_DAQP = "mink.solve_ik + daqp"
+MINK_OWN = "mink.solve_ik + daqp, own body too"
+"""mink checking every pair the QP step checks: its obstacle limit and one more for the arm's own
+body and itself (:func:`mink_step` with ``d_safe_self``), for a like-for-like ratio."""
 SCALING_METHOD = "qp"  # whose default step is timed against the number of boxes
 
 
@@ -90,28 +97,62 @@ def rule_step(method: Method, task: qpmp.Task, **options: object) -> Callable[[S
     return rule.step
 
 
-def mink_step(
-    task: qpmp.Task, solver: str, d_safe: float, d_influence: float
-) -> Callable[[StepRequest], Array]:
-    """A step of mink.solve_ik with mink's own limits on the same scene."""
+def mink_limits(
+    task: qpmp.Task, d_safe: float, d_influence: float, d_safe_self: float | None = None
+) -> tuple[mujoco.MjModel, list[mink.Limit]]:
+    """The scene's MuJoCo model and mink's own limits on it: joint position (2 cm from the limits)
+    and velocity, a ``CollisionAvoidanceLimit`` of the arm's moving geoms against the obstacles, and
+    with ``d_safe_self`` a second one on every own-body and self pair the QP step checks
+    (:func:`qpmp.self_collision.collision_pairs`, the model's allowed-collision list) at that safety
+    distance. mink carries no product."""
     robot = task.robot
     model, obstacle_ids = qpmp.scene_model(robot, task.obstacles)
-    robot_geoms = [model.geom(g.name).id for g in robot.collision_geoms if not g.static]
-    for g in [*robot_geoms, *obstacle_ids]:  # mink pairs only geoms that pass contype/conaffinity
+    geom_ids = [model.geom(g.name).id for g in robot.collision_geoms]
+    moving = [i for i, g in zip(geom_ids, robot.collision_geoms, strict=True) if not g.static]
+    own = (
+        [([geom_ids[a]], [geom_ids[b]]) for a, b in collision_pairs(robot)] if d_safe_self is not None else []
+    )
+    # mink pairs only geoms that pass contype/conaffinity
+    for g in [*(geom_ids if own else moving), *obstacle_ids]:
         model.geom_contype[g] = model.geom_conaffinity[g] = 1
-    configuration = mink.Configuration(model)
-    frame = mink.FrameTask("tool", "site", position_cost=1.0, orientation_cost=1.0)
     velocity = {name: float(v) for name, v in zip(robot.joint_names, robot.velocity_limit, strict=True)}
-    limits = [
+    limits: list[mink.Limit] = [
         mink.ConfigurationLimit(model, min_distance_from_limits=0.02),
         mink.VelocityLimit(model, velocity),
         mink.CollisionAvoidanceLimit(
             model,
-            geom_pairs=[(robot_geoms, obstacle_ids)],
+            geom_pairs=[(moving, obstacle_ids)],
             minimum_distance_from_collisions=d_safe,
             collision_detection_distance=d_influence,
         ),
     ]
+    if d_safe_self is not None:
+        own_limit = mink.CollisionAvoidanceLimit(
+            model,
+            geom_pairs=own,
+            minimum_distance_from_collisions=d_safe_self,
+            collision_detection_distance=d_influence,
+        )
+        if len(own_limit.geom_id_pairs) != len(own):
+            raise qpmp.QpmpError(
+                f"mink keeps {len(own_limit.geom_id_pairs)} of the {len(own)} own-body and self pairs"
+            )
+        limits.append(own_limit)
+    return model, limits
+
+
+def mink_step(
+    task: qpmp.Task,
+    solver: str,
+    d_safe: float,
+    d_influence: float,
+    d_safe_self: float | None = None,
+) -> Callable[[StepRequest], Array]:
+    """A step of mink.solve_ik with :func:`mink_limits` (``d_safe_self``: the own-body and self
+    pairs too) and a ``FrameTask`` on the tool at the request's target."""
+    model, limits = mink_limits(task, d_safe, d_influence, d_safe_self)
+    configuration = mink.Configuration(model)
+    frame = mink.FrameTask("tool", "site", position_cost=1.0, orientation_cost=1.0)
 
     def step(request: StepRequest) -> Array:
         configuration.update(q=request.q)
@@ -186,6 +227,7 @@ def run(args: argparse.Namespace) -> int:
     collision = METHODS[SCALING_METHOD].options()
     rules[MINK_DAQP] = mink_step(task, "daqp", collision.d_safe, collision.d_influence)
     rules["mink.solve_ik + osqp"] = mink_step(task, "osqp", collision.d_safe, collision.d_influence)
+    rules[MINK_OWN] = mink_step(task, "daqp", collision.d_safe, collision.d_influence, collision.d_safe_self)
     # the obstacle-count runs share the interleaved rounds, so the same noise hits them all
     extra = scattered_boxes(97, np.random.default_rng(0), task.robot, states)
     counts = (3, 10, 30, 100)
@@ -210,6 +252,7 @@ def run(args: argparse.Namespace) -> int:
     print(summary.table(scale_header, scale_rows))
     qp_med = float(np.median(times[QP_DEFAULT]))
     bm_med = float(np.median(times[BMATRIX]))
+    own_med = float(np.median(times[MINK_OWN]))
     solver_steps = times[QP_DEFAULT].reshape(args.rounds, len(states))[:, binding].ravel()
     binding_note = (
         f"The default QP step's {int(binding.sum())} binding steps (those where the plan called its "
@@ -218,14 +261,19 @@ def run(args: argparse.Namespace) -> int:
         if binding.any()
         else "No step of the plan called the QP step's OSQP workspace."
     )
-    binding_target = np.percentile(solver_steps, 95) / reference if binding.any() else float("nan")
+    binding_p95 = float(np.percentile(solver_steps, 95)) if binding.any() else float("nan")
     targets = (
         f"Targets: QP <= 0.5x mink+daqp: {qp_med / reference:.2f};  QP <= 3x B-matrix: "
         f"{qp_med / bm_med:.2f};  100 boxes <= 3x 3 boxes: {scaling[100] / scaling[3]:.2f};  "
-        f"QP binding steps' p95 <= 1.5x mink+daqp's median: {binding_target:.2f}"
+        f"QP binding steps' p95 <= 1.5x mink+daqp's median: {binding_p95 / reference:.2f}"
+    )
+    alike = (
+        f"Against {MINK_OWN} (the same pairs as the QP step): QP {qp_med / own_med:.2f}, "
+        f"binding steps' p95 {binding_p95 / own_med:.2f} of its median"
     )
     print("\n" + binding_note)
     print(targets)
+    print(alike)
     if args.out is not None:
         machine = platform.processor() or platform.machine()
         intro = (
@@ -236,8 +284,8 @@ def run(args: argparse.Namespace) -> int:
             "closed-form minimiser when it satisfies every row and calls the persistent OSQP "
             "workspace otherwise (near the workbench; its binding steps are timed apart below). "
             "Its rows include the "
-            "arm's own-body and self pairs (Baxter: 452 pairs), which mink's rule does not check; "
-            "`self_collision=False` leaves them out."
+            f"arm's {len(collision_pairs(task.robot))} own-body and self pairs, which mink's rule does "
+            f"not check (`{MINK_OWN}` checks them too); `self_collision=False` leaves them out of the QP."
         )
         scale_intro = (
             "The default QP step against the number of boxes (the workbench plus boxes scattered at "
@@ -245,7 +293,7 @@ def run(args: argparse.Namespace) -> int:
         )
         args.out.write_text(
             f"{intro}\n\n{summary.markdown(header, rows)}\n\n{scale_intro}\n\n"
-            f"{summary.markdown(scale_header, scale_rows)}\n\n{binding_note}\n\n{targets}.\n"
+            f"{summary.markdown(scale_header, scale_rows)}\n\n{binding_note}\n\n{targets}.\n\n{alike}.\n"
         )
         print(f"wrote {args.out}")
     return 0

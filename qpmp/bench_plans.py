@@ -32,7 +32,7 @@ import numpy as np
 import qpmp
 from qpmp import summary
 from qpmp._typing import Array
-from qpmp.bench import MINK_DAQP, mink_step
+from qpmp.bench import MINK_DAQP, MINK_OWN, mink_step
 from qpmp.methods import METHODS, POSTURE_CACHE
 from qpmp.planners import StepRequest
 from qpmp.planners.limits import CollisionRows, SelfCollisionRows
@@ -63,12 +63,12 @@ class Stopwatch:
 
 
 class _MinkRule:
-    """mink.solve_ik as a step rule of the loop."""
+    """mink.solve_ik as a step rule of the loop (with ``own_body``, :data:`qpmp.bench.MINK_OWN`)."""
 
-    def __init__(self, task: qpmp.Task) -> None:
+    def __init__(self, task: qpmp.Task, own_body: bool = False) -> None:
         settings = METHODS["qp"].options()
         self.step: Callable[[StepRequest], Array] = mink_step(
-            task, "daqp", settings.d_safe, settings.d_influence
+            task, "daqp", settings.d_safe, settings.d_influence, settings.d_safe_self if own_body else None
         )
 
 
@@ -101,8 +101,8 @@ share against the loop's), or also the collision queries and solver calls inside
 def timed_plan(
     task: qpmp.Task, method: str, timers: str = "inside", record: list[Array] | None = None
 ) -> dict[str, Any]:
-    """Plan ``task`` with ``method`` (a registered one, one of :data:`VARIANTS`, or
-    :data:`MINK_DAQP`) at its defaults; its status, steps and timing breakdown (seconds) with the
+    """Plan ``task`` with ``method`` (a registered one, one of :data:`VARIANTS`, :data:`MINK_DAQP` or
+    :data:`MINK_OWN`) at its defaults; its status, steps and timing breakdown (seconds) with the
     ``timers`` of :data:`TIMERS`. Every timer costs the plan time of its own (about 3 µs a step for
     the step rule's), so a plan's cost is read without them and a share with the fewest that
     measure it (:func:`measure`). With ``record``, the rule's steps are appended to it."""
@@ -112,8 +112,8 @@ def timed_plan(
     rule: Any
     POSTURE_CACHE.clear()  # the set-up of a first plan: its IK posture targets computed, not reused
     t0 = time.perf_counter()
-    if method == MINK_DAQP:
-        loop_options, rule, ik = LoopOptions(), _MinkRule(task), 0.0
+    if method in (MINK_DAQP, MINK_OWN):
+        loop_options, rule, ik = LoopOptions(), _MinkRule(task, own_body=method == MINK_OWN), 0.0
     else:
         name, options = VARIANTS.get(method, (method, {}))
         entry = METHODS[name]
@@ -288,14 +288,17 @@ def targets(results: dict[tuple[str, str], dict[str, Any]]) -> str:
     qp, mink = results["report_baxter", "qp"], results["report_baxter", MINK_DAQP]
     bm = [r["per_step"] / r["step rule"] for (_, m), r in results.items() if m == "bmatrix"]
     alike = results.get(("report_baxter", QP_OBSTACLES_ONLY))
+    own = results.get(("report_baxter", MINK_OWN))
     return (
         f"Targets: report_baxter QP per step <= 0.5x mink's: {qp['per_step'] / mink['per_step']:.2f}"
         + (
             ""
             if alike is None
             else f" (with the rows mink's limits have, {QP_OBSTACLES_ONLY}: "
-            f"{alike['per_step'] / mink['per_step']:.2f})"
+            f"{alike['per_step'] / mink['per_step']:.2f}"
         )
+        + ("" if own is None else f"; against {MINK_OWN}: {qp['per_step'] / own['per_step']:.2f}")
+        + ("" if alike is None else ")")
         + f";  B-matrix plan per step <= 1.5x its step rule: {min(bm):.2f}–{max(bm):.2f}"
     )
 
@@ -303,7 +306,7 @@ def targets(results: dict[tuple[str, str], dict[str, Any]]) -> str:
 def run_plans(rounds: int, out: Path | None = None) -> int:
     """Print (and with ``out``, write as Markdown) the whole-plan table and the targets."""
     tasks = [qpmp.Task.load(name) for name in COMPARE_TASKS]
-    methods = [*METHODS, *VARIANTS, MINK_DAQP]
+    methods = [*METHODS, *VARIANTS, MINK_DAQP, MINK_OWN]
     results = measure(tasks, methods, rounds)
     print(f"Whole plans, {rounds} interleaved rounds, medians\n")
     print(summary.table(HEADER, table_rows(results)))
@@ -313,8 +316,10 @@ def run_plans(rounds: int, out: Path | None = None) -> int:
         machine = platform.processor() or platform.machine()
         intro = (
             f"`qpmp bench --plans --rounds {rounds}` on {machine}: every shipped task with every method and "
-            "with mink.solve_ik + daqp (mink's ConfigurationLimit, VelocityLimit, CollisionAvoidanceLimit) "
-            "as the step rule of the same loop; interleaved rounds, medians, every timed plan after an "
+            "with mink.solve_ik + daqp (mink's ConfigurationLimit, VelocityLimit, CollisionAvoidanceLimit "
+            f"on the arm against the obstacles; `{MINK_OWN}`: also on the own-body and self pairs the "
+            "QP checks, without a carried product) as the step rule of the same loop; interleaved rounds, "
+            "medians, every timed plan after an "
             "untimed one of the same task and method. Per step in µs: the plan "
             "(set-up and escape excluded; planned without timers), the step rule (timed alone) and "
             "inside it the collision queries and the QP solver calls (timed in a third plan), the loop "

@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 
 import qpmp
-from qpmp.bench import requests
+from qpmp.bench import MINK_OWN, mink_limits, requests
 from qpmp.bench_plans import TIMERS, loop_alone, timed_plan
 from qpmp.methods import METHODS
 from qpmp.planners.qp import QpStep
 from qpmp.planning import run_task
+from qpmp.self_collision import SelfCollisionChecker, collision_pairs
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -26,7 +27,7 @@ def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]
 def test_bench_prints_ratios() -> None:
     result = run("-m", "qpmp", "bench", "--rounds", "1", "--states", "8")
     assert result.returncode == 0, result.stderr
-    for text in (*qpmp.METHODS, "mink.solve_ik + daqp", "ratio to mink+daqp", "100", "Targets:"):
+    for text in (*qpmp.METHODS, MINK_OWN, "ratio to mink+daqp", "100", "Targets:", "the same pairs"):
         assert text in result.stdout
     assert "qp, persistent OSQP every step" in result.stdout  # the registry's bench variants
 
@@ -44,6 +45,45 @@ def test_bench_flags_the_requests_the_plan_solved_with_osqp() -> None:
     assert len(states) == len(binding) == len(result.q) - 1
     assert 0 < binding.sum() == workspace.solves + rule.backend.fallbacks  # type: ignore[attr-defined]
     np.testing.assert_array_equal(np.array([s.q for s in states]), result.q[:-1])
+
+
+def test_minks_own_body_limit_holds_the_qp_steps_pairs_at_mujocos_distances() -> None:
+    """The bench's like-for-like mink rule (MINK_OWN) has one own-body row per pair the QP step
+    checks, and at configurations of the QP plan its active rows are exactly the pairs our checker
+    finds within the influence distance, at the distances MuJoCo's mj_geomDistance gives
+    (read back from mink's bound h = ξ (d - d_s) / dt)."""
+    import mink
+
+    task = qpmp.Task.load("report_baxter")
+    options = METHODS["qp"].options()
+    d_i = options.d_influence
+    model, limits = mink_limits(task, options.d_safe, d_i, options.d_safe_self)
+    own = limits[-1]
+    assert isinstance(own, mink.CollisionAvoidanceLimit)
+    robot = task.robot
+    ids = [model.geom(g.name).id for g in robot.collision_geoms]
+    index = {tuple(sorted((ids[a], ids[b]))): k for k, (a, b) in enumerate(collision_pairs(robot))}
+    assert sorted(index) == sorted(tuple(sorted(p)) for p in own.geom_id_pairs)
+    checker = SelfCollisionChecker(robot)
+    configuration = mink.Configuration(model)
+    traj = qpmp.plan(task, method="qp")
+    dt, compared = 0.01, 0
+    for q in traj.q[::40]:
+        ours = checker.distances(q, max_distance=d_i)
+        configuration.update(q=q)
+        h = own.compute_qp_inequalities(configuration, dt).h
+        assert h is not None
+        rows = np.flatnonzero(np.isfinite(h))
+        theirs = {index[tuple(sorted(own.geom_id_pairs[r]))]: h[r] for r in rows}
+        near = set(np.flatnonzero(ours.exact & (ours.distance < d_i)).tolist())
+        edge = set(np.flatnonzero(np.abs(ours.distance - d_i) < 1e-6).tolist())
+        assert set(theirs) - edge == near - edge, q
+        for k, bound in theirs.items():
+            d = ours.distance[k]
+            if d > options.d_safe_self:
+                assert bound * dt / own.gain + options.d_safe_self == pytest.approx(d, abs=1e-5)
+        compared += len(theirs)
+    assert compared > 20  # the plan passes near the body: the comparison bites
 
 
 def test_step_size_study_small_grid(tmp_path: Path) -> None:
@@ -69,6 +109,7 @@ def test_bench_plans_prints_the_breakdown_and_targets() -> None:
         "mink.solve_ik + daqp",
         "qp, obstacle rows only",
         "with the rows mink's limits have",
+        f"against {MINK_OWN}",
         "of which collision",
         "Targets:",
         "B-matrix plan",
