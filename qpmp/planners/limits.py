@@ -22,6 +22,7 @@ persistent OSQP workspace. :class:`JointPositionLimit`, :class:`JointVelocityLim
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
@@ -676,5 +677,13 @@ class FclCollisionLimit(mink.Limit):
 
 
 def _box_constraint(lb: Array, ub: Array) -> mink.Constraint:
-    n = len(lb)
-    return mink.Constraint(G=np.vstack([np.eye(n), -np.eye(n)]), h=np.concatenate([ub, -lb]))
+    """``[I; -I] Δq ≤ [ub; -lb]`` (the IK's posture solves build one every iteration: ``G`` is kept)."""
+    return mink.Constraint(G=_box_rows(len(lb)), h=np.concatenate([ub, -lb]))
+
+
+@functools.cache
+def _box_rows(n: int) -> Array:
+    """``[I; -I]`` (2n, n), read-only (mink stacks the limits' rows into a new array)."""
+    rows = np.vstack([np.eye(n), -np.eye(n)])
+    rows.flags.writeable = False
+    return rows
