@@ -213,12 +213,13 @@ class SelfCollisionChecker:
         """Signed distance, witness points and normal of every counted pair at ``q``; the product's
         pairs only when ``carrying`` (``inf`` otherwise). With ``pairs`` (indices), only those are
         measured; the others read ``inf`` (``exact`` False)."""
-        no_pairs = pairs is not None and not len(pairs)
-        pos, rot = (self._poses.pos, self._poses.rot) if no_pairs else self.geom_poses(q)
         P = len(self.a)
         distance, exact = np.full(P, np.inf), np.zeros(P, dtype=bool)
         witness = np.full((3, P, 3), np.nan)
         point_a, point_b, normal = witness[0], witness[1], witness[2]
+        if pairs is not None and not len(pairs):  # nothing to measure: no forward kinematics
+            return PairDistances(distance, exact, point_a, point_b, normal)
+        pos, rot = self.geom_poses(q)
         cutoff = max(max_distance, 0.0)
         if pairs is None:
             k, i, box_pairs = self._box_pairs, self._box_index, None
