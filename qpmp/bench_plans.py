@@ -287,18 +287,17 @@ def targets(results: dict[tuple[str, str], dict[str, Any]]) -> str:
     B-matrix plan's per-step time against its own step rule's."""
     qp, mink = results["report_baxter", "qp"], results["report_baxter", MINK_DAQP]
     bm = [r["per_step"] / r["step rule"] for (_, m), r in results.items() if m == "bmatrix"]
-    alike = results.get(("report_baxter", QP_OBSTACLES_ONLY))
-    own = results.get(("report_baxter", MINK_OWN))
+    alike = []  # like for like: the QP with mink's rows, and mink with the QP's pairs
+    if ("report_baxter", QP_OBSTACLES_ONLY) in results:
+        rows_only = results["report_baxter", QP_OBSTACLES_ONLY]["per_step"] / mink["per_step"]
+        alike.append(f"with the rows mink's limits have, {QP_OBSTACLES_ONLY}: {rows_only:.2f}")
+    if ("report_baxter", MINK_OWN) in results:
+        alike.append(
+            f"against {MINK_OWN}: {qp['per_step'] / results['report_baxter', MINK_OWN]['per_step']:.2f}"
+        )
     return (
         f"Targets: report_baxter QP per step <= 0.5x mink's: {qp['per_step'] / mink['per_step']:.2f}"
-        + (
-            ""
-            if alike is None
-            else f" (with the rows mink's limits have, {QP_OBSTACLES_ONLY}: "
-            f"{alike['per_step'] / mink['per_step']:.2f}"
-        )
-        + ("" if own is None else f"; against {MINK_OWN}: {qp['per_step'] / own['per_step']:.2f}")
-        + ("" if alike is None else ")")
+        + (f" ({'; '.join(alike)})" if alike else "")
         + f";  B-matrix plan per step <= 1.5x its step rule: {min(bm):.2f}–{max(bm):.2f}"
     )
 
