@@ -12,8 +12,9 @@ the ScLERP target algorithm M would give there), the same robot, scene and limit
   also with a second ``CollisionAvoidanceLimit`` on the own-body and self pairs the QP step checks
   (:data:`MINK_OWN`);
 
-then the default QP step against the number of boxes (3, 10, 30, 100). Rounds are interleaved so
-that machine noise hits every rule alike; medians and 95th percentiles; ratios to mink + daqp.
+then the default QP step against the number of boxes (3, 10, 30, 100). The rules take turns on
+every run of CHUNK_STATES states, so that machine noise hits every rule alike; medians and 95th
+percentiles; ratios to mink + daqp.
 
     qpmp bench [--rounds 5] [--states 200]        # or: python experiments/bench_step.py
 
@@ -55,6 +56,7 @@ MINK_OWN = "mink.solve_ik + daqp, own body too"
 """mink checking every pair the QP step checks: its obstacle limit and one more for the arm's own
 body and itself (:func:`mink_step` with ``d_safe_self``), for a like-for-like ratio."""
 SCALING_METHOD = "qp"  # whose default step is timed against the number of boxes
+CHUNK_STATES = 25  # states each rule takes in turn (:func:`measure`)
 
 
 def requests(task: qpmp.Task, count: int) -> tuple[list[StepRequest], NDArray[np.bool_]]:
@@ -183,13 +185,19 @@ def scattered_boxes(
 def measure(
     rules: dict[str, Callable[[StepRequest], Array]], states: Sequence[StepRequest], rounds: int
 ) -> dict[str, Array]:
+    """Microseconds of every rule's step on every state (rounds × states, in order), interleaved in
+    runs of CHUNK_STATES states: every rule takes the same run of states before the next run, so a
+    burst of load on the shared machine (seconds) hits every rule alike, while each rule still
+    sees the states in order (its caches and warm starts work as in a plan)."""
     samples: dict[str, list[float]] = {name: [] for name in rules}
     for _ in range(rounds):
-        for name, step in rules.items():
-            for request in states:
-                t0 = time.perf_counter()
-                step(request)
-                samples[name].append(time.perf_counter() - t0)
+        for start in range(0, len(states), CHUNK_STATES):
+            chunk = states[start : start + CHUNK_STATES]
+            for name, step in rules.items():
+                for request in chunk:
+                    t0 = time.perf_counter()
+                    step(request)
+                    samples[name].append(time.perf_counter() - t0)
     return {name: np.array(values) * 1e6 for name, values in samples.items()}
 
 
@@ -279,7 +287,8 @@ def run(args: argparse.Namespace) -> int:
         intro = (
             f"`qpmp bench --rounds {args.rounds} --states {args.states}` on {machine} "
             f"({len(states)} consecutive states of the Baxter report task's QP plan, {args.rounds} "
-            "interleaved rounds; medians and 95th percentiles in µs). Rows are the registered methods' "
+            f"rounds, the rules taking turns on every run of {CHUNK_STATES} states; medians and 95th "
+            "percentiles in µs). Rows are the registered methods' "
             "default step rules and their variants. The default QP step (`qp`) takes the "
             "closed-form minimiser when it satisfies every row and calls the persistent OSQP "
             "workspace otherwise (near the workbench; its binding steps are timed apart below). "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import subprocess
 import sys
 from pathlib import Path
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 
 import qpmp
-from qpmp.bench import MINK_OWN, mink_limits, requests
+from qpmp.bench import CHUNK_STATES, MINK_OWN, measure, mink_limits, requests
 from qpmp.bench_plans import TIMERS, loop_alone, timed_plan
 from qpmp.methods import METHODS
 from qpmp.planners.qp import QpStep
@@ -30,6 +31,20 @@ def test_bench_prints_ratios() -> None:
     for text in (*qpmp.METHODS, MINK_OWN, "ratio to mink+daqp", "100", "Targets:", "the same pairs"):
         assert text in result.stdout
     assert "qp, persistent OSQP every step" in result.stdout  # the registry's bench variants
+
+
+def test_bench_rules_take_turns_on_short_runs_of_states() -> None:
+    """Each rule steps through every state in order, once a round, and no rule runs more than
+    CHUNK_STATES states before the other has taken the same ones (a burst of load hits both)."""
+    calls: list[tuple[str, int]] = []
+    states = list(range(2 * CHUNK_STATES + 7))
+    rules = {name: (lambda r, name=name: calls.append((name, r))) for name in ("a", "b")}
+    times = measure(rules, states, rounds=2)  # type: ignore[arg-type]
+    for name in rules:
+        assert [r for n, r in calls if n == name] == states * 2
+        assert times[name].shape == (2 * len(states),) and np.all(times[name] > 0.0)
+    runs = [len(list(group)) for _, group in itertools.groupby(n for n, _ in calls)]
+    assert max(runs) == CHUNK_STATES and len(runs) == 2 * 2 * 3
 
 
 def test_bench_flags_the_requests_the_plan_solved_with_osqp() -> None:
