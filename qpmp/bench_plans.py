@@ -2,18 +2,18 @@
 with ``mink.solve_ik`` (daqp, mink's own limits, :func:`qpmp.bench.mink_step`) as the step rule of
 the same algorithm-M loop and ScLERP targets.
 
-Rounds are interleaved (every task and rule once per round) so that machine noise hits them
-alike; medians over rounds. Per plan the time is broken down (per step, µs): the step rule's
-``step()`` and, inside it, the collision-distance queries (obstacles, own body and self) and the
-QP solver calls; the loop around the rule (ScLERP targets, stop criteria, forward kinematics,
-bookkeeping); and per plan (ms) the set-up before the first step, of which the IK posture targets,
-and the escape. The breakdown wraps the plan's own objects with timers, which cost the plan time of
-their own (about 3 µs a step for the step rule's timer, more than the timer's own 0.4 µs a call:
-the plan runs slower around it). So each round plans every task three times: without timers (the
-plan's cost), timing only the step rule (its share; the loop is the rest), and timing the queries
-and solver calls inside the rule too (:func:`measure`). A fourth run replays the plan's steps with
-a rule that only returns them (:func:`loop_alone`): the loop's own cost, without the slowdown of
-running next to the rule that the loop column carries.
+Rounds are interleaved (every task and rule once per round) so that machine noise hits them alike;
+medians over rounds, and ratios taken within each round before their median. Per plan the time is
+broken down (per step, µs): the step rule's ``step()`` and, inside it, the collision-distance
+queries (obstacles, own body and self) and the QP solver calls; the loop around the rule (ScLERP
+targets, stop criteria, forward kinematics, bookkeeping); and per plan (ms) the set-up before the
+first step, of which the IK posture targets, and the escape. The breakdown wraps the plan's own
+objects with timers, which cost the plan time of their own (about 3 µs a step for the step rule's
+timer, more than the timer's own 0.4 µs a call: the plan runs slower around it). So each round plans
+every task three times: without timers (the plan's cost), timing only the step rule (its share; the
+loop is the rest), and timing the queries and solver calls inside the rule too (:func:`measure`). A
+fourth run replays the plan's steps with a rule that only returns them (:func:`loop_alone`): the
+loop's own cost, without the slowdown of running next to the rule that the loop column carries.
 
     qpmp bench --plans [--rounds 5]
 """
@@ -197,9 +197,11 @@ def measure(tasks: list[qpmp.Task], methods: list[str], rounds: int) -> dict[tup
     """Medians over ``rounds`` interleaved rounds per (task, method): the plan's cost (per step,
     set-up, IK, escape) from a run without timers, the step rule's share (and the loop's, the
     rest) from a run that times only the rule, and the collision queries and solver calls from a
-    run that times them too (only for rules that have them). An untimed plan of the same task and
-    method goes first, so that each of these runs follows the same plan (the first run after
-    another task's plan was a few µs a step slower)."""
+    run that times them too (only for rules that have them). Ratios are taken within each round,
+    then their median: the plan per step to its rule's (``"plan / rule"``) and to mink's plan of the
+    same task (``"to mink"``, ``"to mink own"``: :data:`MINK_DAQP`, :data:`MINK_OWN`; NaN without
+    it). An untimed plan of the same task and method goes first, so that each of these runs follows
+    the same plan (the first run after another task's plan was a few µs a step slower)."""
     samples: dict[tuple[str, str], list[dict[str, Any]]] = collections.defaultdict(list)
     for _ in range(rounds):
         for task in tasks:
@@ -211,6 +213,7 @@ def measure(tasks: list[qpmp.Task], methods: list[str], rounds: int) -> dict[tup
                 runs = [plain, ruled]
                 sample = {**plain, "step rule": ruled["step rule"]}
                 sample["loop"] = plain["per_step"] - ruled["step rule"]
+                sample["plan / rule"] = plain["per_step"] / ruled["step rule"]
                 if plain["inside"]:
                     inside = timed_plan(task, method, "inside")
                     runs.append(inside)
@@ -224,6 +227,11 @@ def measure(tasks: list[qpmp.Task], methods: list[str], rounds: int) -> dict[tup
                 if len(plans) > 1:
                     raise qpmp.QpmpError(f"{task.name}, {method}: the timed runs differ: {sorted(plans)}")
                 samples[task.name, method].append(sample)
+    for (task_name, _), runs in samples.items():  # ratios within each round: its noise cancels
+        for mink, field in ((MINK_DAQP, "to mink"), (MINK_OWN, "to mink own")):
+            reference = samples.get((task_name, mink))
+            for k, run in enumerate(runs):
+                run[field] = run["per_step"] / reference[k]["per_step"] if reference else np.nan
     out = {}
     for key, runs in samples.items():
         statuses = {(r["status"], r["steps"]) for r in runs}
@@ -259,7 +267,6 @@ def table_rows(results: dict[tuple[str, str], dict[str, Any]]) -> list[list[str]
     """:data:`HEADER` cells per (task, rule)."""
     out = []
     for (task, method), r in results.items():
-        mink = results.get((task, MINK_DAQP))
         out.append(
             [
                 task,
@@ -276,27 +283,25 @@ def table_rows(results: dict[tuple[str, str], dict[str, Any]]) -> list[list[str]
                 f"{r['setup'] * 1e3:.0f}",
                 f"{r['ik'] * 1e3:.0f}",
                 f"{r['escape'] * 1e3:.0f}",
-                "–" if mink is None else f"{r['per_step'] / mink['per_step']:.2f}",
+                "–" if np.isnan(r["to mink"]) else f"{r['to mink']:.2f}",
             ]
         )
     return out
 
 
 def targets(results: dict[tuple[str, str], dict[str, Any]]) -> str:
-    """Issue 13's ratios: the QP plan against mink in the same loop on report_baxter, and every
-    B-matrix plan's per-step time against its own step rule's."""
-    qp, mink = results["report_baxter", "qp"], results["report_baxter", MINK_DAQP]
-    bm = [r["per_step"] / r["step rule"] for (_, m), r in results.items() if m == "bmatrix"]
+    """Issue 13's ratios (medians of the ratios within each round): the QP plan against mink in the
+    same loop on report_baxter, and every B-matrix plan's per-step time against its own step rule's."""
+    qp = results["report_baxter", "qp"]
+    bm = [r["plan / rule"] for (_, m), r in results.items() if m == "bmatrix"]
     alike = []  # like for like: the QP with mink's rows, and mink with the QP's pairs
     if ("report_baxter", QP_OBSTACLES_ONLY) in results:
-        rows_only = results["report_baxter", QP_OBSTACLES_ONLY]["per_step"] / mink["per_step"]
+        rows_only = results["report_baxter", QP_OBSTACLES_ONLY]["to mink"]
         alike.append(f"with the rows mink's limits have, {QP_OBSTACLES_ONLY}: {rows_only:.2f}")
-    if ("report_baxter", MINK_OWN) in results:
-        alike.append(
-            f"against {MINK_OWN}: {qp['per_step'] / results['report_baxter', MINK_OWN]['per_step']:.2f}"
-        )
+    if not np.isnan(qp["to mink own"]):
+        alike.append(f"against {MINK_OWN}: {qp['to mink own']:.2f}")
     return (
-        f"Targets: report_baxter QP per step <= 0.5x mink's: {qp['per_step'] / mink['per_step']:.2f}"
+        f"Targets: report_baxter QP per step <= 0.5x mink's: {qp['to mink']:.2f}"
         + (f" ({'; '.join(alike)})" if alike else "")
         + f";  B-matrix plan per step <= 1.5x its step rule: {min(bm):.2f}–{max(bm):.2f}"
     )
@@ -324,7 +329,8 @@ def run_plans(rounds: int, out: Path | None = None) -> int:
             "inside it the collision queries and the QP solver calls (timed in a third plan), the loop "
             "around the rule (the plan less the rule) and the loop alone (the plan's steps replayed by "
             "a rule that only returns them; not for plans that escape); per plan in ms: the set-up (IK "
-            "posture targets and checkers) and the escape."
+            "posture targets and checkers) and the escape. Ratios (the last column, the targets) are the "
+            "medians of the ratios within each round."
         )
         out.write_text(f"{intro}\n\n{summary.markdown(HEADER, table_rows(results))}\n\n{line}.\n")
         print(f"wrote {out}")

@@ -13,6 +13,7 @@ import pytest
 import qpmp
 from qpmp.bench import CHUNK_STATES, MINK_OWN, measure, mink_limits, requests
 from qpmp.bench_plans import TIMERS, loop_alone, timed_plan
+from qpmp.bench_plans import measure as measure_plans
 from qpmp.methods import METHODS
 from qpmp.planners.qp import QpStep
 from qpmp.planning import run_task
@@ -146,6 +147,18 @@ def test_plan_timers_time_what_they_say_and_leave_the_plan_alone() -> None:
     assert inside["inside"] and not timed_plan(task, "bmatrix", "none")["inside"]
     with pytest.raises(ValueError, match="timers"):
         timed_plan(task, "qp", "all")
+
+
+def test_plan_ratios_are_taken_within_each_round() -> None:
+    """The whole-plan bench's ratios come from one round each: mink's plan against itself is
+    exactly 1 in every round, a plan costs more a step than its rule alone, and the ratio to a
+    mink rule that was not measured is NaN."""
+    task = qpmp.Task.load("report_elbow")
+    results = measure_plans([task], ["bmatrix", "mink.solve_ik + daqp"], rounds=2)
+    bmatrix, mink = results["report_elbow", "bmatrix"], results["report_elbow", "mink.solve_ik + daqp"]
+    assert mink["to mink"] == 1.0 and 0.0 < bmatrix["to mink"] < 1.0
+    assert bmatrix["plan / rule"] > 1.0 and mink["plan / rule"] > 1.0
+    assert np.isnan(bmatrix["to mink own"])
 
 
 def test_loop_alone_replays_the_plans_steps() -> None:
