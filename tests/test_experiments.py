@@ -7,13 +7,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import mink
 import numpy as np
 import pytest
 
 import qpmp
-from qpmp.bench import CHUNK_STATES, MINK_OWN, measure, mink_limits, requests
+from qpmp import bench_plans
+from qpmp.bench import CHUNK_STATES, MINK_DAQP, MINK_OWN, measure, mink_limits, requests
 from qpmp.bench_plans import TIMERS, loop_alone, timed_plan
-from qpmp.bench_plans import measure as measure_plans
 from qpmp.methods import METHODS
 from qpmp.planners.qp import QpStep
 from qpmp.planning import run_task
@@ -68,8 +69,6 @@ def test_minks_own_body_limit_holds_the_qp_steps_pairs_at_mujocos_distances() ->
     checks, and at configurations of the QP plan its active rows are exactly the pairs our checker
     finds within the influence distance, at the distances MuJoCo's mj_geomDistance gives
     (read back from mink's bound h = ξ (d - d_s) / dt)."""
-    import mink
-
     task = qpmp.Task.load("report_baxter")
     options = METHODS["qp"].options()
     d_i = options.d_influence
@@ -149,16 +148,36 @@ def test_plan_timers_time_what_they_say_and_leave_the_plan_alone() -> None:
         timed_plan(task, "qp", "all")
 
 
-def test_plan_ratios_are_taken_within_each_round() -> None:
-    """The whole-plan bench's ratios come from one round each: mink's plan against itself is
-    exactly 1 in every round, a plan costs more a step than its rule alone, and the ratio to a
-    mink rule that was not measured is NaN."""
+def test_plan_ratios_are_taken_within_each_round(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The whole-plan bench takes each ratio within a round, then the median: with scripted plan
+    costs whose ratio of medians (2.0) differs from the median of ratios (1.0), it reads 1.0; and
+    the ratio to a mink rule that was not measured is NaN."""
+    plan_cost = iter([1.0, 1.0, 2.0, 2.0, 10.0, 10.0])  # per round: the plan, then mink's
+    rule_cost = iter([1.0, 1.0, 1.0, 2.0, 10.0, 10.0])
+
+    def scripted(
+        task: qpmp.Task, method: str, timers: str = "inside", record: object = None
+    ) -> dict[str, object]:
+        run = {"status": "SUCCESS", "steps": 10, "escapes": 0, "inside": False}
+        cost = {"none": 0.0, "rule": 0.0}
+        if timers == "none" and record is None:
+            cost["none"] = next(plan_cost)
+        if timers == "rule":
+            cost["rule"] = next(rule_cost)
+        return {**run, "per_step": cost["none"], "step rule": cost["rule"], "total": 0.0}
+
+    monkeypatch.setattr(bench_plans, "timed_plan", scripted)
+    monkeypatch.setattr(
+        bench_plans,
+        "loop_alone",
+        lambda task, steps, status: {"status": status, "steps": 10, "per_step": 0.0},
+    )
     task = qpmp.Task.load("report_elbow")
-    results = measure_plans([task], ["bmatrix", "mink.solve_ik + daqp"], rounds=2)
-    bmatrix, mink = results["report_elbow", "bmatrix"], results["report_elbow", "mink.solve_ik + daqp"]
-    assert mink["to mink"] == 1.0 and 0.0 < bmatrix["to mink"] < 1.0
-    assert bmatrix["plan / rule"] > 1.0 and mink["plan / rule"] > 1.0
-    assert np.isnan(bmatrix["to mink own"])
+    results = bench_plans.measure([task], ["bmatrix", MINK_DAQP], rounds=3)
+    plan, minks = results["report_elbow", "bmatrix"], results["report_elbow", MINK_DAQP]
+    assert plan["plan / rule"] == 1.0  # per round 1/1, 2/1, 10/10
+    assert minks["to mink"] == 1.0 and plan["to mink"] == 1.0
+    assert np.isnan(plan["to mink own"])
 
 
 def test_loop_alone_replays_the_plans_steps() -> None:
