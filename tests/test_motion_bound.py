@@ -15,7 +15,14 @@ import pytest
 import qpmp
 from qpmp.collision import CollisionChecker, product_geom
 from qpmp.motion_bound import PairMotion, joint_reach, pair_reach
-from qpmp.planners.limits import CULL_PAIRS, CollisionRows, CollisionSettings, PairBlock, SelfCollisionRows
+from qpmp.planners.limits import (
+    CULL_PAIRS,
+    CollisionBlock,
+    CollisionRows,
+    CollisionSettings,
+    PairBlock,
+    SelfCollisionRows,
+)
 from qpmp.planners.qp import QpStep
 from qpmp.self_collision import SelfCollisionChecker
 
@@ -200,7 +207,11 @@ def test_the_cache_reads_what_a_full_query_reads_below_its_threshold(name: str) 
         n_pairs = len(rows.cache.motion.a)
         if rows.cache.cull:  # Baxter's 452 own pairs: most queries measure a few of them
             assert np.median(measured) < 0.1 * n_pairs
-        else:  # few pairs: every new configuration is one full query
+        elif rows.cache.lazy:  # the obstacles: a full query a configuration, then the pairs asked for
+            assert n_pairs < CULL_PAIRS and measured.count(n_pairs) >= 200
+            if name == "report_baxter":  # the arm comes near the bench: some queries measure a few more
+                assert any(0 < m < n_pairs for m in measured)
+        else:  # few pairs: every new configuration is one full query, exact to the influence distance
             assert n_pairs < CULL_PAIRS and set(measured) == {n_pairs}
 
 
@@ -315,6 +326,35 @@ def test_pair_bounds_stay_below_the_distances(name: str) -> None:
             np.testing.assert_array_equal(checker.pair_bounds(q, carrying, some), bound[some])
             close += int(np.sum(truth[finite] - bound[finite] < 0.005))
         assert close > 0
+
+
+@pytest.mark.parametrize("name", ["report_baxter", "report_baxter_executable"])
+def test_lazy_obstacle_queries_leave_the_plan_bitwise_the_same(name: str) -> None:
+    """The obstacle cache's lazy full queries (exact only below the distance asked for) against
+    full queries exact to the influence distance: the same QP plan, bitwise, with fewer FCL calls."""
+    task = qpmp.Task.load(name)
+    entry = qpmp.methods.get("qp")
+    plans, calls = [], []
+    for lazy in (True, False):
+        loop, options = entry.parse({"escape": "none"})
+        rule, _ = entry.build(task, options, loop)
+        assert isinstance(rule, QpStep)
+        rows = next(b.collisions for b in rule.stack.row_blocks if isinstance(b, CollisionBlock))
+        assert isinstance(rows, CollisionRows) and rows.cache.lazy
+        rows.cache.lazy = lazy
+        count = [0]
+        pair = rows.checker._pair
+
+        def counted(*args: Any, pair: Callable[..., Any] = pair, count: list[int] = count) -> Any:
+            count[0] += 1
+            return pair(*args)
+
+        rows.checker._pair = counted  # type: ignore[method-assign,assignment]
+        plans.append(qpmp.planning.run_task(task, rule, loop))
+        calls.append(count[0])
+    assert plans[0].status is plans[1].status is qpmp.Status.SUCCESS
+    np.testing.assert_array_equal(plans[0].q, plans[1].q)
+    assert 0 < calls[0] < calls[1]
 
 
 def test_tightening_the_bounds_leaves_the_plan_bitwise_the_same() -> None:

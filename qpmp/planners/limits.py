@@ -107,7 +107,10 @@ class PairDistanceCache(Generic[D]):
     for reads exactly what a full query would. A change of ``carrying`` measures every pair.
     Checkers with fewer than CULL_PAIRS pairs measure every pair at every new configuration (their
     full query costs about what the bounds would; ``cull`` False): the bounds' use there is
-    :func:`uncertain_pairs`, with every distance exact.
+    :func:`uncertain_pairs`, with every distance exact. With ``lazy`` such a full query is exact
+    only below the distance asked for (the guard's: the safety distance), and every other pair
+    reads the checker's pre-filter bound until a query asks for it: FCL is called for the pairs
+    the step's rows need, not for every pair within the influence distance.
     Queries at one configuration measure each pair once: the guard's check of the next
     configuration is the start of the next step's rows. :meth:`tighten` raises bounds from the
     checker's cheap pre-filter (``lower``) without measuring.
@@ -120,6 +123,7 @@ class PairDistanceCache(Generic[D]):
         motion: PairMotion,
         max_distance: float,
         lower: Callable[[Array, bool, NDArray[np.intp]], Array] | None = None,
+        lazy: bool = False,
     ) -> None:
         self.measure: Callable[..., D] = measure
         self.poses = poses
@@ -127,11 +131,14 @@ class PairDistanceCache(Generic[D]):
         self.motion = motion
         self.max_distance = max_distance
         self.cull = len(motion.a) >= CULL_PAIRS
+        self.lazy = lazy and not self.cull
         self._bound = np.full(len(motion.a), -np.inf)  # nothing measured yet
         self._carrying: bool | None = None
         self._key = b""
         self._last: D | None = None  # the distances at ``_key``
         self._measured = np.zeros(len(motion.a), dtype=bool)  # the pairs measured at ``_key``
+        self._wide = (False, False)  # whether the configuration before ``_key``, and ``_key``, were
+        # asked for every pair within the influence distance (a step's rows)
 
     def bounds(self, q: Array, carrying: bool) -> Array:
         """Every pair's lower bound at ``q`` (what it read where measured there); a buffer, do not keep."""
@@ -144,6 +151,7 @@ class PairDistanceCache(Generic[D]):
                 self._bound.fill(-np.inf)
             self._key, self._last = key, None
             self._measured.fill(False)
+            self._wide = (self._wide[1], False)
         if carrying != self._carrying:
             self._bound.fill(-np.inf)
             self._carrying, self._last = carrying, None
@@ -157,7 +165,7 @@ class PairDistanceCache(Generic[D]):
         A pair whose bound has fallen below the influence distance over many steps is mostly still
         far: the pre-filter settles it for a fraction of a measurement's cost."""
         bound = self.bounds(q, carrying)
-        if self.lower is None:
+        if self.lower is None or self.lazy:  # a lazy cache's bounds are the pre-filter's already
             return False
         pairs = pairs[~self._measured[pairs]]
         if not pairs.size:
@@ -184,10 +192,23 @@ class PairDistanceCache(Generic[D]):
         else:
             wanted = np.zeros(len(bound), dtype=bool)
             wanted[pairs] = True
-        if not self.cull:
-            wanted.fill(True)
-        wanted &= ~self._measured
         last = self._last
+        if pairs is None and below == self.max_distance:
+            self._wide = (self._wide[0], True)
+        if not self.cull and last is None:  # a new configuration: one query of every pair
+            # lazy, unless the configuration before needed every near pair's row (steps that bind
+            # come in runs: the next one will too)
+            lazy = self.lazy and below is not None and not self._wide[0]
+            cutoff = below if lazy else self.max_distance
+            dist = self.measure(q, max_distance=cutoff, carrying=carrying, pairs=None)
+            np.copyto(bound, dist.distance)
+            # exact, or beyond the influence distance: what a query of the pair would read
+            np.logical_or(dist.exact, dist.distance >= self.max_distance, out=self._measured)
+            self._last = dist
+            if pairs is None or self._measured[pairs].all():
+                return dist
+            last = dist  # the pairs asked for that it left to the pre-filter are measured below
+        wanted &= ~self._measured
         if last is not None and not wanted.any():
             return last
         near = np.flatnonzero(wanted)
@@ -324,7 +345,7 @@ class CollisionRows(PairRows[Distances]):
             np.full(c.n_pairs, -1, dtype=np.intp),
         )
         self.cache = PairDistanceCache(
-            c.distances, c.geom_poses, motion, self.settings.d_influence, c.pair_bounds
+            c.distances, c.geom_poses, motion, self.settings.d_influence, c.pair_bounds, lazy=True
         )
 
     @property
