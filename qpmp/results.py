@@ -26,6 +26,7 @@ from qpmp._gl import can_render
 from qpmp.errors import TaskFileError
 from qpmp.evaluate import Report, evaluate
 from qpmp.execute import Execution, execute
+from qpmp.methods import POSTURE_CACHE
 from qpmp.planning import plan
 from qpmp.reference import REPORTED
 from qpmp.retime import finite_difference_rates, retime
@@ -60,12 +61,22 @@ class Run:
 
 
 def run_all(tasks: Sequence[Task], methods: Sequence[str], repeat: int = 1) -> list[Run]:
-    """Plan every task with every method ``repeat`` times; evaluate the last plan of each, retime
-    it and execute it in physics when it succeeded."""
-    runs = []
+    """Plan every task with every method ``repeat`` times, each plan from scratch (the IK posture
+    cache cleared: a QP plan's time includes its IK posture targets) and the repeats in rounds
+    over every (task, method), so that a burst of load on the machine does not hit one pair's
+    every repeat; evaluate the last plan of each, retime it and execute it in physics when it
+    succeeded."""
     pairs = [(task, method) for task in tasks for method in methods]
-    for task, method in tqdm(pairs, desc="planning", unit="plan", disable=None):
-        repeats = [plan(task, method=method) for _ in range(max(1, repeat))]
+    plans: list[list[Trajectory]] = [[] for _ in pairs]
+    rounds = max(1, repeat)
+    with tqdm(total=rounds * len(pairs), desc="planning", unit="plan", disable=None) as progress:
+        for _ in range(rounds):
+            for k, (task, method) in enumerate(pairs):
+                POSTURE_CACHE.clear()
+                plans[k].append(plan(task, method=method))
+                progress.update()
+    runs = []
+    for (task, _), repeats in zip(pairs, plans, strict=True):
         median = statistics.median(t.compute_time for t in repeats)
         run = Run(task, repeats[-1], evaluate(repeats[-1], task), median)
         if run.traj.status is qpmp.Status.SUCCESS:
@@ -378,8 +389,9 @@ def results_markdown(
         "τ = 0.05, β = 0.9 within 0.1 m); they differ only in the step rule. Clearance is MuJoCo's "
         "own signed distance (whole arm and carried product, every row); limits and speeds are "
         "checked against the models' ranges and velocity limits at dt = 0.01 s. Planning time is "
-        f"the median of {data['repeat']} plans on this machine (the QP's includes its IK posture "
-        "targets), not model loading; the report's Tables 4.1 / 4.2, in brackets, were measured in "
+        f"the median of {data['repeat']} plans on this machine, each from scratch (the QP's includes "
+        "computing its IK posture targets, which a later plan of the task in the same process "
+        "reuses), not model loading; the report's Tables 4.1 / 4.2, in brackets, were measured in "
         "MATLAB on another machine.",
         "",
         headline_table(data),

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
+import qpmp
 from qpmp import results
 from qpmp.errors import TaskFileError
 
@@ -66,3 +68,23 @@ def test_headline_rows_carry_the_reports_figures() -> None:
     assert row[2] == "SUCCESS" and row[3] == "no"
     assert row[4] == "920 (920)" and row[5] == "0.200 (0.543)" and row[6] == "+200 mm"
     assert row[7] == "+440 / +256 mm"
+
+
+def test_every_timed_plan_starts_from_scratch_in_rounds(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``run_all`` plans each (task, method) once per round, in turn, and every plan computes its
+    IK posture targets afresh (the QP's planning time includes them): the last of two QP plans of
+    report_baxter still spent time on IK, where a second plan in one process would reuse them."""
+    planned: list[tuple[str, str]] = []
+    plan = results.plan
+
+    def recorded(task: qpmp.Task, method: str = "bmatrix", **options: Any) -> qpmp.Trajectory:
+        planned.append((task.name, method))
+        return plan(task, method, **options)
+
+    monkeypatch.setattr(results, "plan", recorded)
+    task = qpmp.Task.load("report_baxter")
+    runs = results.run_all([task], ["bmatrix", "qp"], repeat=2)
+    assert planned == [("report_baxter", "bmatrix"), ("report_baxter", "qp")] * 2
+    qp = runs[1]
+    assert qp.traj.method == "qp" and qp.traj.ik_time > 0.01
+    assert qp.median_time >= qp.traj.ik_time
