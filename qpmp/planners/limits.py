@@ -110,7 +110,9 @@ class PairDistanceCache(Generic[D]):
     :func:`uncertain_pairs`, with every distance exact. With ``lazy`` such a full query is exact
     only below the distance asked for (the guard's: the safety distance), and every other pair
     reads the checker's pre-filter bound until a query asks for it: FCL is called for the pairs
-    the step's rows need, not for every pair within the influence distance.
+    the step's rows need, not for every pair within the influence distance. After a configuration
+    whose rows were asked for (steps that bind come in runs) the next full query is exact to the
+    influence distance at once.
     Queries at one configuration measure each pair once: the guard's check of the next
     configuration is the start of the next step's rows. :meth:`tighten` raises bounds from the
     checker's cheap pre-filter (``lower``) without measuring.
