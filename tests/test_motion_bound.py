@@ -23,6 +23,7 @@ from qpmp.planners.limits import (
     PairBlock,
     SelfCollisionRows,
 )
+from qpmp.planners.loop import LoopOptions
 from qpmp.planners.qp import QpStep
 from qpmp.self_collision import SelfCollisionChecker
 
@@ -245,16 +246,21 @@ def test_rows_hold_only_when_every_row_holds(name: str) -> None:
     assert broken > 0  # the check can fail: some steps do break a row
 
 
+def qp_rule(task: qpmp.Task) -> tuple[QpStep, LoopOptions]:
+    """The default QP rule of ``task`` without the escape, and its loop options."""
+    loop, options = qpmp.methods.get("qp").parse({"escape": "none"})
+    rule, _ = qpmp.methods.get("qp").build(task, options, loop)
+    assert isinstance(rule, QpStep)
+    return rule, loop
+
+
 def test_a_plan_with_every_pair_measured_every_query_is_the_same_plan() -> None:
     """With the motion bound switched off (every pair measured at every query, every row computed
     every step), report_elbow's QP plan is bitwise the same."""
     task = qpmp.Task.load("report_elbow")
-    entry = qpmp.methods.get("qp")
     plans = []
     for bounded in (True, False):
-        loop, options = entry.parse({"escape": "none"})
-        rule, _ = entry.build(task, options, loop)
-        assert isinstance(rule, QpStep)
+        rule, loop = qp_rule(task)
         if not bounded:
             rule.stack.holds = lambda request, dtheta, tol: False  # type: ignore[method-assign]
             for block in rule.stack.row_blocks:
@@ -289,10 +295,7 @@ def test_far_boxes_leave_the_plan_bitwise_the_same() -> None:
     task = qpmp.Task.load("report_elbow")
     far = [qpmp.Box((2.0 + k, 2.0, 2.0), (0.1, 0.1, 0.1)) for k in range(12)]
     crowded = qpmp.Task(task.robot, task.start, task.waypoints, [*task.obstacles, *far], product=task.product)
-    entry = qpmp.methods.get("qp")
-    loop, options = entry.parse({"escape": "none"})
-    rule, _ = entry.build(crowded, options, loop)
-    assert isinstance(rule, QpStep)
+    rule, loop = qp_rule(crowded)
     pairs = [b.collisions for b in rule.stack.row_blocks if isinstance(b, PairBlock)]
     assert any(isinstance(rows, CollisionRows) and rows.cache.cull for rows in pairs)
     plain = qpmp.plan(task, method="qp", escape="none")
@@ -333,12 +336,9 @@ def test_lazy_obstacle_queries_leave_the_plan_bitwise_the_same(name: str) -> Non
     """The obstacle cache's lazy full queries (exact only below the distance asked for) against
     full queries exact to the influence distance: the same QP plan, bitwise, with fewer FCL calls."""
     task = qpmp.Task.load(name)
-    entry = qpmp.methods.get("qp")
     plans, calls = [], []
     for lazy in (True, False):
-        loop, options = entry.parse({"escape": "none"})
-        rule, _ = entry.build(task, options, loop)
-        assert isinstance(rule, QpStep)
+        rule, loop = qp_rule(task)
         rows = next(b.collisions for b in rule.stack.row_blocks if isinstance(b, CollisionBlock))
         assert isinstance(rows, CollisionRows) and rows.cache.lazy
         rows.cache.lazy = lazy
@@ -362,12 +362,9 @@ def test_tightening_the_bounds_leaves_the_plan_bitwise_the_same() -> None:
     of the uncertain pairs' bounds and without it: the same plan, bitwise, and with the tightening
     fewer pairs are measured exactly."""
     task = qpmp.Task.load("report_baxter")
-    entry = qpmp.methods.get("qp")
     plans, counts = [], []
     for tighten in (True, False):
-        loop, options = entry.parse({"escape": "none"})
-        rule, _ = entry.build(task, options, loop)
-        assert isinstance(rule, QpStep)
+        rule, loop = qp_rule(task)
         measured: list[int] = []
         for block in rule.stack.row_blocks:
             assert isinstance(block, PairBlock)
