@@ -21,7 +21,9 @@ from qpmp.planners.limits import (
     CollisionRows,
     CollisionSettings,
     PairBlock,
+    SelfCollisionBlock,
     SelfCollisionRows,
+    uncertain_pairs,
 )
 from qpmp.planners.loop import LoopOptions
 from qpmp.planners.qp import QpStep
@@ -377,3 +379,58 @@ def test_tightening_the_bounds_leaves_the_plan_bitwise_the_same() -> None:
     assert plans[0].status is plans[1].status is qpmp.Status.SUCCESS
     np.testing.assert_array_equal(plans[0].q, plans[1].q)
     assert counts[0] < counts[1]
+
+
+def test_tightening_every_near_pair_at_once_leaves_the_plan_bitwise_the_same() -> None:
+    """report_baxter's QP plan with the own-body cache's tightening of every pair below the
+    influence distance (as shipped) and of the uncertain pairs only: the same plan, bitwise, with
+    far fewer tightenings; every tightening covers every near pair not measured there."""
+    task = qpmp.Task.load("report_baxter")
+    plans, calls = [], []
+    for every_near in (True, False):
+        rule, loop = qp_rule(task)
+        rows = next(b.collisions for b in rule.stack.row_blocks if isinstance(b, SelfCollisionBlock))
+        cache, settings = rows.cache, rows.settings
+        assert cache.cull and not cache.lazy
+        tighten, count, step = cache.tighten, [0], [np.zeros(task.robot.n)]
+
+        def tightened(
+            q: np.ndarray,
+            carrying: bool,
+            pairs: np.ndarray,
+            tighten: Callable[..., bool] = tighten,
+            count: list[int] = count,
+            every_near: bool = every_near,
+            cache: Any = cache,
+            settings: Any = settings,
+            step: list[np.ndarray] = step,
+        ) -> bool:
+            count[0] += 1
+            bound = cache.bounds(q, carrying)
+            near = np.flatnonzero((bound < settings.d_influence) & ~cache._measured)
+            if every_near:
+                assert set(near.tolist()) <= set(pairs.tolist())
+            else:  # only the pairs that are uncertain for this step, as before
+                pairs = np.intersect1d(pairs, uncertain_pairs(cache, settings, q, carrying, step[0]))
+            return bool(tighten(q, carrying, pairs))
+
+        holds = rows.holds
+
+        def kept(
+            q: np.ndarray,
+            carrying: bool,
+            dtheta: np.ndarray,
+            tol: float,
+            holds: Any = holds,
+            step: list[np.ndarray] = step,
+        ) -> bool:
+            step[0] = dtheta
+            return bool(holds(q, carrying, dtheta, tol))
+
+        rows.holds = kept  # type: ignore[method-assign]
+        cache.tighten = tightened  # type: ignore[method-assign]
+        plans.append(qpmp.planning.run_task(task, rule, loop))
+        calls.append(count[0])
+    assert plans[0].status is plans[1].status is qpmp.Status.SUCCESS
+    np.testing.assert_array_equal(plans[0].q, plans[1].q)
+    assert 0 < 3 * calls[0] < calls[1]

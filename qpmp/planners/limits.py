@@ -262,13 +262,20 @@ class PairRows(Generic[D]):
 
     def holds(self, q: Array, carrying: bool, dtheta: Array, tol: float) -> bool:
         """Whether every row at ``q`` holds for ``dtheta`` to ``tol``: the pairs whose lower bound
-        settles it (:func:`uncertain_pairs`) are not measured; the others' bounds are first tightened
-        by the checker's pre-filter (:meth:`PairDistanceCache.tighten`), and the rows of up to
-        CHECKED_PAIRS pairs still uncertain are computed and checked."""
+        settles it (:func:`uncertain_pairs`) are not measured; when some are uncertain, the bounds
+        of every pair below the influence distance are first tightened by the checker's pre-filter
+        (:meth:`PairDistanceCache.tighten`), and the rows of up to CHECKED_PAIRS pairs still
+        uncertain are computed and checked.
+
+        The bounds fall a little with every step, so pairs turn uncertain one or two at a time; a
+        pre-filter of forty pairs costs about what one of two does, and tightening every near pair
+        at once settles those that would turn uncertain over the next steps (report_baxter's plan:
+        78 tightenings instead of 676)."""
         pairs = uncertain_pairs(self.cache, self.settings, q, carrying, dtheta)
         if not pairs.size:
             return True
-        if self.cache.tighten(q, carrying, pairs):
+        near = np.flatnonzero(self.cache.bounds(q, carrying) < self.settings.d_influence)
+        if self.cache.tighten(q, carrying, near):
             pairs = uncertain_pairs(self.cache, self.settings, q, carrying, dtheta, pairs)
             if not pairs.size:
                 return True
