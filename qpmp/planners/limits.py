@@ -139,6 +139,7 @@ class PairDistanceCache(Generic[D]):
         self._key = b""
         self._last: D | None = None  # the distances at ``_key``
         self._measured = np.zeros(len(motion.a), dtype=bool)  # the pairs measured at ``_key``
+        self._answered = -np.inf  # every pair below this is measured at ``_key``
         self._wide = (False, False)  # whether the configuration before ``_key``, and ``_key``, were
         # asked for every pair within the influence distance (a step's rows)
 
@@ -151,12 +152,12 @@ class PairDistanceCache(Generic[D]):
                 self._bound -= self.motion.fall(q, *self.poses(q))
             else:
                 self._bound.fill(-np.inf)
-            self._key, self._last = key, None
+            self._key, self._last, self._answered = key, None, -np.inf
             self._measured.fill(False)
             self._wide = (self._wide[1], False)
         if carrying != self._carrying:
             self._bound.fill(-np.inf)
-            self._carrying, self._last = carrying, None
+            self._carrying, self._last, self._answered = carrying, None, -np.inf
             self._measured.fill(False)
         return self._bound
 
@@ -188,15 +189,17 @@ class PairDistanceCache(Generic[D]):
         """Distances at ``q``: exact for ``pairs`` (if given; else every pair below ``below``, default
         ``max_distance``)."""
         bound = self.bounds(q, carrying)
+        last = self._last
         if pairs is None:
             below = self.max_distance if below is None else min(below, self.max_distance)
+            if below == self.max_distance:
+                self._wide = (self._wide[0], True)
+            if last is not None and below <= self._answered:  # asked here already (the guard's
+                return last  # check of the configuration it accepted, a step's rows after it)
             wanted = bound < below
         else:
             wanted = np.zeros(len(bound), dtype=bool)
             wanted[pairs] = True
-        last = self._last
-        if pairs is None and below == self.max_distance:
-            self._wide = (self._wide[0], True)
         if not self.cull and last is None:  # a new configuration: one query of every pair
             # lazy, unless the configuration before needed every near pair's row (steps that bind
             # come in runs: the next one will too)
@@ -206,11 +209,13 @@ class PairDistanceCache(Generic[D]):
             np.copyto(bound, dist.distance)
             # exact, or beyond the influence distance: what a query of the pair would read
             np.logical_or(dist.exact, dist.distance >= self.max_distance, out=self._measured)
-            self._last = dist
+            self._last, self._answered = dist, cutoff
             if pairs is None or self._measured[pairs].all():
                 return dist
             last = dist  # the pairs asked for that it left to the pre-filter are measured below
         wanted &= ~self._measured
+        if pairs is None:
+            self._answered = max(self._answered, below)
         if last is not None and not wanted.any():
             return last
         near = np.flatnonzero(wanted)
