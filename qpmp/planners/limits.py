@@ -203,8 +203,8 @@ class PairDistanceCache(Generic[D]):
         if not self.cull and last is None:  # a new configuration: one query of every pair
             # lazy, unless the configuration before needed every near pair's row (steps that bind
             # come in runs: the next one will too)
-            lazy = self.lazy and below is not None and not self._wide[0]
-            cutoff = below if lazy else self.max_distance
+            lazy = self.lazy and not self._wide[0]
+            cutoff = below if lazy and below is not None else self.max_distance
             dist = self.measure(q, max_distance=cutoff, carrying=carrying, pairs=None)
             np.copyto(bound, dist.distance)
             # exact, or beyond the influence distance: what a query of the pair would read
@@ -214,7 +214,7 @@ class PairDistanceCache(Generic[D]):
                 return dist
             last = dist  # the pairs asked for that it left to the pre-filter are measured below
         wanted &= ~self._measured
-        if pairs is None:
+        if pairs is None and below is not None:  # (``below`` is set when ``pairs`` is not)
             self._answered = max(self._answered, below)
         if last is not None and not wanted.any():
             return last
