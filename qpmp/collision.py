@@ -295,7 +295,7 @@ class CollisionChecker:
         self._skip = np.flatnonzero(skip) if skip is not None else np.zeros(0, dtype=np.intp)
         self._skipped = np.zeros(self.n_pairs, dtype=bool)
         self._skipped[self._skip] = True
-        self._mesh_request = fcl.DistanceRequest(enable_nearest_points=True)
+        self._plain_request = fcl.DistanceRequest(enable_nearest_points=True)
         self._signed_request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
 
     @property
@@ -495,8 +495,12 @@ class CollisionChecker:
         other) lie inside the capsule, so each distance bounds the capsule's from above. Where the
         segment lies parallel to a box face or edge, the capsule's closest points form a whole
         interval and one witness point's gradient misses how a rotation brings the rest closer;
-        the spheres' gradients see it. FCL's sphere–box distance is closed-form. Empty for
-        spheres and boxes.
+        the spheres' gradients see it. Empty for spheres and boxes.
+
+        FCL's plain sphere–box distance is closed-form and exact; its signed one (GJK and EPA) is
+        off by up to 0.5 mm in the distance and 7 mm in the witness points (3000 spheres within
+        3 cm of a box), and three times slower. The signed query is asked only for a sphere that
+        meets the box, where the plain one reads -1.
         """
         g, o = int(self.geom_index[pair]), int(self.obstacle_index[pair])
         geom = self.geoms[g]
@@ -508,7 +512,10 @@ class CollisionChecker:
         for offset in self._axis_offsets[g]:
             sphere.setTranslation(middle + offset * axis)
             result = fcl.DistanceResult()
-            d = fcl.distance(sphere, box, self._signed_request, result)
+            d = fcl.distance(sphere, box, self._plain_request, result)
+            if d <= 0.0:
+                result = fcl.DistanceResult()
+                d = fcl.distance(sphere, box, self._signed_request, result)
             a, b = (np.asarray(x, dtype=float) for x in result.nearest_points)
             n = (a - b) / d if abs(d) > _TOUCH else box_face_normal(self.obstacles[o], b)
             out.append((float(d), a, n))
@@ -518,7 +525,7 @@ class CollisionChecker:
         self, g: int, o: int, contained: bool, pose: fcl.Transform
     ) -> tuple[float, Array, Array, Array]:
         result = fcl.DistanceResult()
-        d_core = fcl.distance(self._core_objects[g], self._obstacle_meshes[o], self._mesh_request, result)
+        d_core = fcl.distance(self._core_objects[g], self._obstacle_meshes[o], self._plain_request, result)
         a, b = (np.asarray(x, dtype=float) for x in result.nearest_points)
         radius = self._inflation[g]
         if d_core > _TOUCH and not contained:

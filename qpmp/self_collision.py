@@ -189,7 +189,7 @@ class SelfCollisionChecker:
         cores = [core_shapes(g) for g in self.geoms]
         self._core_objects = [fcl.CollisionObject(mesh, fcl.Transform()) for mesh, _, _ in cores]
         self._shape_objects = [fcl.CollisionObject(prim, fcl.Transform()) for _, prim, _ in cores]
-        self._mesh_request = fcl.DistanceRequest(enable_nearest_points=True)
+        self._plain_request = fcl.DistanceRequest(enable_nearest_points=True)
         self._signed_request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
         self._poses = GeomPoses(robot, [g.geom_id for g in robot.collision_geoms], product)
 
@@ -301,7 +301,7 @@ class SelfCollisionChecker:
         self._core_objects[a].setTransform(poses[0])
         self._core_objects[b].setTransform(poses[1])
         result = fcl.DistanceResult()
-        d_core = fcl.distance(self._core_objects[a], self._core_objects[b], self._mesh_request, result)
+        d_core = fcl.distance(self._core_objects[a], self._core_objects[b], self._plain_request, result)
         pa, pb = (np.asarray(x, dtype=float) for x in result.nearest_points)
         ra, rb = self._radius[a], self._radius[b]
         contained = (self._is_box[a] and self._holds(a, b, pos, rot)) or (

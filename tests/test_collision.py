@@ -201,3 +201,52 @@ def test_a_query_of_some_pairs_reads_what_the_full_query_reads(task_name: str) -
     task = qpmp.Task.load(task_name)
     checker = CollisionChecker(task.robot, task.obstacles, task.product, moving_only=True)
     check_pair_subset_queries(checker, task.robot, ("point_robot", "point_obstacle", "normal"), seed=8)
+
+
+def sphere_box(centre: np.ndarray, radius: float, box: qpmp.Box) -> tuple[float, np.ndarray, np.ndarray]:
+    """Signed distance, sphere point and normal of a sphere and an axis-aligned box, in closed form:
+    outside, the centre's gap to its clamp into the box; inside, the way out through the nearest face."""
+    rel = centre - box.center
+    clamped = np.clip(rel, -box.half, box.half)
+    gap = rel - clamped
+    if np.linalg.norm(gap) > 0.0:
+        n = gap / np.linalg.norm(gap)
+        return float(np.linalg.norm(gap) - radius), centre - radius * n, n
+    depth = box.half - np.abs(rel)
+    axis = int(np.argmin(depth))
+    n = np.zeros(3)
+    n[axis] = 1.0 if rel[axis] >= 0.0 else -1.0
+    return float(-depth[axis] - radius), centre - radius * n, n
+
+
+def test_axis_spheres_read_the_closed_form_sphere_box_distance(elbow: qpmp.Robot) -> None:
+    """The axis spheres' distances, points and normals (CollisionChecker.axis_distances) against the
+    closed form, at configurations that bring capsules within 3 cm of the workbench's boxes or into
+    them: FCL's plain sphere-box query is exact; its signed one (GJK/EPA) was off by up to 0.5 mm."""
+    boxes = qpmp.workbench((0.0, 0.8, 0.0))
+    checker = CollisionChecker(elbow, boxes)
+    rng = np.random.default_rng(3)
+    apart, depth_errors = 0, []
+    for q in rng.uniform(elbow.lower, elbow.upper, size=(400, elbow.n)):
+        d = checker.distances(q, max_distance=0.03)
+        for pair in np.flatnonzero(d.exact & (d.distance < 0.03)):
+            geom = checker.geoms[checker.geom_index[pair]]
+            if geom.shape != "capsule":
+                continue
+            elbow.forward(q)
+            centre = elbow.data.geom_xpos[geom.geom_id]
+            axis = elbow.data.geom_xmat[geom.geom_id].reshape(3, 3)[:, 2]
+            box = boxes[checker.obstacle_index[pair]]
+            samples = checker.axis_distances(q, int(pair))
+            ends = np.linspace(-1.0, 1.0, len(samples)) * geom.size[1]
+            for (dist, point, normal), t in zip(samples, ends, strict=True):
+                ref = sphere_box(centre + t * axis, geom.size[0], box)
+                if ref[0] > 0.0:  # apart: distance, point and normal exact
+                    assert dist == pytest.approx(ref[0], abs=1e-12)
+                    np.testing.assert_allclose(point, ref[1], atol=1e-12)
+                    np.testing.assert_allclose(normal, ref[2], atol=1e-9)
+                    apart += 1
+                else:  # meeting the box: FCL's EPA depth is approximate, its sign is not
+                    assert dist < 0.0
+                    depth_errors.append(abs(dist - ref[0]))
+    assert apart > 50 and depth_errors and max(depth_errors) < 1e-3
