@@ -12,6 +12,7 @@ from qpmp.planners import LoopOptions
 from qpmp.planners.backends import Fallback, OsqpWorkspace, QpsolversBackend, SolverError
 from qpmp.planners.limits import CollisionBlock
 from qpmp.planners.qp import QpOptions, QpStep, default_blocks
+from tests.conftest import DATA
 
 
 def random_qp(rng: np.random.Generator, n: int = 6, k: int = 8) -> tuple[np.ndarray, ...]:
@@ -207,3 +208,31 @@ def test_open_rows_are_left_out_and_the_slots_grow() -> None:
         workspace.solve(H, c, A, lower, upper), reference(H, c, A, lower, upper), atol=1e-5
     )
     assert workspace.slots == 36 and workspace.setups == 2
+
+
+def test_an_inaccurate_osqp_solution_goes_to_the_fallback() -> None:
+    """The 35 QPs of a stress task's plan (open/elbow6/s7/00465, the QP rule without escape) up to
+    the step whose QP holds two copies of one active row (a capsule's witness point and its end
+    sphere), solved in order by one workspace as in the plan: warm-started there, OSQP stops at
+    ``max_iter`` 5.5e-6 short of feasible and calls it "solved inaccurate". The workspace must not
+    return that (a SolverError instead), and the default back-end's fallback (daqp) solves it to
+    1e-12 of every row."""
+    data = np.load(DATA / "qp" / "elbow_open_465.npz")
+    problems = [
+        tuple(data[f"{key}{i}"] for key in ("H", "c", "A", "lower", "upper", "polish"))
+        for i in range(int(data["count"]))
+    ]
+    workspace = OsqpWorkspace(inaccurate_tol=1e-6)
+    backend = Fallback(OsqpWorkspace(inaccurate_tol=1e-6), QpsolversBackend("daqp", bound_rows=6))
+    for k, (H, c, A, lower, upper, polish) in enumerate(problems):
+        x = backend.solve(H, c, A, lower, upper, bool(polish))
+        Ax = A @ x
+        assert np.all(Ax >= lower - 1e-12) and np.all(Ax <= upper + 1e-12)
+        try:
+            y = workspace.solve(H, c, A, lower, upper, bool(polish))
+        except SolverError:
+            assert k == len(problems) - 1  # only the last one stops short
+            continue
+        Ay = A @ y
+        assert np.all(Ay >= lower - 1e-6) and np.all(Ay <= upper + 1e-6)
+    assert backend.fallbacks == 1

@@ -62,6 +62,12 @@ class OsqpWorkspace:
     shows no active row OSQP skips the polish and prints "Polishing not needed" (its C library
     writes to stdout; about one plan in 45 of the stress run), and the solve goes on to ``eps``.
     ``coarse_eps=None`` runs to ``eps`` at once. ``experiments/binding_qps.py`` times a plan's solves.
+
+    OSQP's "solved inaccurate" (``max_iter`` reached short of ``eps``) is a solution only when its
+    primal residual is within ``inaccurate_tol``; beyond it the solve raises :class:`SolverError`, so
+    that a :class:`Fallback` tries its second solver. (Seen on a QP with two copies of one active
+    row, a capsule's end sphere and its witness point: ADMM stopped 5.5e-6 short after 20000
+    iterations, where daqp solves it exactly.)
     """
 
     def __init__(
@@ -70,8 +76,10 @@ class OsqpWorkspace:
         max_iter: int = 20000,
         coarse_eps: float | None = 1e-6,
         slots: int = 32,
+        inaccurate_tol: float = 1e-6,
     ) -> None:
         self.eps = eps
+        self.inaccurate_tol = inaccurate_tol
         self.coarse_eps = coarse_eps if coarse_eps is not None and coarse_eps > eps else None
         self.max_iter = max_iter
         self.slots = slots
@@ -141,6 +149,8 @@ class OsqpWorkspace:
             self.continued += 1
         if not _solved(result):
             raise SolverError(f"OSQP: {result.info.status}")
+        if result.info.prim_res > self.inaccurate_tol:  # only an inaccurate solution can be
+            raise SolverError(f"OSQP: {result.info.status}, primal residual {result.info.prim_res:.1e}")
         self.solves += 1
         return np.asarray(result.x, dtype=float)
 

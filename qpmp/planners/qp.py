@@ -28,9 +28,10 @@ With no row active, no posture and :math:`\lambda \to 0` the step is the B-matri
 :meth:`qpmp.planners.blocks.RowBlock.holds`: far collision pairs); otherwise a solver back-end
 (:mod:`qpmp.planners.backends`) is called: by default one OSQP workspace per plan, holding only
 the rows with a finite side (an inactive row has infinite bounds), updated in place and
-warm-started, set up anew only when those rows outgrow its slots, with daqp as its fallback.
-Every returned step is checked against every row to ``residual_tol``; a failed or inaccurate solve
-ends the plan INFEASIBLE, naming what binds. Then every block's ``accept`` sees the step (the
+warm-started, set up anew only when those rows outgrow its slots, with daqp as its fallback
+(also for an OSQP solution that stopped at ``max_iter`` farther than ``residual_tol`` from
+feasible). Every returned step is checked against every row to ``residual_tol``; a failed or
+inaccurate solve ends the plan INFEASIBLE, naming what binds. Then every block's ``accept`` sees the step (the
 collision block's FCL guard may shorten it). Other solvers run through qpsolvers for comparison
 (``solver="daqp"``, …).
 """
@@ -214,7 +215,7 @@ class QpOptions:
         """The solver back-end these options ask for (``bound_rows``: see :class:`QpsolversBackend`)."""
         if self.solver != PERSISTENT:
             return QpsolversBackend(self.backend, self.eps, bound_rows)
-        workspace = OsqpWorkspace(self.eps)
+        workspace = OsqpWorkspace(self.eps, inaccurate_tol=self.residual_tol)
         if self.fallback is None:
             return workspace
         return Fallback(workspace, QpsolversBackend(self.fallback, self.eps, bound_rows))
