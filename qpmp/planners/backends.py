@@ -149,7 +149,7 @@ class OsqpWorkspace:
             self.continued += 1
         if not _solved(result):
             raise SolverError(f"OSQP: {result.info.status}")
-        if result.info.prim_res > self.inaccurate_tol:  # only an inaccurate solution can be
+        if result.info.prim_res > self.inaccurate_tol:  # (a solved one is within eps)
             raise SolverError(f"OSQP: {result.info.status}, primal residual {result.info.prim_res:.1e}")
         self.solves += 1
         return np.asarray(result.x, dtype=float)

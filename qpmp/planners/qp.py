@@ -31,8 +31,8 @@ the rows with a finite side (an inactive row has infinite bounds), updated in pl
 warm-started, set up anew only when those rows outgrow its slots, with daqp as its fallback
 (also for an OSQP solution that stopped at ``max_iter`` farther than ``residual_tol`` from
 feasible). Every returned step is checked against every row to ``residual_tol``; a failed or
-inaccurate solve ends the plan INFEASIBLE, naming what binds. Then every block's ``accept`` sees the step (the
-collision block's FCL guard may shorten it). Other solvers run through qpsolvers for comparison
+inaccurate solve ends the plan INFEASIBLE, naming what binds. Then every block's ``accept`` sees
+the step (the collision block's FCL guard may shorten it). Other solvers run through qpsolvers for comparison
 (``solver="daqp"``, …).
 """
 
