@@ -50,9 +50,11 @@ GUARD_HALVINGS = 6
 # alone cannot bind, and the rows' ambiguity near parallel contact (millimetres) cannot matter.
 AXIS_ROW_BAND = 0.03
 D = TypeVar("D", Distances, PairDistances)
-# Pair counts from which the distance cache measures only the pairs that may be near: below,
-# a full query (about 40 µs for the elbow's 21 obstacle or 22 own pairs) costs no more than the
-# motion bounds that would spare it (two pose updates and a fall, about 25 µs).
+# Obstacle pair counts from which the distance cache measures only the pairs that may be near:
+# below, a lazy full query (about 22 µs for Baxter's 33 obstacle pairs: a pose update and the
+# pre-filter) costs no more than the motion bounds that would spare it. The own-body cache always
+# culls: its full query (the closed form of every capsule pair, FCL for the box pairs) costs
+# about 60 µs even for the elbow's 22 pairs.
 CULL_PAIRS = 100
 OWN_ROW_SLOTS = 48  # rows of the own-body and self block (the nearest active pairs fill them)
 
@@ -105,14 +107,14 @@ class PairDistanceCache(Generic[D]):
     measures the pairs whose bound is less, and a query of ``pairs`` those; every other pair reads
     its bound (``exact`` False), as pairs the checker's own pre-filter skips do. So every pair asked
     for reads exactly what a full query would. A change of ``carrying`` measures every pair.
-    Checkers with fewer than CULL_PAIRS pairs measure every pair at every new configuration (their
-    full query costs about what the bounds would; ``cull`` False): the bounds' use there is
-    :func:`uncertain_pairs`, with every distance exact. With ``lazy`` such a full query is exact
-    only below the distance asked for (the guard's: the safety distance), and every other pair
-    reads the checker's pre-filter bound until a query asks for it: FCL is called for the pairs
-    the step's rows need, not for every pair within the influence distance. After a configuration
-    whose rows were asked for (steps that bind come in runs) the next full query is exact to the
-    influence distance at once.
+    Unless told to ``cull``, checkers with fewer than CULL_PAIRS pairs measure every pair at every
+    new configuration (their full query costs about what the bounds would; ``cull`` False): the
+    bounds' use there is :func:`uncertain_pairs`, with every distance exact. With ``lazy`` such a
+    full query is exact only below the distance asked for (the guard's: the safety distance), and
+    every other pair reads the checker's pre-filter bound until a query asks for it: FCL is called
+    for the pairs the step's rows need, not for every pair within the influence distance. After a
+    configuration whose rows were asked for (steps that bind come in runs) the first query of the
+    next one is exact to the influence distance at once, in either mode.
     Queries at one configuration measure each pair once: the guard's check of the next
     configuration is the start of the next step's rows. :meth:`tighten` raises bounds from the
     checker's cheap pre-filter (``lower``) without measuring.
@@ -126,13 +128,14 @@ class PairDistanceCache(Generic[D]):
         max_distance: float,
         lower: Callable[[Array, bool, NDArray[np.intp]], Array] | None = None,
         lazy: bool = False,
+        cull: bool | None = None,
     ) -> None:
         self.measure: Callable[..., D] = measure
         self.poses = poses
         self.lower = lower  # the checker's cheap lower bounds of some pairs (for :meth:`tighten`)
         self.motion = motion
         self.max_distance = max_distance
-        self.cull = len(motion.a) >= CULL_PAIRS
+        self.cull = len(motion.a) >= CULL_PAIRS if cull is None else cull
         self.lazy = lazy and not self.cull
         self._bound = np.full(len(motion.a), -np.inf)  # nothing measured yet
         self._carrying: bool | None = None
@@ -196,15 +199,14 @@ class PairDistanceCache(Generic[D]):
                 self._wide = (self._wide[0], True)
             if last is not None and below <= self._answered:  # asked here already (the guard's
                 return last  # check of the configuration it accepted, a step's rows after it)
+            if last is None and self._wide[0]:  # the configuration before needed every near pair's
+                below = self.max_distance  # row: steps that bind come in runs, the next one will too
             wanted = bound < below
         else:
             wanted = np.zeros(len(bound), dtype=bool)
             wanted[pairs] = True
         if not self.cull and last is None:  # a new configuration: one query of every pair
-            # lazy, unless the configuration before needed every near pair's row (steps that bind
-            # come in runs: the next one will too)
-            lazy = self.lazy and not self._wide[0]
-            cutoff = below if lazy and below is not None else self.max_distance
+            cutoff = below if self.lazy and below is not None else self.max_distance
             dist = self.measure(q, max_distance=cutoff, carrying=carrying, pairs=None)
             np.copyto(bound, dist.distance)
             # exact, or beyond the influence distance: what a query of the pair would read
@@ -527,7 +529,7 @@ class SelfCollisionRows(PairRows[PairDistances]):
             c.b,
         )
         self.cache = PairDistanceCache(
-            c.distances, c.geom_poses, motion, self.settings.d_influence, c.pair_bounds
+            c.distances, c.geom_poses, motion, self.settings.d_influence, c.pair_bounds, cull=True
         )
 
     @property
