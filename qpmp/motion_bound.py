@@ -32,7 +32,10 @@ at most :math:`\rho_g` (the bounding radius) from its geom's centre :math:`c` mo
 So the distance of two geoms can fall by no more than :math:`D_a + D_b`: a pair at distance
 :math:`d` at :math:`q` is at least :math:`d - D_a - D_b` apart at :math:`q'`. A joint that moves
 both geoms of a pair moves them as one rigid body and leaves their distance as it is, so for two
-links of the arm only the joints between them count (:func:`pair_reach`).
+links of the arm only the joints between them count (:func:`pair_reach`). Nor does a joint whose
+axis is fixed in the world change a link's distance to a static body of revolution about that
+axis (the elbow's base column about its first joint; :func:`revolution_joints`): turning the link
+about the axis is turning the column about it, which leaves the column where it was.
 :class:`PairMotion` takes the smaller of the two bounds for every pair, step by step;
 :class:`qpmp.planners.limits.PairDistanceCache` uses it to measure only the pairs that may have
 come near since they were last measured.
@@ -112,12 +115,44 @@ def _hull(robot: Robot, geom: CollisionGeom, product: Product | None) -> tuple[A
     return centre + np.array([[0.0, 0.0, -half], [0.0, 0.0, half]]) @ rotation.T, float(geom.size[0])
 
 
-def pair_reach(reach: Array, a: NDArray[np.intp], b: NDArray[np.intp]) -> Array:
+def revolution_joints(robot: Robot, geoms: Sequence[CollisionGeom]) -> NDArray[np.bool_]:
+    """``S`` of shape (len(geoms), n): ``S[g, j]`` when geom ``g`` is static and a body of revolution
+    about hinge ``j``'s axis (a sphere centred on it, a capsule along it; to 1e-12) and no other
+    joint moves that axis. Turning ``j`` then leaves the distance of ``g`` to any geom as it is."""
+    model, data = robot.model, robot.data
+    robot.forward(np.clip(np.zeros(robot.n), robot.lower, robot.upper))
+    still = np.zeros((len(geoms), robot.n), dtype=bool)
+    for j in range(robot.n):
+        movers = _chain(model, int(model.jnt_bodyid[j]))
+        if movers[movers.index(j) + 1 :]:  # joints applied before ``j`` move its axis
+            continue
+        anchor, axis = data.xanchor[j], data.xaxis[j]
+        for g, geom in enumerate(geoms):
+            if not geom.static or geom.shape == "box" or geom.geom_id < 0:
+                continue
+            centre = data.geom_xpos[geom.geom_id]
+            along = abs(float(data.geom_xmat[geom.geom_id].reshape(3, 3)[:, 2] @ axis))
+            on_axis = _from_axis(centre[None], anchor, axis)[0] <= 1e-12
+            still[g, j] = on_axis and (geom.shape == "sphere" or along >= 1.0 - 1e-12)
+    return still
+
+
+def pair_reach(
+    reach: Array,
+    a: NDArray[np.intp],
+    b: NDArray[np.intp],
+    revolution: NDArray[np.bool_] | None = None,
+) -> Array:
     """Per pair of geoms ``(a[k], b[k])``, shape (len(a), n): how fast joint ``j`` can change their
     distance, ``R[a, j] + R[b, j]``, or 0 for a joint that moves both (``reach`` from
-    :func:`joint_reach`; a static geom or an obstacle has a row of zeros)."""
+    :func:`joint_reach`; a static geom or an obstacle has a row of zeros), and 0 for a joint about
+    whose axis one of the two is a static body of revolution (``revolution`` from
+    :func:`revolution_joints`)."""
     ra, rb = reach[a], reach[b]
-    return np.where((ra > 0.0) & (rb > 0.0), 0.0, ra + rb)
+    out = np.where((ra > 0.0) & (rb > 0.0), 0.0, ra + rb)
+    if revolution is not None:
+        out[revolution[a] | revolution[b]] = 0.0
+    return out
 
 
 SLACK = 1e-12  # m added to every bound: rounding in the poses cannot make it too small

@@ -9,12 +9,13 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+import mujoco
 import numpy as np
 import pytest
 
 import qpmp
 from qpmp.collision import CollisionChecker, product_geom
-from qpmp.motion_bound import PairMotion, joint_reach, pair_reach
+from qpmp.motion_bound import PairMotion, joint_reach, pair_reach, revolution_joints
 from qpmp.planners.limits import (
     CULL_PAIRS,
     CollisionBlock,
@@ -109,7 +110,12 @@ def test_pair_distances_fall_no_faster_than_the_pair_bound(name: str) -> None:
         (
             own,
             PairMotion(
-                pair_reach(joint_reach(robot, own.geoms, product), own.a, own.b), radius_own, own.a, own.b
+                pair_reach(
+                    joint_reach(robot, own.geoms, product), own.a, own.b, revolution_joints(robot, own.geoms)
+                ),
+                radius_own,
+                own.a,
+                own.b,
             ),
         ),
         (
@@ -137,6 +143,39 @@ def test_pair_distances_fall_no_faster_than_the_pair_bound(name: str) -> None:
             tight += int(np.any((fall > 0) & (d - d_next > 0.5 * fall)))
             d = d_next
         assert tight > 10  # the bound is close on some pairs, not just safe
+
+
+def test_turning_about_a_static_body_of_revolution_leaves_its_distances(robot: qpmp.Robot) -> None:
+    """revolution_joints flags the elbow's base column and column top (capsules along the first
+    joint's axis) for that joint and nothing on Baxter; turning the joint leaves every distance to
+    them as it was (MuJoCo's mj_geomDistance, at random configurations), and their pairs' reach
+    for the joint is 0."""
+    geoms = robot.collision_geoms
+    still = revolution_joints(robot, geoms)
+    flagged = {(geoms[g].name, int(j)) for g, j in zip(*np.nonzero(still), strict=True)}
+    if robot.name != "elbow6":
+        assert not flagged
+        return
+    assert flagged == {("base_column", 0), ("column_top", 0)}
+    own = SelfCollisionChecker(robot)
+    reach = pair_reach(joint_reach(robot, own.geoms), own.a, own.b, revolution_joints(robot, own.geoms))
+    column = [k for k in range(own.n_pairs) if own.geoms[own.b[k]].name in ("base_column", "column_top")]
+    assert column and np.all(reach[column, 0] == 0.0) and np.all(reach[column, 1] > 0.0)
+    model, data = robot.model, mujoco.MjData(robot.model)
+
+    def distances(q: np.ndarray) -> np.ndarray:
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        pairs = [(geoms[own.a[k]].geom_id, geoms[own.b[k]].geom_id) for k in column]
+        return np.array([mujoco.mj_geomDistance(model, data, i, k, 10.0, None) for i, k in pairs])
+
+    rng = np.random.default_rng(5)
+    changed = np.zeros(2)  # the most any distance changed, turning joint 1 and joint 2 by 0.7 rad
+    for q in rng.uniform(robot.lower, robot.upper, size=(20, robot.n)):
+        for j in (0, 1):
+            turned = np.clip(q + 0.7 * np.eye(robot.n)[j], robot.lower, robot.upper)
+            changed[j] = max(changed[j], float(np.max(np.abs(distances(turned) - distances(q)))))
+    assert changed[0] < 1e-12 < 1e-3 < changed[1]
 
 
 def test_the_pose_bound_is_tighter_than_the_joints_for_a_far_joint(baxter: qpmp.Robot) -> None:

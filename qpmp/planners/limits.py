@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from qpmp._typing import Array
 from qpmp.collision import AXIS_SAMPLES, CollisionChecker, Distances
 from qpmp.errors import OptionError
-from qpmp.motion_bound import PairMotion, joint_reach, pair_reach
+from qpmp.motion_bound import PairMotion, joint_reach, pair_reach, revolution_joints
 from qpmp.planners.blocks import BoundBlock, RowBlock
 from qpmp.planners.loop import Status, StepFailed, StepRequest
 from qpmp.robot import Robot
@@ -523,7 +523,7 @@ class SelfCollisionRows(PairRows[PairDistances]):
         self._body_b = np.array([c.geoms[b].body_id for b in c.b], dtype=np.intp)
         self._static_b = np.array([c.geoms[b].static for b in c.b], dtype=bool)
         motion = PairMotion(
-            pair_reach(joint_reach(robot, c.geoms, product), c.a, c.b),
+            pair_reach(joint_reach(robot, c.geoms, product), c.a, c.b, revolution_joints(robot, c.geoms)),
             np.array([g.bounding_radius for g in c.geoms]),
             c.a,
             c.b,
