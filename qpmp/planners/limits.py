@@ -622,7 +622,7 @@ class SelfCollisionBlock(PairBlock):
 
     def _name(self, pairs: NDArray[np.intp]) -> None:
         names = self.collisions.pair_names
-        self._current = [names[k] for k in pairs] + self.names[len(pairs) :]
+        self._current = [names[k] for k in pairs.tolist()] + self.names[len(pairs) :]
 
     def row_names(self) -> list[str]:
         """The slots' names at the last step: the pair each one holds."""
