@@ -117,8 +117,8 @@ def _hull(robot: Robot, geom: CollisionGeom, product: Product | None) -> tuple[A
 
 def revolution_joints(robot: Robot, geoms: Sequence[CollisionGeom]) -> NDArray[np.bool_]:
     """``S`` of shape (len(geoms), n): ``S[g, j]`` when geom ``g`` is static and a body of revolution
-    about hinge ``j``'s axis (a sphere centred on it, a capsule along it; to 1e-12) and no other
-    joint moves that axis. Turning ``j`` then leaves the distance of ``g`` to any geom as it is."""
+    about hinge ``j``'s axis (a sphere or capsule whose core's ends lie on it, to 1e-12 m) and no
+    other joint moves that axis. Turning ``j`` then leaves the distance of ``g`` to any geom as it is."""
     model, data = robot.model, robot.data
     robot.forward(np.clip(np.zeros(robot.n), robot.lower, robot.upper))
     still = np.zeros((len(geoms), robot.n), dtype=bool)
@@ -126,14 +126,10 @@ def revolution_joints(robot: Robot, geoms: Sequence[CollisionGeom]) -> NDArray[n
         movers = _chain(model, int(model.jnt_bodyid[j]))
         if movers[movers.index(j) + 1 :]:  # joints applied before ``j`` move its axis
             continue
-        anchor, axis = data.xanchor[j], data.xaxis[j]
         for g, geom in enumerate(geoms):
-            if not geom.static or geom.shape == "box" or geom.geom_id < 0:
-                continue
-            centre = data.geom_xpos[geom.geom_id]
-            along = abs(float(data.geom_xmat[geom.geom_id].reshape(3, 3)[:, 2] @ axis))
-            on_axis = _from_axis(centre[None], anchor, axis)[0] <= 1e-12
-            still[g, j] = on_axis and (geom.shape == "sphere" or along >= 1.0 - 1e-12)
+            if geom.static and geom.shape != "box" and geom.geom_id >= 0:
+                ends, _ = _hull(robot, geom, None)
+                still[g, j] = bool(np.max(_from_axis(ends, data.xanchor[j], data.xaxis[j])) <= 1e-12)
     return still
 
 
