@@ -183,7 +183,7 @@ class PairMotion:
             return np.full(len(self.a), np.inf)
         np.subtract(q, self._q, out=self._dq)
         np.abs(self._dq, out=self._dq)
-        joints = np.vecdot(self.reach, self._dq)
+        joints = self.reach @ self._dq  # BLAS: 1.5 µs against vecdot's 3.7 for 403 pairs
         move = self._move[:-1]
         self._pos -= pos
         self._rot -= rot

@@ -315,7 +315,7 @@ def uncertain_pairs(
     bound, reach = cache.bounds(q, carrying), cache.motion.reach
     if pairs is not None:
         bound, reach = bound[pairs], reach[pairs]
-    closing = np.vecdot(reach, np.abs(dtheta))
+    closing = reach @ np.abs(dtheta)
     slack = bound - s.d_safe
     slack *= s.gain
     sure = (bound >= s.d_influence) | ((bound > s.d_safe) & (closing <= slack))
