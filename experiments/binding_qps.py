@@ -4,7 +4,8 @@ Plans a task with the default QP rule and keeps every QP its OSQP workspace was 
 (the steps where a row binds), then solves them again, in the plan's order, with
 
 * the persistent OSQP workspace as shipped (the rows with a finite side, packed into slots), with
-  its solves split into those whose polish succeeded and those that went on to ``eps``;
+  its solves split into those whose polish succeeded, those that went on to ``eps``, and those
+  whose rows the unconstrained step breaks by at most ``coarse_eps`` (ADMM to ``eps`` at once);
 * daqp through qpsolvers (an active-set method).
 
 and prints per solver the median and 95th-percentile time, the worst row violation and the
@@ -29,7 +30,7 @@ from qpmp.planners.backends import Fallback, OsqpWorkspace, QpsolversBackend
 from qpmp.planners.qp import QpStep
 from qpmp.planning import run_task
 
-Problem = tuple[Array, Array, Array, Array, Array, bool]  # H, c, A, lower, upper, polish
+Problem = tuple[Array, Array, Array, Array, Array, float]  # H, c, A, lower, upper, violation
 
 
 def binding_qps(task: qpmp.Task) -> list[Problem]:
@@ -43,9 +44,9 @@ def binding_qps(task: qpmp.Task) -> list[Problem]:
     solve = workspace.solve
     kept: list[Problem] = []
 
-    def keep(H: Array, c: Array, A: Array, lower: Array, upper: Array, polish: bool = True) -> Array:
-        kept.append((H.copy(), c.copy(), A.copy(), lower.copy(), upper.copy(), polish))
-        return solve(H, c, A, lower, upper, polish)
+    def keep(H: Array, c: Array, A: Array, lower: Array, upper: Array, violation: float = np.inf) -> Array:
+        kept.append((H.copy(), c.copy(), A.copy(), lower.copy(), upper.copy(), violation))
+        return solve(H, c, A, lower, upper, violation)
 
     workspace.solve = keep  # type: ignore[method-assign]
     run_task(task, rule, loop)
@@ -55,8 +56,8 @@ def binding_qps(task: qpmp.Task) -> list[Problem]:
 def daqp(problem: Problem) -> Array:
     """``problem`` solved by daqp through the QP step's own qpsolvers back-end (the first n rows are
     the joint bounds)."""
-    H, c, A, lower, upper, polish = problem
-    return QpsolversBackend("daqp", bound_rows=H.shape[0]).solve(H, c, A, lower, upper, polish)
+    H, c, A, lower, upper, violation = problem
+    return QpsolversBackend("daqp", bound_rows=H.shape[0]).solve(H, c, A, lower, upper, violation)
 
 
 def replay(problems: list[Problem], solve: Callable[[Problem], Array]) -> tuple[Array, Array]:
@@ -92,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     }
     reference = results["daqp (qpsolvers)"][0]
     went_on = np.array(continued)
+    assert shipped.coarse_eps is not None
+    at_once = np.array([problem[5] <= shipped.coarse_eps for problem in problems])
     rows = []
     for name, (xs, seconds) in results.items():
         worst = max(
@@ -100,7 +103,11 @@ def main(argv: list[str] | None = None) -> int:
         )
         groups: list[tuple[str, Array]] = [(name, np.ones(len(problems), dtype=bool))]
         if name.startswith("OSQP"):
-            groups += [("  polished", ~went_on), ("  polish failed: ADMM on to eps", went_on)]
+            groups += [
+                ("  polished", ~went_on & ~at_once),
+                ("  polish failed: ADMM on to eps", went_on),
+                ("  broken by at most coarse_eps: ADMM to eps at once", at_once),
+            ]
         for label, which in groups:
             part = seconds[which]
             if len(part) == 0:

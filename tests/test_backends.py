@@ -88,7 +88,7 @@ class Failing:
     def __init__(self) -> None:
         self.calls = 0
 
-    def solve(self, H, c, A, lower, upper, polish=True):
+    def solve(self, H, c, A, lower, upper, violation=np.inf):
         self.calls += 1
         raise SolverError("forced failure")
 
@@ -225,11 +225,12 @@ def test_an_inaccurate_osqp_solution_goes_to_the_fallback() -> None:
     workspace = OsqpWorkspace(inaccurate_tol=1e-6)
     backend = Fallback(OsqpWorkspace(inaccurate_tol=1e-6), QpsolversBackend("daqp", bound_rows=6))
     for k, (H, c, A, lower, upper, polish) in enumerate(problems):
-        x = backend.solve(H, c, A, lower, upper, bool(polish))
+        violation = np.inf if polish else 0.0  # (recorded as whether a row binds)
+        x = backend.solve(H, c, A, lower, upper, violation)
         Ax = A @ x
         assert np.all(Ax >= lower - 1e-12) and np.all(Ax <= upper + 1e-12)
         try:
-            y = workspace.solve(H, c, A, lower, upper, bool(polish))
+            y = workspace.solve(H, c, A, lower, upper, violation)
         except SolverError:
             assert k == len(problems) - 1  # only the last one stops short
             continue

@@ -30,6 +30,19 @@ from qpmp.planners.loop import LoopOptions
 from qpmp.planners.qp import QpStep
 from qpmp.self_collision import SelfCollisionChecker
 
+SAME_PLAN_ATOL = 1e-12  # rad
+
+
+def assert_same_plan(a: Any, b: Any) -> None:
+    """Two successful plans (loop results or trajectories) of one task that differ only in what the
+    distance caches measured: the same steps, and joints equal to SAME_PLAN_ATOL. (A step that binds
+    solves the QP with the rows of the pairs whose bounds cannot show them kept, so what was
+    measured changes the QP's rows but not its minimiser: only OSQP's rounding differs, about
+    1e-15 rad on these plans.)"""
+    assert a.status is b.status is qpmp.Status.SUCCESS
+    assert a.q.shape == b.q.shape  # the same number of steps
+    np.testing.assert_allclose(a.q, b.q, rtol=0.0, atol=SAME_PLAN_ATOL)
+
 
 def geom_points(robot: qpmp.Robot, q: np.ndarray, product: qpmp.Product) -> list[np.ndarray]:
     """Points on the hull of every collision geom (and the product last), from MuJoCo's poses:
@@ -297,7 +310,7 @@ def qp_rule(task: qpmp.Task) -> tuple[QpStep, LoopOptions]:
 
 def test_a_plan_with_every_pair_measured_every_query_is_the_same_plan() -> None:
     """With the motion bound switched off (every pair measured at every query, every row computed
-    every step), report_elbow's QP plan is bitwise the same."""
+    every step), report_elbow's QP plan is the same (:func:`assert_same_plan`)."""
     task = qpmp.Task.load("report_elbow")
     plans = []
     for bounded in (True, False):
@@ -309,8 +322,7 @@ def test_a_plan_with_every_pair_measured_every_query_is_the_same_plan() -> None:
                 motion = block.collisions.cache.motion
                 motion.fall = lambda q, pos, rot, m=motion: np.full(len(m.a), 1e9)  # type: ignore[method-assign,misc]
         plans.append(qpmp.planning.run_task(task, rule, loop))
-    assert plans[0].status is plans[1].status is qpmp.Status.SUCCESS
-    np.testing.assert_array_equal(plans[0].q, plans[1].q)
+    assert_same_plan(plans[0], plans[1])
 
 
 def test_the_reach_bounds_the_distance_from_the_joint_axis(elbow: qpmp.Robot) -> None:
@@ -330,9 +342,9 @@ def test_the_reach_bounds_the_distance_from_the_joint_axis(elbow: qpmp.Robot) ->
     assert 0.5 * reach[g, 0] < far <= reach[g, 0]
 
 
-def test_far_boxes_leave_the_plan_bitwise_the_same() -> None:
+def test_far_boxes_leave_the_plan_the_same() -> None:
     """Twelve boxes far from the arm take the obstacle checker over CULL_PAIRS (and past the
-    broad-phase threshold): its queries are culled, and the plan is bitwise the plan without them."""
+    broad-phase threshold): its queries are culled, and the plan is the plan without them."""
     task = qpmp.Task.load("report_elbow")
     far = [qpmp.Box((2.0 + k, 2.0, 2.0), (0.1, 0.1, 0.1)) for k in range(12)]
     crowded = qpmp.Task(task.robot, task.start, task.waypoints, [*task.obstacles, *far], product=task.product)
@@ -340,7 +352,7 @@ def test_far_boxes_leave_the_plan_bitwise_the_same() -> None:
     pairs = [b.collisions for b in rule.stack.row_blocks if isinstance(b, PairBlock)]
     assert any(isinstance(rows, CollisionRows) and rows.cache.cull for rows in pairs)
     plain = qpmp.plan(task, method="qp", escape="none")
-    np.testing.assert_array_equal(qpmp.planning.run_task(crowded, rule, loop).q, plain.q)
+    assert_same_plan(qpmp.planning.run_task(crowded, rule, loop), plain)
 
 
 @pytest.mark.parametrize("name", ["report_baxter_executable", "report_elbow"])
@@ -373,9 +385,9 @@ def test_pair_bounds_stay_below_the_distances(name: str) -> None:
 
 
 @pytest.mark.parametrize("name", ["report_baxter", "report_baxter_executable"])
-def test_lazy_obstacle_queries_leave_the_plan_bitwise_the_same(name: str) -> None:
+def test_lazy_obstacle_queries_leave_the_plan_the_same(name: str) -> None:
     """The obstacle cache's lazy full queries (exact only below the distance asked for) against
-    full queries exact to the influence distance: the same QP plan, bitwise, with fewer FCL calls."""
+    full queries exact to the influence distance: the same QP plan, with fewer FCL calls."""
     task = qpmp.Task.load(name)
     plans, calls = [], []
     for lazy in (True, False):
@@ -393,14 +405,13 @@ def test_lazy_obstacle_queries_leave_the_plan_bitwise_the_same(name: str) -> Non
         rows.checker._pair = counted  # type: ignore[method-assign,assignment]
         plans.append(qpmp.planning.run_task(task, rule, loop))
         calls.append(count[0])
-    assert plans[0].status is plans[1].status is qpmp.Status.SUCCESS
-    np.testing.assert_array_equal(plans[0].q, plans[1].q)
+    assert_same_plan(plans[0], plans[1])
     assert 0 < calls[0] < calls[1]
 
 
-def test_tightening_the_bounds_leaves_the_plan_bitwise_the_same() -> None:
+def test_tightening_the_bounds_leaves_the_plan_the_same() -> None:
     """report_baxter's QP plan (own-body cache culled: 452 pairs) with the pre-filter's tightening
-    of the uncertain pairs' bounds and without it: the same plan, bitwise, and with the tightening
+    of the uncertain pairs' bounds and without it: the same plan, and with the tightening
     fewer pairs are measured exactly."""
     task = qpmp.Task.load("report_baxter")
     plans, counts = [], []
@@ -415,14 +426,13 @@ def test_tightening_the_bounds_leaves_the_plan_bitwise_the_same() -> None:
             cache.measure = counting(cache.measure, len(cache.motion.a), measured)
         plans.append(qpmp.planning.run_task(task, rule, loop))
         counts.append(sum(measured))
-    assert plans[0].status is plans[1].status is qpmp.Status.SUCCESS
-    np.testing.assert_array_equal(plans[0].q, plans[1].q)
+    assert_same_plan(plans[0], plans[1])
     assert counts[0] < counts[1]
 
 
-def test_tightening_every_near_pair_at_once_leaves_the_plan_bitwise_the_same() -> None:
+def test_tightening_every_near_pair_at_once_leaves_the_plan_the_same() -> None:
     """report_baxter's QP plan with the own-body cache's tightening of every pair below the
-    influence distance (as shipped) and of the uncertain pairs only: the same plan, bitwise, with
+    influence distance (as shipped) and of the uncertain pairs only: the same plan, with
     far fewer tightenings; every tightening covers every near pair not measured there."""
     task = qpmp.Task.load("report_baxter")
     plans, calls = [], []
@@ -470,6 +480,5 @@ def test_tightening_every_near_pair_at_once_leaves_the_plan_bitwise_the_same() -
         cache.tighten = tightened  # type: ignore[method-assign]
         plans.append(qpmp.planning.run_task(task, rule, loop))
         calls.append(count[0])
-    assert plans[0].status is plans[1].status is qpmp.Status.SUCCESS
-    np.testing.assert_array_equal(plans[0].q, plans[1].q)
+    assert_same_plan(plans[0], plans[1])
     assert 0 < 3 * calls[0] < calls[1]

@@ -10,9 +10,11 @@ import osqp
 import pytest
 
 import qpmp
+from qpmp import bench
 from qpmp import dualquat as dq
 from qpmp.collision import CollisionChecker
 from qpmp.planners import BMatrixStep, StepRequest
+from qpmp.planners.limits import CollisionBlock
 from qpmp.planners.qp import QpOptions, QpStep, default_blocks
 
 D_SAFE = QpOptions().d_safe
@@ -122,6 +124,99 @@ def test_every_step_satisfies_every_row_to_1e_6() -> None:
         assert np.all(Ax >= lower - 1e-6) and np.all(Ax <= upper + 1e-6)
         active += int(np.any(np.isfinite(lower[2 * task.robot.n :])))  # after the two joint blocks
     assert active > 10  # collision rows were in play
+
+
+def test_a_screened_step_solves_the_full_qp() -> None:
+    """A step that binds solves the QP with the rows of the pairs whose bounds cannot show them kept
+    by the unconstrained step, then adds those the solution might break (``widen``) and solves
+    again. That QP has the full QP's minimiser: on report_baxter_executable's plan, for every solved
+    step, daqp gives the screened QP (the rows the back-end saw last) and the full one (every row
+    of a second set of blocks with their own caches, every near pair measured) the same minimiser
+    to 1e-12, and every full row holds for the step to 1e-9. (OSQP's step is that minimiser only as
+    far as its residuals pin x down: a few µrad along the weakly damped null space of the arm.) The
+    screened QPs hold fewer rows, and some steps were widened."""
+    import qpsolvers
+
+    task = qpmp.Task.load("report_baxter_executable")
+    method = qpmp.methods.get("qp")
+    loop, opts = method.parse({})
+    rule, _ = method.build(task, opts, loop)
+    assert isinstance(rule, QpStep)
+    full = default_blocks(task.robot, task.obstacles, opts, task.product)
+    last: list[tuple[np.ndarray, ...]] = []  # the QP solved last
+    widened = [0]
+    solve, widen, accept = rule.backend.solve, rule.stack.widen, rule.stack.accept
+    rows_held: list[tuple[int, int]] = []  # rows with a finite side: the screened QP's, the full one's
+
+    def minimiser(H: np.ndarray, c: np.ndarray, A: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> Any:
+        low, high = np.isfinite(lower), np.isfinite(upper)
+        G, h = np.vstack([-A[low], A[high]]), np.concatenate([-lower[low], upper[high]])
+        return qpsolvers.solve_qp(H, c, G, h, solver="daqp")
+
+    def kept_solve(H: Any, c: Any, A: Any, lower: Any, upper: Any, violation: float = np.inf) -> Any:
+        last[:] = [(H.copy(), c.copy(), A.copy(), lower.copy(), upper.copy())]
+        return solve(H, c, A, lower, upper, violation)
+
+    def counted_widen(request: StepRequest, dtheta: np.ndarray) -> Any:
+        rows = widen(request, dtheta)
+        widened[0] += rows is not None
+        return rows
+
+    def checked_accept(request: StepRequest, dtheta: np.ndarray) -> np.ndarray:
+        if last:
+            H, c, *screened = last.pop()
+            rows = [block.rows(request) for block in full]
+            A, lower, upper = (np.concatenate([r[i] for r in rows]) for i in range(3))
+            Ax = A @ dtheta
+            assert np.all(Ax >= lower - 1e-9) and np.all(Ax <= upper + 1e-9)
+            x = minimiser(H, c, A, lower, upper)
+            np.testing.assert_allclose(minimiser(H, c, *screened), x, rtol=0.0, atol=1e-12)
+            finite = [np.isfinite(lo) | np.isfinite(up) for _, lo, up in (screened, (A, lower, upper))]
+            rows_held.append((int(finite[0].sum()), int(finite[1].sum())))
+        return accept(request, dtheta)
+
+    rule.backend.solve = kept_solve  # type: ignore[method-assign]
+    rule.stack.widen = counted_widen  # type: ignore[method-assign]
+    rule.stack.accept = checked_accept  # type: ignore[method-assign]
+    result = qpmp.planning.run_task(task, rule, loop)
+    assert result.status is qpmp.Status.SUCCESS
+    assert len(rows_held) > 500
+    assert all(screened <= every for screened, every in rows_held)
+    assert sum(screened < every for screened, every in rows_held) > len(rows_held) // 2
+    assert widened[0] > 0
+
+
+def test_widen_adds_the_rows_a_larger_step_might_break() -> None:
+    """At binding steps of report_baxter_executable (arm and product near the workbench), the
+    obstacle block screened for standing still writes few rows (pairs whose bound is below the
+    safety distance); widened for a step of 0.002 rad per joint it adds rows, equal to those of a
+    second block with its own cache, and for every pair it still leaves out that block's rows hold
+    for the step; widened again for the same step it adds none."""
+    task = qpmp.Task.load("report_baxter_executable")
+    requests, solved = bench.requests(task, 0)
+    opts = QpOptions()
+    blocks = (default_blocks(task.robot, task.obstacles, opts, task.product) for _ in range(2))
+    block, check = (next(b for b in made if isinstance(b, CollisionBlock)) for made in blocks)
+    k = len(block.names)
+    A, lower, upper = np.zeros((k, task.robot.n)), np.full(k, -np.inf), np.full(k, np.inf)
+    step = np.full(task.robot.n, 0.002)
+    added, left = 0, 0
+    for request in [r for r, s in zip(requests, solved, strict=True) if s][::40]:
+        A.fill(0.0)
+        lower.fill(-np.inf)
+        block.accept(request, np.zeros(task.robot.n))  # the guard's query here, as in a plan
+        still = block.fill_screened(request, np.zeros(task.robot.n), A, lower, upper)
+        wider = block.widen(request, step, A, lower, upper)
+        if wider is None:
+            continue
+        added += len(wider) - len(still)
+        C, lo, _ = check.rows(request)
+        left_out = np.setdiff1d(np.flatnonzero(np.isfinite(lo)), wider)
+        assert np.all(C[left_out] @ step >= lo[left_out])
+        left += len(left_out)
+        np.testing.assert_array_equal(C[wider], A[wider])
+        assert block.widen(request, step, A, lower, upper) is None
+    assert added > 0 and left > 0
 
 
 def test_one_osqp_workspace_per_plan(monkeypatch: pytest.MonkeyPatch) -> None:

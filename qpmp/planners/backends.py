@@ -27,6 +27,10 @@ from qpmp._typing import Array
 from qpmp.errors import QpmpError
 
 SPARSE_SOLVERS = ("clarabel", "osqp")  # qpsolvers back-ends that want sparse matrices
+# OsqpWorkspace polishes only QPs whose rows the unconstrained minimiser breaks by more than this
+# many times its coarse tolerance (ADMM's stop at that tolerance is relative as well as absolute,
+# and a row broken by 1.3e-6 was seen inactive at a 1e-6 stop)
+POLISH_MARGIN = 10.0
 
 
 class SolverError(QpmpError):
@@ -34,9 +38,12 @@ class SolverError(QpmpError):
 
 
 class QpBackend(Protocol):
-    """Solves one QP; ``polish`` says that some row binds (an active-set refinement is worth it)."""
+    """Solves one QP; ``violation`` is how far the unconstrained minimiser breaks the rows (0: it
+    keeps them all; an active-set refinement is worth it only where some row binds)."""
 
-    def solve(self, H: Array, c: Array, A: Array, lower: Array, upper: Array, polish: bool = True) -> Array:
+    def solve(
+        self, H: Array, c: Array, A: Array, lower: Array, upper: Array, violation: float = np.inf
+    ) -> Array:
         """The minimiser ``x``, or a :class:`SolverError`."""
         ...
 
@@ -53,15 +60,15 @@ class OsqpWorkspace:
     set-ups). The sparsity is fixed per set-up: the upper triangle of ``H`` and every entry of the
     packed ``A``.
 
-    Polishing is switched on only when a row binds: OSQP prints a line when asked to polish a
-    solution with no active row.
-
     Accuracy in two stages: ADMM runs to ``coarse_eps`` and the solution is polished (OSQP's
     active-set refinement, which solves the reduced KKT system exactly); only when the polish fails
-    (or is not asked for) is ADMM continued, warm-started, to ``eps``. When the coarse solution
-    shows no active row OSQP skips the polish and prints "Polishing not needed" (its C library
-    writes to stdout; about one plan in 45 of the stress run), and the solve goes on to ``eps``.
-    ``coarse_eps=None`` runs to ``eps`` at once. ``experiments/binding_qps.py`` times a plan's solves.
+    is ADMM continued, warm-started, to ``eps``. The two stages run only when the unconstrained
+    minimiser breaks a row by more than POLISH_MARGIN times ``coarse_eps`` (``violation``): closer,
+    ADMM may stop at ``coarse_eps`` with no row active, and OSQP then skips the polish and prints
+    "Polishing not needed" (its C library writes to stdout); so ADMM runs to ``eps`` at once,
+    unpolished, as it does with ``coarse_eps=None`` (which polishes where a row binds at all). On
+    the shipped tasks 14 of about 1200 binding QPs are that close.
+    ``experiments/binding_qps.py`` times a plan's solves.
 
     OSQP's "solved inaccurate" (``max_iter`` reached short of ``eps``) is a solution only when its
     primal residual is within ``inaccurate_tol``; beyond it the solve raises :class:`SolverError`, so
@@ -85,7 +92,7 @@ class OsqpWorkspace:
         self.slots = slots
         self.setups = 0
         self.solves = 0  # calls that returned a solution
-        self.continued = 0  # of them, those whose polish failed (or was not asked for): ADMM on to eps
+        self.continued = 0  # of them, those whose polish failed: ADMM on to eps
         self._solver: osqp.OSQP | None = None
         self._n = -1
         self._polishing = True
@@ -98,8 +105,15 @@ class OsqpWorkspace:
             self._solver.update_settings(eps_abs=eps, eps_rel=eps)
             self._eps_now = eps
 
-    def solve(self, H: Array, c: Array, A: Array, lower: Array, upper: Array, polish: bool = True) -> Array:
+    def solve(
+        self, H: Array, c: Array, A: Array, lower: Array, upper: Array, violation: float = np.inf
+    ) -> Array:
         n = H.shape[0]
+        if self.coarse_eps is None:
+            polish, first = violation > 0.0, self.eps
+        else:
+            polish = violation > POLISH_MARGIN * self.coarse_eps
+            first = self.coarse_eps if polish else self.eps
         if n != self._n:
             rows, cols = np.triu_indices(n)
             order = np.lexsort((rows, cols))  # CSC: column by column
@@ -115,7 +129,6 @@ class OsqpWorkspace:
         k = len(live)
         A_packed[:k], l_packed[:k], u_packed[:k] = A[live], lower[live], upper[live]
         Ax = A_packed.ravel(order="F")
-        first = self.coarse_eps if polish and self.coarse_eps is not None else self.eps
         if self._solver is None:
             P_csc = sp.csc_matrix((Px, (P_rows, P_cols)), shape=(n, n))
             A_csc = sp.csc_matrix(np.ones_like(A_packed))
@@ -176,7 +189,9 @@ class QpsolversBackend:
         self.eps = eps
         self.bound_rows = bound_rows
 
-    def solve(self, H: Array, c: Array, A: Array, lower: Array, upper: Array, polish: bool = True) -> Array:
+    def solve(
+        self, H: Array, c: Array, A: Array, lower: Array, upper: Array, violation: float = np.inf
+    ) -> Array:
         n = H.shape[0]
         if self.bound_rows is not None:
             k = self.bound_rows
@@ -222,13 +237,15 @@ class Fallback:
         self.secondary = secondary
         self.fallbacks = 0  # how often the secondary was asked
 
-    def solve(self, H: Array, c: Array, A: Array, lower: Array, upper: Array, polish: bool = True) -> Array:
+    def solve(
+        self, H: Array, c: Array, A: Array, lower: Array, upper: Array, violation: float = np.inf
+    ) -> Array:
         try:
-            return self.primary.solve(H, c, A, lower, upper, polish)
+            return self.primary.solve(H, c, A, lower, upper, violation)
         except SolverError as failure:
             self.fallbacks += 1
             try:
-                return self.secondary.solve(H, c, A, lower, upper, polish)
+                return self.secondary.solve(H, c, A, lower, upper, violation)
             except SolverError as second:
                 raise SolverError(f"{failure}; then {second}") from failure
 

@@ -55,6 +55,22 @@ class RowBlock:
         by more than ``tol``."""
         return False
 
+    def fill_screened(
+        self, request: StepRequest, dtheta: Array, A: Array, lower: Array, upper: Array
+    ) -> NDArray[np.intp]:
+        """:meth:`fill`, leaving out (as inactive) rows that the block can show hold for ``dtheta``
+        exactly; :meth:`widen` then adds those that might not hold for the QP's solution (default:
+        every row, as :meth:`fill`)."""
+        return self.fill(request, A, lower, upper)
+
+    def widen(
+        self, request: StepRequest, dtheta: Array, A: Array, lower: Array, upper: Array
+    ) -> NDArray[np.intp] | None:
+        """After :meth:`fill_screened`: add the rows left out that might not hold for ``dtheta`` and
+        return the rows that can bind, or None when every row left out holds (default: None, as
+        :meth:`fill_screened` leaves none out)."""
+        return None
+
     @property
     def label(self) -> str:
         """How messages name the block."""
@@ -163,6 +179,8 @@ class BlockStack:
         self._checks = [b for b in self.blocks if type(b).accept is not RowBlock.accept]
         self._last_bounds: list[tuple[Array, Array]] = []  # each bound block's last (lower, upper)
         self._bound_rows = np.arange(n)
+        # each row block's rows that can bind, as of the last fill or widening
+        self._filled = [np.zeros(0, dtype=np.intp) for _ in self.row_blocks]
         self.names = [""] * n + [name for b in self.row_blocks for name in b.names]
         self._renamed = [b for b in self.row_blocks if type(b).row_names is not RowBlock.row_names]
 
@@ -191,18 +209,45 @@ class BlockStack:
             return False
         return all(block.holds(request, dtheta, tol) for block in self.row_blocks)
 
-    def fill(self, request: StepRequest) -> NDArray[np.intp]:
-        """Every block's rows at ``request`` into the buffers; returns the rows that can bind."""
+    def fill(self, request: StepRequest, screen: Array | None = None) -> NDArray[np.intp]:
+        """Every block's rows at ``request`` into the buffers; returns the rows that can bind. With
+        ``screen`` (a step), each block leaves out rows it can show hold for it
+        (:meth:`RowBlock.fill_screened`), and :meth:`widen` must check the QP's solution."""
         self.fill_bounds(request)
-        active = None
-        for offset, block, (A, lo, up) in self._row_views:
-            rows = block.fill(request, A, lo, up)
-            if block in self._renamed:
-                self.names[offset : offset + len(block.names)] = block.row_names()
-            if rows.size:
-                rows = rows + offset
-                active = rows if active is None else np.concatenate([active, rows])
-        return self._bound_rows if active is None else np.concatenate([self._bound_rows, active])
+        for k, (offset, block, (A, lo, up)) in enumerate(self._row_views):
+            if screen is None:
+                rows = block.fill(request, A, lo, up)
+            else:
+                rows = block.fill_screened(request, screen, A, lo, up)
+            self._filled[k] = self._written(offset, block, rows)
+        return self._active()
+
+    def widen(self, request: StepRequest, dtheta: Array) -> NDArray[np.intp] | None:
+        """After a screened :meth:`fill`: every block adds the rows it left out that might not hold
+        for ``dtheta`` (:meth:`RowBlock.widen`); the rows that can bind, or None if none was added
+        (then every row left out holds for ``dtheta`` exactly)."""
+        wider = False
+        for k, (offset, block, (A, lo, up)) in enumerate(self._row_views):
+            rows = block.widen(request, dtheta, A, lo, up)
+            if rows is not None:
+                self._filled[k] = self._written(offset, block, rows)
+                wider = True
+        return self._active() if wider else None
+
+    def _written(self, offset: int, block: RowBlock, rows: NDArray[np.intp]) -> NDArray[np.intp]:
+        """A block's rows that can bind, as rows of the stack (its slots renamed)."""
+        if block in self._renamed:
+            self.names[offset : offset + len(block.names)] = block.row_names()
+        return rows + offset
+
+    @property
+    def rows(self) -> NDArray[np.intp]:
+        """The rows that can bind after the last :meth:`fill` or :meth:`widen`."""
+        return self._active()
+
+    def _active(self) -> NDArray[np.intp]:
+        """The rows that can bind: the bounds, then each block's."""
+        return np.concatenate([self._bound_rows, *self._filled])
 
     def accept(self, request: StepRequest, dtheta: Array) -> Array:
         """Every block's post-step check, in order, repeated until a whole pass leaves the step as it

@@ -164,6 +164,12 @@ class PairDistanceCache(Generic[D]):
             self._measured.fill(False)
         return self._bound
 
+    def rows_asked(self) -> None:
+        """Some pairs' rows were asked for at the configuration of the last query (a step that binds
+        near them): as after a query of every pair within the influence distance, the first query
+        at the next configuration is exact to it at once."""
+        self._wide = (self._wide[0], True)
+
     def tighten(self, q: Array, carrying: bool, pairs: NDArray[np.intp]) -> bool:
         """Raise the bounds of those of ``pairs`` not measured at ``q`` to the checker's cheap lower
         bound (``lower``; its pre-filter, no exact distance) where that is higher; whether any rose.
@@ -455,6 +461,8 @@ class PairBlock(RowBlock):
 
     collisions: CollisionRows | SelfCollisionRows
     product: Product | None
+    _screened: NDArray[np.intp] | None = None  # the pairs whose rows a screened fill wrote
+    _screen_step: Array  # |Δθ| of the step it screened for
 
     def carrying(self, request: StepRequest) -> bool:
         """Whether the product is held on this step's segment."""
@@ -464,6 +472,50 @@ class PairBlock(RowBlock):
         """Whether every row holds for ``dtheta`` to ``tol`` (:meth:`PairRows.holds`: the far pairs'
         bounds, and the rows of the few others)."""
         return self.collisions.holds(request.q, self.carrying(request), dtheta, tol)
+
+    def fill_screened(
+        self, request: StepRequest, dtheta: Array, A: Array, lower: Array, upper: Array
+    ) -> NDArray[np.intp]:
+        """:meth:`fill` with the rows of the pairs that might not hold for ``dtheta`` only
+        (:func:`uncertain_pairs`): the other pairs are not measured. (Their bounds are not first
+        tightened, as :meth:`PairRows.holds` does: after a binding step the pairs near enough to
+        be uncertain are mostly near.)"""
+        rows = self.collisions
+        self._screened = uncertain_pairs(rows.cache, rows.settings, request.q, self.carrying(request), dtheta)
+        self._screen_step = np.abs(dtheta)
+        if self._screened.size:
+            rows.cache.rows_asked()
+        return self._fill_pairs(request, A, lower, upper, self._screened)
+
+    def widen(
+        self, request: StepRequest, dtheta: Array, A: Array, lower: Array, upper: Array
+    ) -> NDArray[np.intp] | None:
+        """After :meth:`fill_screened`: adds the rows of the pairs left out that might not hold for
+        ``dtheta`` and returns the rows that can bind; None when every pair left out holds."""
+        if self._screened is None or np.all(np.abs(dtheta) <= self._screen_step):
+            return None  # every pair left out is sure for a step as large in every joint
+        rows = self.collisions
+        more = uncertain_pairs(rows.cache, rows.settings, request.q, self.carrying(request), dtheta)
+        if not more.size:
+            return None
+        screened = np.zeros(len(rows.pair_names), dtype=bool)  # (one name per pair)
+        screened[self._screened] = True
+        if screened[more].all():
+            return None
+        screened[more] = True
+        self._screened = np.flatnonzero(screened)
+        rows.cache.rows_asked()
+        return self._fill_pairs(request, A, lower, upper, self._screened)
+
+    def fill(self, request: StepRequest, A: Array, lower: Array, upper: Array) -> NDArray[np.intp]:
+        self._screened = None
+        return self._fill_pairs(request, A, lower, upper, None)
+
+    def _fill_pairs(
+        self, request: StepRequest, A: Array, lower: Array, upper: Array, pairs: NDArray[np.intp] | None
+    ) -> NDArray[np.intp]:
+        """The rows of ``pairs`` (every near pair if None) into the views; the rows that can bind."""
+        raise NotImplementedError
 
     def accept(self, request: StepRequest, dtheta: Array) -> Array:
         """The guard (:func:`guard_step`) on every pair of the block."""
@@ -497,13 +549,20 @@ class CollisionBlock(PairBlock):
         C, lo, _ = self.collisions.rows(request.q, self.carrying(request))
         return C, lo, np.full(len(lo), np.inf)
 
-    def fill(self, request: StepRequest, A: Array, lower: Array, upper: Array) -> NDArray[np.intp]:
-        """In place: clears the rows it wrote last time and writes the near pairs' (``upper`` stays
-        ``+inf``, as the stack initialised it)."""
+    def _fill_pairs(
+        self, request: StepRequest, A: Array, lower: Array, upper: Array, pairs: NDArray[np.intp] | None
+    ) -> NDArray[np.intp]:
+        """In place: clears the rows it wrote last time and writes the near pairs' (of ``pairs``;
+        ``upper`` stays ``+inf``, as the stack initialised it)."""
         if self._filled.size:
             A[self._filled] = 0.0
             lower[self._filled] = -np.inf
-        _, _, self._filled = self.collisions.rows(request.q, self.carrying(request), out=(A, lower))
+        if pairs is not None and not pairs.size:
+            self._filled = pairs
+        else:
+            _, _, self._filled = self.collisions.rows(
+                request.q, self.carrying(request), out=(A, lower), pairs=pairs
+            )
         return self._filled
 
 
@@ -587,14 +646,18 @@ class SelfCollisionBlock(PairBlock):
         n_pairs = self.collisions.n_rows
         self._buffers = (np.zeros((n_pairs, robot.n)), np.full(n_pairs, -np.inf))
 
-    def _slot_rows(self, request: StepRequest) -> tuple[Array, Array, NDArray[np.intp]]:
-        """(C, lo, pairs) of the nearest active pairs, at most ``slots`` of them."""
+    def _slot_rows(
+        self, request: StepRequest, pairs: NDArray[np.intp] | None = None
+    ) -> tuple[Array, Array, NDArray[np.intp]]:
+        """(C, lo, pairs) of the nearest active pairs (of ``pairs``), at most ``slots`` of them."""
         rows, carrying = self.collisions, self.carrying(request)
         C, lo = self._buffers
-        _, _, active = rows.rows(request.q, carrying, out=(C, lo))
+        if pairs is not None and not pairs.size:
+            return C[:0], lo[:0], pairs
+        _, _, active = rows.rows(request.q, carrying, out=(C, lo), pairs=pairs)
         written = active
-        if active.size > self.slots:
-            d = rows.distances(request.q, carrying).distance[active]
+        if active.size > self.slots:  # (every active pair is measured: its bound is its distance)
+            d = rows.cache.bounds(request.q, carrying)[active]
             active = np.sort(active[np.argsort(d, kind="stable")[: self.slots]])
         out = C[active], lo[active], active  # copies (fancy indexing)
         C[written], lo[written] = 0.0, -np.inf  # the buffers stay clear for the next step
@@ -608,9 +671,11 @@ class SelfCollisionBlock(PairBlock):
         self._name(pairs)
         return A, lower, np.full(self.slots, np.inf)
 
-    def fill(self, request: StepRequest, A: Array, lower: Array, upper: Array) -> NDArray[np.intp]:
+    def _fill_pairs(
+        self, request: StepRequest, A: Array, lower: Array, upper: Array, pairs: NDArray[np.intp] | None
+    ) -> NDArray[np.intp]:
         """In place: the slots in use, cleared beyond them (``upper`` stays ``+inf``)."""
-        C, lo, pairs = self._slot_rows(request)
+        C, lo, pairs = self._slot_rows(request, pairs)
         m = len(pairs)
         A[:m], lower[:m] = C, lo
         if self._filled > m:

@@ -66,6 +66,7 @@ from qpmp.robot import Robot
 from qpmp.scene import Box, Product
 
 PERSISTENT = "osqp"
+SCREEN_ROUNDS = 4  # widenings of a screened fill before the QP step fills every row
 CHOLESKY_MIN_DIAGONAL = 1e-8  # λ + μ from which the normal equations are solved directly
 
 
@@ -386,19 +387,21 @@ class QpStep:
         if self.options.fast_path and not self._solved and self.stack.holds(request, x, tol):
             self._last = (request, x, None)
             return self.stack.accept(request, x)
-        rows = self.stack.fill(request)  # the rows that can bind: the bounds, the near pairs, ...
+        # The rows that can bind: the bounds, the near pairs, ... With the fast path, only the pairs
+        # whose rows might not hold for x (a QP whose rows are all met by its solution x* gives the
+        # full QP's x*: H is positive definite and its rows are a subset of the full one's).
+        screen = x if self.options.fast_path else None
+        rows = self.stack.fill(request, screen)
         Ax, violation = self._residual(x, rows)
-        binds = bool(violation.max() > tol)
+        worst_violation = float(violation.max())
+        binds = worst_violation > tol
         self._solved = binds
         if binds or not self.options.fast_path:
             stack = self.stack
-            try:
-                x = self.backend.solve(H, -g, stack.A, stack.lower, stack.upper, binds)
-            except SolverError as exc:
-                still = stack.describe(np.zeros(len(self._all_rows)), self._all_rows, tol=0.0)
-                raise StepFailed(
-                    Status.INFEASIBLE, f"{exc} (rows that forbid standing still: {still or 'none'})"
-                ) from exc
+            broken = worst_violation if binds else 0.0
+            x = self._solve(H, g, broken)
+            if screen is not None:
+                x, rows = self._widened(request, H, g, broken, x)
             Ax, violation = self._residual(x, rows)
             worst = int(np.argmax(violation))
             if violation[worst] > self.options.residual_tol:
@@ -410,6 +413,32 @@ class QpStep:
                 )
         self._last = (request, Ax, rows)
         return self.stack.accept(request, x)
+
+    def _widened(
+        self, request: StepRequest, H: Array, g: Array, violation: float, x: Array
+    ) -> tuple[Array, NDArray[np.intp]]:
+        """After a screened fill: the solution and its rows once every row left out holds for the
+        solution (:meth:`BlockStack.widen`, solving again after each widening); after SCREEN_ROUNDS
+        widenings, every row."""
+        for _ in range(SCREEN_ROUNDS):
+            rows = self.stack.widen(request, x)
+            if rows is None:
+                return x, self.stack.rows
+            x = self._solve(H, g, violation)
+        rows = self.stack.fill(request)
+        return self._solve(H, g, violation), rows
+
+    def _solve(self, H: Array, g: Array, violation: float) -> Array:
+        """The back-end's solution of the QP with the stack's rows as they are now (``violation``:
+        how far the unconstrained minimiser breaks them)."""
+        stack = self.stack
+        try:
+            return self.backend.solve(H, -g, stack.A, stack.lower, stack.upper, violation)
+        except SolverError as exc:
+            still = stack.describe(np.zeros(len(self._all_rows)), self._all_rows, tol=0.0)
+            raise StepFailed(
+                Status.INFEASIBLE, f"{exc} (rows that forbid standing still: {still or 'none'})"
+            ) from exc
 
     def _residual(self, x: Array, rows: NDArray[np.intp]) -> tuple[Array, Array]:
         """``A x`` on ``rows`` and each row's violation (positive where a bound is broken)."""
