@@ -27,9 +27,9 @@ from qpmp._typing import Array
 from qpmp.errors import QpmpError
 
 SPARSE_SOLVERS = ("clarabel", "osqp")  # qpsolvers back-ends that want sparse matrices
-# OsqpWorkspace polishes only QPs whose rows the unconstrained minimiser breaks by more than this
-# many times its coarse tolerance (ADMM's stop at that tolerance is relative as well as absolute,
-# and a row broken by 1.3e-6 was seen inactive at a 1e-6 stop)
+# OsqpWorkspace's first stage stops no looser than the unconstrained minimiser's violation of the
+# rows over this (ADMM's stop is relative as well as absolute: a row broken by 1.3e-6 was seen
+# inactive at a 1e-6 stop, and OSQP then has no active set to polish)
 POLISH_MARGIN = 10.0
 
 
@@ -62,12 +62,13 @@ class OsqpWorkspace:
 
     Accuracy in two stages: ADMM runs to ``coarse_eps`` and the solution is polished (OSQP's
     active-set refinement, which solves the reduced KKT system exactly); only when the polish fails
-    is ADMM continued, warm-started, to ``eps``. The two stages run only when the unconstrained
-    minimiser breaks a row by more than POLISH_MARGIN times ``coarse_eps`` (``violation``): closer,
-    ADMM may stop at ``coarse_eps`` with no row active, and OSQP then skips the polish and prints
-    "Polishing not needed" (its C library writes to stdout); so ADMM runs to ``eps`` at once,
-    unpolished, as it does with ``coarse_eps=None`` (which polishes where a row binds at all). On
-    the shipped tasks 14 of about 1200 binding QPs are that close.
+    is ADMM continued, warm-started, to ``eps``. Where the unconstrained minimiser breaks the rows
+    by less than POLISH_MARGIN times ``coarse_eps`` (``violation``), the first stage stops at that
+    violation over POLISH_MARGIN instead (not below ``eps``): at ``coarse_eps`` ADMM may stop with
+    no row active, and OSQP then skips the polish and prints "Polishing not needed" (its C library
+    writes to stdout). On the shipped tasks 14 of about 1200 binding QPs are that close.
+    ``violation`` 0 (no row binds) runs to ``eps`` unpolished; ``coarse_eps=None`` runs to ``eps``
+    at once and polishes where a row binds.
     ``experiments/binding_qps.py`` times a plan's solves.
 
     OSQP's "solved inaccurate" (``max_iter`` reached short of ``eps``) is a solution only when its
@@ -109,11 +110,9 @@ class OsqpWorkspace:
         self, H: Array, c: Array, A: Array, lower: Array, upper: Array, violation: float = np.inf
     ) -> Array:
         n = H.shape[0]
-        if self.coarse_eps is None:
-            polish, first = violation > 0.0, self.eps
-        else:
-            polish = violation > POLISH_MARGIN * self.coarse_eps
-            first = self.coarse_eps if polish else self.eps
+        polish, first = violation > 0.0, self.eps
+        if polish and self.coarse_eps is not None:
+            first = max(self.eps, min(self.coarse_eps, violation / POLISH_MARGIN))
         if n != self._n:
             rows, cols = np.triu_indices(n)
             order = np.lexsort((rows, cols))  # CSC: column by column

@@ -240,11 +240,6 @@ class BlockStack:
             self.names[offset : offset + len(block.names)] = block.row_names()
         return rows + offset
 
-    @property
-    def rows(self) -> NDArray[np.intp]:
-        """The rows that can bind after the last :meth:`fill` or :meth:`widen`."""
-        return self._active()
-
     def _active(self) -> NDArray[np.intp]:
         """The rows that can bind: the bounds, then each block's."""
         return np.concatenate([self._bound_rows, *self._filled])

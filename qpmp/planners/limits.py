@@ -164,6 +164,10 @@ class PairDistanceCache(Generic[D]):
             self._measured.fill(False)
         return self._bound
 
+    def unmeasured(self, pairs: NDArray[np.bool_]) -> NDArray[np.bool_]:
+        """Those of ``pairs`` (a mask) not measured at the configuration of the last query."""
+        return pairs & ~self._measured
+
     def rows_asked(self) -> None:
         """Some pairs' rows were asked for at the configuration of the last query (a step that binds
         near them): as after a query of every pair within the influence distance, the first query
@@ -479,13 +483,23 @@ class PairBlock(RowBlock):
         """:meth:`fill` with the rows of the pairs that might not hold for ``dtheta`` only
         (:func:`uncertain_pairs`): the other pairs are not measured. (Their bounds are not first
         tightened, as :meth:`PairRows.holds` does: after a binding step the pairs near enough to
-        be uncertain are mostly near.)"""
-        rows = self.collisions
-        self._screened = uncertain_pairs(rows.cache, rows.settings, request.q, self.carrying(request), dtheta)
-        self._screen_step = np.abs(dtheta)
-        if self._screened.size:
-            rows.cache.rows_asked()
-        return self._fill_pairs(request, A, lower, upper, self._screened)
+        be uncertain are mostly near.) It is :meth:`fill` when it would leave out no pair below the
+        influence distance, or when some pair is uncertain and every one it would leave out is
+        measured here already (the guard's query after a binding step measures them all): leaving
+        them out would save no query, only a few rows, and cost a check of the solution."""
+        rows, carrying = self.collisions, self.carrying(request)
+        cache = rows.cache
+        left_out = cache.bounds(request.q, carrying) < rows.settings.d_influence
+        if not left_out.any():
+            return self.fill(request, A, lower, upper)  # no pair near: no row
+        uncertain = uncertain_pairs(cache, rows.settings, request.q, carrying, dtheta)
+        left_out[uncertain] = False
+        if not left_out.any() or (uncertain.size and not cache.unmeasured(left_out).any()):
+            return self.fill(request, A, lower, upper)  # nothing left out, or nothing to save
+        if uncertain.size:
+            cache.rows_asked()
+        self._screened, self._screen_step = uncertain, np.abs(dtheta)
+        return self._fill_pairs(request, A, lower, upper, uncertain)
 
     def widen(
         self, request: StepRequest, dtheta: Array, A: Array, lower: Array, upper: Array

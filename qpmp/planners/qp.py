@@ -401,7 +401,7 @@ class QpStep:
             broken = worst_violation if binds else 0.0
             x = self._solve(H, g, broken)
             if screen is not None:
-                x, rows = self._widened(request, H, g, broken, x)
+                x, rows = self._widened(request, H, g, broken, x, rows)
             Ax, violation = self._residual(x, rows)
             worst = int(np.argmax(violation))
             if violation[worst] > self.options.residual_tol:
@@ -415,16 +415,16 @@ class QpStep:
         return self.stack.accept(request, x)
 
     def _widened(
-        self, request: StepRequest, H: Array, g: Array, violation: float, x: Array
+        self, request: StepRequest, H: Array, g: Array, violation: float, x: Array, rows: NDArray[np.intp]
     ) -> tuple[Array, NDArray[np.intp]]:
-        """After a screened fill: the solution and its rows once every row left out holds for the
-        solution (:meth:`BlockStack.widen`, solving again after each widening); after SCREEN_ROUNDS
-        widenings, every row."""
+        """After a screened fill (``rows``): the solution and its rows once every row left out holds
+        for the solution (:meth:`BlockStack.widen`, solving again after each widening); after
+        SCREEN_ROUNDS widenings, every row."""
         for _ in range(SCREEN_ROUNDS):
-            rows = self.stack.widen(request, x)
-            if rows is None:
-                return x, self.stack.rows
-            x = self._solve(H, g, violation)
+            wider = self.stack.widen(request, x)
+            if wider is None:
+                return x, rows
+            rows, x = wider, self._solve(H, g, violation)
         rows = self.stack.fill(request)
         return self._solve(H, g, violation), rows
 
