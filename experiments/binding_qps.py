@@ -4,8 +4,7 @@ Plans a task with the default QP rule and keeps every QP its OSQP workspace was 
 (the steps where a row binds), then solves them again, in the plan's order, with
 
 * the persistent OSQP workspace as shipped (the rows with a finite side, packed into slots), with
-  its solves split into those whose polish succeeded, those that went on to ``eps``, and those
-  whose rows the unconstrained step breaks by at most ``coarse_eps`` (ADMM to ``eps`` at once);
+  its solves split into those whose polish succeeded and those that went on to ``eps``;
 * daqp through qpsolvers (an active-set method).
 
 and prints per solver the median and 95th-percentile time, the worst row violation and the
@@ -93,8 +92,6 @@ def main(argv: list[str] | None = None) -> int:
     }
     reference = results["daqp (qpsolvers)"][0]
     went_on = np.array(continued)
-    assert shipped.coarse_eps is not None
-    at_once = np.array([problem[5] <= shipped.coarse_eps for problem in problems])
     rows = []
     for name, (xs, seconds) in results.items():
         worst = max(
@@ -103,11 +100,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         groups: list[tuple[str, Array]] = [(name, np.ones(len(problems), dtype=bool))]
         if name.startswith("OSQP"):
-            groups += [
-                ("  polished", ~went_on & ~at_once),
-                ("  polish failed: ADMM on to eps", went_on),
-                ("  broken by at most coarse_eps: ADMM to eps at once", at_once),
-            ]
+            groups += [("  polished", ~went_on), ("  polish failed: ADMM on to eps", went_on)]
         for label, which in groups:
             part = seconds[which]
             if len(part) == 0:

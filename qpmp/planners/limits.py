@@ -113,8 +113,9 @@ class PairDistanceCache(Generic[D]):
     full query is exact only below the distance asked for (the guard's: the safety distance), and
     every other pair reads the checker's pre-filter bound until a query asks for it: FCL is called
     for the pairs the step's rows need, not for every pair within the influence distance. After a
-    configuration whose rows were asked for (steps that bind come in runs) the first query of the
-    next one is exact to the influence distance at once, in either mode.
+    configuration whose rows were asked for (every pair's, or some pairs' by :meth:`rows_asked`:
+    steps that bind come in runs) the first query of the next one is exact to the influence
+    distance at once, in either mode.
     Queries at one configuration measure each pair once: the guard's check of the next
     configuration is the start of the next step's rows. :meth:`tighten` raises bounds from the
     checker's cheap pre-filter (``lower``) without measuring.
@@ -460,8 +461,9 @@ class JointVelocityBlock(BoundBlock):
 
 class PairBlock(RowBlock):
     """What the obstacle and the own-body blocks share: rows of pairs (``collisions``, with
-    ``distances``, ``settings`` and ``pair_names``) that count the product while it is carried, and
-    the guard of :func:`guard_step` on every pair as the post-step check."""
+    ``distances``, ``settings`` and ``pair_names``) that count the product while it is carried,
+    screened at binding steps (:meth:`fill_screened`, :meth:`widen`), and the guard of
+    :func:`guard_step` on every pair as the post-step check."""
 
     collisions: CollisionRows | SelfCollisionRows
     product: Product | None

@@ -25,15 +25,18 @@ With no row active, no posture and :math:`\lambda \to 0` the step is the B-matri
 ``E J_s`` is MuJoCo's site Jacobian of the tool, and the objective is kept as its normal equations
 (MuJoCo's Cholesky). Their unconstrained minimiser is the step whenever it satisfies every row
 (decided without computing the rows where a block can tell from cheaper facts,
-:meth:`qpmp.planners.blocks.RowBlock.holds`: far collision pairs); otherwise a solver back-end
-(:mod:`qpmp.planners.backends`) is called: by default one OSQP workspace per plan, holding only
-the rows with a finite side (an inactive row has infinite bounds), updated in place and
-warm-started, set up anew only when those rows outgrow its slots, with daqp as its fallback
+:meth:`qpmp.planners.blocks.RowBlock.holds`: far collision pairs). Otherwise the QP is screened:
+the collision blocks write only the rows of the pairs their bounds cannot show kept, and add any
+that the solution might break (:meth:`qpmp.planners.blocks.RowBlock.fill_screened`, ``widen``);
+a QP with a subset of the rows whose minimiser keeps every row has the full QP's minimiser. A
+solver back-end (:mod:`qpmp.planners.backends`) solves it: by default one OSQP workspace per plan,
+holding only the rows with a finite side (an inactive row has infinite bounds), updated in place
+and warm-started, set up anew only when those rows outgrow its slots, with daqp as its fallback
 (also for an OSQP solution that stopped at ``max_iter`` farther than ``residual_tol`` from
-feasible). Every returned step is checked against every row to ``residual_tol``; a failed or
-inaccurate solve ends the plan INFEASIBLE, naming what binds. Then every block's ``accept`` sees
-the step (the collision block's FCL guard may shorten it). Other solvers run through qpsolvers for comparison
-(``solver="daqp"``, …).
+feasible). Every returned step is checked against the QP's rows to ``residual_tol`` (the rows
+left out hold by their bounds); a failed or inaccurate solve ends the plan INFEASIBLE, naming what
+binds. Then every block's ``accept`` sees the step (the collision block's FCL guard may shorten
+it). Other solvers run through qpsolvers for comparison (``solver="daqp"``, …).
 """
 
 from __future__ import annotations
@@ -388,8 +391,7 @@ class QpStep:
             self._last = (request, x, None)
             return self.stack.accept(request, x)
         # The rows that can bind: the bounds, the near pairs, ... With the fast path, only the pairs
-        # whose rows might not hold for x (a QP whose rows are all met by its solution x* gives the
-        # full QP's x*: H is positive definite and its rows are a subset of the full one's).
+        # whose rows might not hold for x; the solution's check (widen) adds any it might break.
         screen = x if self.options.fast_path else None
         rows = self.stack.fill(request, screen)
         Ax, violation = self._residual(x, rows)
