@@ -225,7 +225,8 @@ def counting(measure: Callable[..., Any], n_pairs: int, measured: list[int]) -> 
 def test_the_cache_reads_what_a_full_query_reads_below_its_threshold(name: str) -> None:
     """Queries along a walk (steps, jumps, product picked up and put down, repeated and growing
     thresholds at one configuration): every pair below the threshold is exact and equal to the
-    full query, bitwise; every other pair reads a lower bound at least the threshold."""
+    full query, bitwise; every other pair reads a lower bound at least the threshold. The guard's
+    ``distance_bounds`` reads the same, asked first at a configuration or after a query."""
     task = qpmp.Task.load(name)
     robot = task.robot
     settings = CollisionSettings(0.02, 0.10, 0.3)
@@ -248,8 +249,17 @@ def test_the_cache_reads_what_a_full_query_reads_below_its_threshold(name: str) 
             q = q + rng.normal(size=robot.n) * (0.3 if k % 50 == 0 else 0.004)
             q = np.clip(q, robot.lower, robot.upper)
             full = reference.distances(q, max_distance=0.1, carrying=carrying)
-            for below in sorted(rng.choice([0.0099, 0.0199, 0.05, 0.1], size=2)):
+            truth = reference.distances(q, carrying=carrying).distance
+            thresholds = sorted(rng.choice([0.0099, 0.0199, 0.05, 0.1], size=2))
+            if k % 2:  # the guard's query first: only the distances, nothing else built
+                bounds = rows.cache.distance_bounds(q, carrying, thresholds[0]).copy()
+                check = full.exact & (full.distance < thresholds[0])
+                np.testing.assert_array_equal(bounds[check], full.distance[check])
+                assert np.all(bounds[~check] >= thresholds[0])
+                assert np.all(bounds <= truth + 1e-12)
+            for below in thresholds:
                 got = rows.distances(q, carrying, below)
+                np.testing.assert_array_equal(rows.cache.distance_bounds(q, carrying, below), got.distance)
                 check = full.exact & (full.distance < below)
                 assert np.all(got.exact[check])
                 np.testing.assert_array_equal(got.distance[check], full.distance[check])
@@ -257,7 +267,6 @@ def test_the_cache_reads_what_a_full_query_reads_below_its_threshold(name: str) 
                 # a pair read exactly reads what the full query reads; any other reads a bound
                 np.testing.assert_array_equal(got.distance[got.exact], full.distance[got.exact])
                 assert np.all(got.distance[~got.exact] >= below)
-                truth = reference.distances(q, carrying=carrying).distance
                 assert np.all(got.distance <= truth + 1e-12)
         n_pairs = len(rows.cache.motion.a)
         if rows.cache.cull:  # Baxter's 452 own pairs: most queries measure a few of them

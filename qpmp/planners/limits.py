@@ -202,6 +202,25 @@ class PairDistanceCache(Generic[D]):
     ) -> D:
         """Distances at ``q``: exact for ``pairs`` (if given; else every pair below ``below``, default
         ``max_distance``)."""
+        dist = self._query(q, carrying, below, pairs)
+        if dist is None:  # nothing measured here: every pair reads its bound
+            dist = self.measure(q, max_distance=self.max_distance, carrying=carrying, pairs=_NO_PAIRS)
+            dist.distance[:] = self._bound
+            self._last = dist
+        return dist
+
+    def distance_bounds(self, q: Array, carrying: bool, below: float) -> Array:
+        """Every pair's distance at ``q`` where below ``below``, a lower bound (at least ``below``)
+        elsewhere: the ``distance`` of :meth:`__call__`, without building the rest of a result
+        where nothing is measured (a buffer that a query at another configuration overwrites)."""
+        self._query(q, carrying, below, None)
+        return self._bound
+
+    def _query(
+        self, q: Array, carrying: bool, below: float | None, pairs: NDArray[np.intp] | None
+    ) -> D | None:
+        """Measures what :meth:`__call__` asks for; the distances at ``q`` (None while no pair is
+        measured there: every pair reads ``bounds``)."""
         bound = self.bounds(q, carrying)
         last = self._last
         if pairs is None:
@@ -229,7 +248,7 @@ class PairDistanceCache(Generic[D]):
         wanted &= ~self._measured
         if pairs is None and below is not None:  # (``below`` is set when ``pairs`` is not)
             self._answered = max(self._answered, below)
-        if last is not None and not wanted.any():
+        if not wanted.any():
             return last
         near = np.flatnonzero(wanted)
         every = near.size == len(bound)
@@ -249,6 +268,7 @@ class PairDistanceCache(Generic[D]):
         return dist
 
 
+_NO_PAIRS = np.zeros(0, dtype=np.intp)
 _WITNESS_FIELDS = ("point_robot", "point_obstacle", "point_a", "point_b", "normal")
 
 
@@ -539,7 +559,7 @@ class PairBlock(RowBlock):
         return guard_step(
             request,
             dtheta,
-            lambda q, below: rows.distances(q, carrying, below).distance,
+            lambda q, below: rows.cache.distance_bounds(q, carrying, below),
             rows.settings.d_safe,
             rows.pair_names,
         )
