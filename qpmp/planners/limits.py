@@ -269,6 +269,7 @@ class PairDistanceCache(Generic[D]):
 
 
 _NO_PAIRS = np.zeros(0, dtype=np.intp)
+_NO_PAIRS.flags.writeable = False
 _WITNESS_FIELDS = ("point_robot", "point_obstacle", "point_a", "point_b", "normal")
 
 
@@ -350,6 +351,8 @@ def uncertain_pairs(
     slack = bound - s.d_safe
     slack *= s.gain
     sure = (bound >= s.d_influence) | ((bound > s.d_safe) & (closing <= slack))
+    if sure.all():  # (most steps: cheaper than looking for the uncertain ones)
+        return _NO_PAIRS
     uncertain = np.flatnonzero(~sure)
     return uncertain if pairs is None else pairs[uncertain]
 
