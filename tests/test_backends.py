@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+import osqp
 import pytest
 import qpsolvers
+import scipy.sparse as sp
 from scipy.optimize import minimize
 
 import qpmp
@@ -79,6 +81,43 @@ def test_the_workspace_is_set_up_once() -> None:
     H, c, A, lower, upper = random_qp(rng)
     for _ in range(5):
         workspace.solve(H, c + rng.normal(size=len(c)), A, lower, upper)
+    assert workspace.setups == 1
+
+
+def test_in_place_solves_are_osqps_own_update_and_solve() -> None:
+    """The workspace drives OSQP's compiled solver itself; over a warm-started sequence of QPs (every
+    row finite, as many as the slots, one stage at eps: nothing packed or staged), its solutions are
+    bitwise those of ``osqp.OSQP``'s own ``update`` and ``solve`` given the same data."""
+    rng = np.random.default_rng(4)
+    n, k = 6, 8
+    workspace = OsqpWorkspace(coarse_eps=None, slots=n + k)
+    wrapper = osqp.OSQP()
+    rows, cols = np.triu_indices(n)
+    order = np.lexsort((rows, cols))
+    rows, cols = rows[order], cols[order]
+    for step in range(12):
+        H, c, A, lower, upper = random_qp(rng, n, k)
+        lower[n + 1], upper[n + 2] = -1.0, 1.0  # every row finite: none packed away
+        x = workspace.solve(H, c, A, lower, upper, violation=1.0)
+        if step == 0:  # every entry of A in the pattern, as the workspace's layout has it
+            dense = sp.csc_matrix(np.ones_like(A))
+            dense.data[:] = A.ravel(order="F")
+            wrapper.setup(
+                P=sp.csc_matrix((H[rows, cols], (rows, cols)), shape=(n, n)),
+                q=c,
+                A=dense,
+                l=lower,
+                u=upper,
+                verbose=False,
+                polishing=True,
+                eps_abs=1e-9,
+                eps_rel=1e-9,
+                max_iter=workspace.max_iter,
+                warm_starting=True,
+            )
+        else:
+            wrapper.update(q=c, l=lower, u=upper, Px=H[rows, cols], Ax=A.ravel(order="F"))
+        np.testing.assert_array_equal(x, wrapper.solve(raise_error=False).x)
     assert workspace.setups == 1
 
 

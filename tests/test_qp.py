@@ -14,6 +14,7 @@ from qpmp import bench
 from qpmp import dualquat as dq
 from qpmp.collision import CollisionChecker
 from qpmp.planners import BMatrixStep, StepRequest
+from qpmp.planners.backends import OsqpWorkspace
 from qpmp.planners.limits import CollisionBlock
 from qpmp.planners.qp import QpOptions, QpStep, default_blocks
 
@@ -223,25 +224,25 @@ def test_one_osqp_workspace_per_plan(monkeypatch: pytest.MonkeyPatch) -> None:
     """One workspace, updated in place; set up again only to grow its slots (the rows with a finite
     side outgrew them), so the layouts it was set up with grow strictly."""
     layouts: list[int] = []
-    calls = {"update": 0}
-    setup, update = osqp.OSQP.setup, osqp.OSQP.update
+    calls = {"solve": 0}
+    setup, solve = osqp.OSQP.setup, OsqpWorkspace.solve
 
     def counting_setup(self: osqp.OSQP, *args: Any, **kwargs: Any) -> Any:
         layouts.append(len(kwargs["l"]))
         return setup(self, *args, **kwargs)
 
-    def counting_update(self: osqp.OSQP, *args: Any, **kwargs: Any) -> Any:
-        calls["update"] += 1
-        return update(self, *args, **kwargs)
+    def counting_solve(self: OsqpWorkspace, *args: Any, **kwargs: Any) -> Any:
+        calls["solve"] += 1
+        return solve(self, *args, **kwargs)
 
     monkeypatch.setattr(osqp.OSQP, "setup", counting_setup)
-    monkeypatch.setattr(osqp.OSQP, "update", counting_update)
+    monkeypatch.setattr(OsqpWorkspace, "solve", counting_solve)
     task = qpmp.Task.load("report_elbow_direct")
     traj = qpmp.plan(task, method="qp")
     assert layouts and all(a < b for a, b in itertools.pairwise(layouts))
     assert layouts[-1] < len(QpStep.for_scene(task.robot, task.obstacles).stack.names)  # fewer than every row
-    assert calls["update"] > 20
-    assert traj.steps > calls["update"] + len(layouts)  # steps where no row binds skip the solver
+    assert calls["solve"] - len(layouts) > 20  # the solves on a workspace updated in place
+    assert traj.steps > calls["solve"]  # steps where no row binds skip the solver
 
 
 @pytest.mark.parametrize("robot_name", ["elbow6", "baxter_left"])

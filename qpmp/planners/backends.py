@@ -31,6 +31,7 @@ SPARSE_SOLVERS = ("clarabel", "osqp")  # qpsolvers back-ends that want sparse ma
 # rows over this (ADMM's stop is relative as well as absolute: a row broken by 1.3e-6 was seen
 # inactive at a 1e-6 stop, and OSQP then has no active set to polish)
 POLISH_MARGIN = 10.0
+OSQP_INFTY = float(osqp.constant("OSQP_INFTY"))  # OSQP's infinity: bounds are clipped to it
 
 
 class SolverError(QpmpError):
@@ -50,6 +51,11 @@ class QpBackend(Protocol):
 
 class OsqpWorkspace:
     """One persistent OSQP workspace: ``setup`` on the first call, ``update`` + warm start after.
+
+    The updates and solves go to the compiled solver that ``osqp.OSQP`` wraps, with what
+    ``OSQP.update`` and ``OSQP.solve`` would pass it (bounds clipped to OSQP's infinity): the
+    wrapper's own work, bookkeeping for OSQP's derivatives and a namespace of every statistic, is
+    14 of the 52 µs of an update and solve of a 7-joint QP with 32 rows.
 
     Rows open on both sides (``±inf``) say nothing, and the QP step's layout has many of them (a
     row for every pair, finite only near the pair: at a binding step of ``report_baxter_executable``
@@ -149,28 +155,32 @@ class OsqpWorkspace:
             self._polishing, self._eps_now = polish, first
             self.setups += 1
         else:
-            self._solver.update(q=c, l=l_packed, u=u_packed, Px=Px, Ax=Ax)
+            solver = self._solver._solver  # the compiled solver (see the class's text)
+            l_packed, u_packed = np.maximum(l_packed, -OSQP_INFTY), np.minimum(u_packed, OSQP_INFTY)
+            solver.update_data_vec(q=c, l=l_packed, u=u_packed)
+            solver.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
             if polish != self._polishing:
                 self._solver.update_settings(polishing=polish)
                 self._polishing = polish
             self._tolerance(first)
-        result = self._solver.solve(raise_error=False)
-        if first != self.eps and (not _solved(result) or result.info.status_polish != 1):
+        solver = self._solver._solver
+        solver.solve()
+        info = solver.info
+        if first != self.eps and (not _solved(info) or info.status_polish != 1):
             self._tolerance(self.eps)  # the polish failed: ADMM on to eps, from where it stopped
-            result = self._solver.solve(raise_error=False)
+            solver.solve()
+            info = solver.info
             self.continued += 1
-        if not _solved(result):
-            raise SolverError(f"OSQP: {result.info.status}")
-        if result.info.prim_res > self.inaccurate_tol:  # (a solved one is within eps)
-            raise SolverError(f"OSQP: {result.info.status}, primal residual {result.info.prim_res:.1e}")
+        if not _solved(info):
+            raise SolverError(f"OSQP: {info.status}")
+        if info.prim_res > self.inaccurate_tol:  # (a solved one is within eps)
+            raise SolverError(f"OSQP: {info.status}, primal residual {info.prim_res:.1e}")
         self.solves += 1
-        return np.asarray(result.x, dtype=float)
+        return np.asarray(solver.solution.x, dtype=float)  # (a new array each solve)
 
 
-def _solved(result: Any) -> bool:
-    return bool(
-        result.info.status_val in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
-    )
+def _solved(info: Any) -> bool:
+    return bool(info.status_val in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE))
 
 
 class QpsolversBackend:
