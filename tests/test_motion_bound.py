@@ -296,7 +296,7 @@ def test_rows_hold_only_when_every_row_holds(name: str) -> None:
     ):
         rows, reference = make(), make()
         for q in path:
-            rows.distances(q, False, 0.0099)  # as the guard leaves it
+            rows.cache.distance_bounds(q, False, 0.0099)  # as the guard leaves it
             for scale in (1e-4, 3e-3, 3e-2, 0.3):
                 x = rng.normal(size=robot.n) * scale
                 holds = rows.holds(q, False, x, 0.0)

@@ -484,7 +484,7 @@ class JointVelocityBlock(BoundBlock):
 
 class PairBlock(RowBlock):
     """What the obstacle and the own-body blocks share: rows of pairs (``collisions``, with
-    ``distances``, ``settings`` and ``pair_names``) that count the product while it is carried,
+    ``cache``, ``settings`` and ``pair_names``) that count the product while it is carried,
     screened at binding steps (:meth:`fill_screened`, :meth:`widen`), and the guard of
     :func:`guard_step` on every pair as the post-step check."""
 
