@@ -29,6 +29,7 @@ on, one bounding sphere per geom first picks the boxes that get the chains.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -42,6 +43,7 @@ from qpmp.scene import PRODUCT_GEOM, Box, Product
 
 # Core distances below this count as touching: the normal comes from the deep-penetration path.
 _TOUCH = 1e-9
+_UNSET = sys.float_info.max  # a DistanceResult's min_distance before any query
 SUB_SPHERES = 4  # spheres per capsule in the pre-filter
 BROADPHASE_OBSTACLES = 8  # from this many obstacles on, the pre-filter starts with one sphere per geom
 AXIS_SAMPLES = 5  # spheres along a capsule's axis that add collision rows (qpmp.planners.limits)
@@ -226,9 +228,9 @@ class CollisionChecker:
         self._shape_objects = [fcl.CollisionObject(prim, fcl.Transform()) for _, prim, _ in cores]
         self._inflation = np.array([radius for _, _, radius in cores])
         self._axis_sphere = [fcl.CollisionObject(fcl.Sphere(g.size[0]), fcl.Transform()) for g in self.geoms]
-        # the axis spheres' offsets from a capsule's centre along its axis, t · half-length
+        # the axis spheres' offsets from a capsule's centre along its axis, t · half-length (k, 1)
         self._axis_offsets = [
-            [t * g.size[1] for t in np.linspace(-1.0, 1.0, AXIS_SAMPLES)] for g in self.geoms
+            np.array([[t * g.size[1]] for t in np.linspace(-1.0, 1.0, AXIS_SAMPLES)]) for g in self.geoms
         ]
         self._core_half = np.array([g.size[1] if g.shape == "capsule" else 0.0 for g in self.geoms])
         self._is_box = np.array([g.shape == "box" for g in self.geoms], dtype=bool)
@@ -297,6 +299,7 @@ class CollisionChecker:
         self._skipped[self._skip] = True
         self._plain_request = fcl.DistanceRequest(enable_nearest_points=True)
         self._signed_request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
+        self._result = fcl.DistanceResult()  # reused by the plain queries (_pair, axis_samples)
 
     @property
     def n_pairs(self) -> int:
@@ -361,12 +364,15 @@ class CollisionChecker:
         centre inside it.
         """
         g, o = self.geom_index[pairs], self.obstacle_index[pairs]
-        c, R, box_c, box_h = centres[g], rotations[g], self._box_centre[o], self._box_half[o]
-        tip_in = np.all(np.abs(c + self._core_half[g, None] * R[:, :, 2] - box_c) <= box_h, axis=-1)
+        c, box_c, box_h = centres[g], self._box_centre[o], self._box_half[o]
+        tip_in = np.all(np.abs(c + self._core_half[g, None] * rotations[g, :, 2] - box_c) <= box_h, axis=-1)
+        is_box = self._is_box[g]
+        if not is_box.any():  # (capsules and spheres only: most calls)
+            return tip_in
         centre_in = np.all(np.abs(c - box_c) <= box_h, axis=-1)
-        local = np.einsum("pji,pj->pi", R, box_c - c)
+        local = np.einsum("pji,pj->pi", rotations[g], box_c - c)
         holds = np.all(np.abs(local) <= self._box_geom_half[g], axis=-1)
-        return np.where(self._is_box[g], centre_in | holds, tip_in)
+        return np.where(is_box, centre_in | holds, tip_in)
 
     def geom_poses(self, q: ArrayLike) -> tuple[Array, Array]:
         """World positions (k, 3) and rotations (k, 3, 3) of every geom, the product's last
@@ -495,7 +501,14 @@ class CollisionChecker:
         other) lie inside the capsule, so each distance bounds the capsule's from above. Where the
         segment lies parallel to a box face or edge, the capsule's closest points form a whole
         interval and one witness point's gradient misses how a rotation brings the rest closer;
-        the spheres' gradients see it. Empty for spheres and boxes.
+        the spheres' gradients see it. Empty for spheres and boxes. (:meth:`axis_samples` gives
+        the same as arrays.)
+        """
+        return list(zip(*self.axis_samples(q, pair), strict=True))
+
+    def axis_samples(self, q: ArrayLike, pair: int) -> tuple[Array, Array, Array]:
+        """:meth:`axis_distances` as arrays: distances (k,), witness points and normals (k, 3); k is
+        AXIS_SAMPLES for a capsule's pair, 0 otherwise.
 
         FCL's plain sphere–box distance is closed-form and exact; its signed one (GJK and EPA) is
         off by up to 0.5 mm in the distance and 7 mm in the witness points (3000 spheres within
@@ -503,33 +516,46 @@ class CollisionChecker:
         meets the box, where the plain one reads -1.
         """
         g, o = int(self.geom_index[pair]), int(self.obstacle_index[pair])
-        geom = self.geoms[g]
-        if geom.shape != "capsule":
-            return []
+        if self.geoms[g].shape != "capsule":
+            return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
         pos, rot = self.geom_poses(q)
-        middle, axis, sphere, box = pos[g], rot[g][:, 2], self._axis_sphere[g], self._obstacle_shapes[o]
-        out = []
-        for offset in self._axis_offsets[g]:
-            sphere.setTranslation(middle + offset * axis)
-            result = fcl.DistanceResult()
-            d = fcl.distance(sphere, box, self._plain_request, result)
-            if d <= 0.0:
-                result = fcl.DistanceResult()
-                d = fcl.distance(sphere, box, self._signed_request, result)
-            a, b = (np.asarray(x, dtype=float) for x in result.nearest_points)
-            n = (a - b) / d if abs(d) > _TOUCH else box_face_normal(self.obstacles[o], b)
-            out.append((float(d), a, n))
-        return out
+        centres = self._axis_offsets[g] * rot[g][:, 2]
+        centres += pos[g]
+        sphere, box, result = self._axis_sphere[g], self._obstacle_shapes[o], self._result
+        d = np.empty(AXIS_SAMPLES)
+        points: list[list[Array]] = []
+        for k, centre in enumerate(centres):
+            sphere.setTranslation(centre)
+            result.min_distance = _UNSET
+            dist = fcl.distance(sphere, box, self._plain_request, result)
+            if dist <= 0.0:
+                result.min_distance = _UNSET
+                dist = fcl.distance(sphere, box, self._signed_request, result)
+            d[k] = dist
+            points.append(result.nearest_points)
+        ends = np.array(points)
+        a, b = ends[:, 0], ends[:, 1]
+        touching = np.abs(d) <= _TOUCH
+        n = a - b
+        if touching.any():
+            n[touching] = [box_face_normal(self.obstacles[o], b[k]) for k in np.flatnonzero(touching)]
+            d_safe = np.where(touching, 1.0, d)
+        else:
+            d_safe = d
+        n /= d_safe[:, None]
+        return d, a, n
 
     def _pair(
         self, g: int, o: int, contained: bool, pose: fcl.Transform
     ) -> tuple[float, Array, Array, Array]:
-        result = fcl.DistanceResult()
+        result = self._result
+        result.min_distance = _UNSET  # (FCL's binding keeps the smaller of it and the pair's)
         d_core = fcl.distance(self._core_objects[g], self._obstacle_meshes[o], self._plain_request, result)
-        a, b = (np.asarray(x, dtype=float) for x in result.nearest_points)
+        a, b = result.nearest_points  # new arrays each query
         radius = self._inflation[g]
         if d_core > _TOUCH and not contained:
-            n = (a - b) / d_core
+            n = a - b
+            n /= d_core
             return d_core - radius, a - radius * n, b, n
         # The core touches or enters the box: penetration deeper than the radius.
         self._shape_objects[g].setTransform(pose)

@@ -249,7 +249,7 @@ class Robot:
     def point_jacobian(self, q: ArrayLike, body: int | str, point: ArrayLike) -> Array:
         """3×n Jacobian of the world-frame velocity of ``point`` (world coordinates) fixed to ``body``."""
         self.forward(q)
-        bid = self.model.body(body).id
+        bid = body if isinstance(body, int) and 0 <= body < self.model.nbody else self.model.body(body).id
         jacp = np.zeros((3, self.model.nv))
         mujoco.mj_jac(self.model, self.data, jacp, None, np.asarray(point, dtype=float), bid)
         return jacp

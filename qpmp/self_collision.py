@@ -116,7 +116,9 @@ def segment_distances(p1: Array, q1: Array, p2: Array, q2: Array) -> tuple[Array
     t = _unit_clamp(t)
     c1 = p1 + s[:, None] * d1
     c2 = p2 + t[:, None] * d2
-    return c1, c2, np.linalg.norm(c1 - c2, axis=1)
+    gap = c1 - c2
+    gap *= gap
+    return c1, c2, np.sqrt(np.add.reduce(gap, axis=1))  # np.linalg.norm(c1 - c2, axis=1), its own sum
 
 
 def _unit_clamp(x: Array) -> Array:

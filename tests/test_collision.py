@@ -249,4 +249,7 @@ def test_axis_spheres_read_the_closed_form_sphere_box_distance(elbow: qpmp.Robot
                 else:  # meeting the box: FCL's EPA depth is approximate, its sign is not
                     assert dist < 0.0
                     depth_errors.append(abs(dist - ref[0]))
+                    # the signed query's own witness on the sphere (its points are off by millimetres)
+                    sphere_centre = centre + t * axis
+                    assert abs(np.linalg.norm(point - sphere_centre) - geom.size[0]) < 0.01
     assert apart > 50 and depth_errors and max(depth_errors) < 1e-3

@@ -105,6 +105,8 @@ class OsqpWorkspace:
         self._polishing = True
         self._eps_now = eps
         self._P_index: tuple[NDArray[np.intp], NDArray[np.intp]] | None = None
+        self._packed = _open_rows(0, 0)  # the rows with a finite side, packed: A, lower, upper
+        self._filled = 0  # rows of the packed buffers written by the last solve
 
     def _tolerance(self, eps: float) -> None:
         assert self._solver is not None
@@ -127,13 +129,20 @@ class OsqpWorkspace:
         P_rows, P_cols = self._P_index
         Px = H[P_rows, P_cols]
         live = np.flatnonzero(np.isfinite(lower) | np.isfinite(upper))
-        if len(live) > self.slots:
-            self.slots, self._solver = max(len(live), int(np.ceil(1.5 * self.slots))), None
-        A_packed = np.zeros((self.slots, n))
-        l_packed, u_packed = np.full(self.slots, -np.inf), np.full(self.slots, np.inf)
         k = len(live)
+        if k > self.slots:
+            self.slots, self._solver = max(k, int(np.ceil(1.5 * self.slots))), None
+        if self._solver is None or self._packed[0].shape != (self.slots, n):
+            self._packed = _open_rows(self.slots, n)
+            self._filled = 0
+        A_packed, l_packed, u_packed = self._packed
         A_packed[:k], l_packed[:k], u_packed[:k] = A[live], lower[live], upper[live]
-        Ax = A_packed.ravel(order="F")
+        if k < self._filled:  # the rows packed last time beyond these are opened again
+            A_packed[k : self._filled], l_packed[k : self._filled], u_packed[k : self._filled] = _OPEN
+        self._filled = k
+        np.maximum(l_packed, -OSQP_INFTY, out=l_packed)  # as OSQP's own update and set-up clip them
+        np.minimum(u_packed, OSQP_INFTY, out=u_packed)
+        Ax = A_packed.ravel(order="F")  # (a view: the buffer is column-major)
         if self._solver is None:
             P_csc = sp.csc_matrix((Px, (P_rows, P_cols)), shape=(n, n))
             A_csc = sp.csc_matrix(np.ones_like(A_packed))
@@ -156,7 +165,6 @@ class OsqpWorkspace:
             self.setups += 1
         else:
             solver = self._solver._solver  # the compiled solver (see the class's text)
-            l_packed, u_packed = np.maximum(l_packed, -OSQP_INFTY), np.minimum(u_packed, OSQP_INFTY)
             solver.update_data_vec(q=c, l=l_packed, u=u_packed)
             solver.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
             if polish != self._polishing:
@@ -177,6 +185,15 @@ class OsqpWorkspace:
             raise SolverError(f"OSQP: {info.status}, primal residual {info.prim_res:.1e}")
         self.solves += 1
         return np.asarray(solver.solution.x, dtype=float)  # (a new array each solve)
+
+
+_OPEN = (0.0, -OSQP_INFTY, OSQP_INFTY)  # an open row: no coefficients, no bound
+
+
+def _open_rows(slots: int, n: int) -> tuple[Array, Array, Array]:
+    """``slots`` open rows over ``n`` variables: ``A`` (column-major, as OSQP's CSC data reads
+    it), lower and upper bounds."""
+    return np.zeros((slots, n), order="F"), np.full(slots, _OPEN[1]), np.full(slots, _OPEN[2])
 
 
 def _solved(info: Any) -> bool:

@@ -432,11 +432,11 @@ class CollisionRows(PairRows[Distances]):
             active.append(k)
             if d >= s.d_safe + AXIS_ROW_BAND:
                 continue  # far enough that the witness row's slack covers its ambiguity
-            samples = self.checker.axis_distances(q, int(pair))
-            for e, (d_end, point, normal) in enumerate(samples, start=1):
-                C[k + e] = normal @ self.robot.point_jacobian(q, body, point)
-                lo[k + e] = -s.gain * (d_end - s.d_safe)
-                active.append(k + e)
+            d_ends, points, normals = self.checker.axis_samples(q, int(pair))
+            for e in range(len(d_ends)):
+                C[k + 1 + e] = normals[e] @ self.robot.point_jacobian(q, body, points[e])
+            lo[k + 1 : k + 1 + len(d_ends)] = -s.gain * (d_ends - s.d_safe)
+            active += range(k + 1, k + 1 + len(d_ends))
         return C, lo, np.array(active, dtype=np.intp)
 
 
