@@ -293,6 +293,7 @@ class CollisionChecker:
         n_geom, n_obs = len(self.geoms), len(self.obstacles)
         self.geom_index = np.repeat(np.arange(n_geom), n_obs)
         self.obstacle_index = np.tile(np.arange(n_obs), n_geom)
+        self._pair_geom, self._pair_obstacle = self.geom_index.tolist(), self.obstacle_index.tolist()
         self._product_pairs = self.geom_index == len(geoms) - 1 if product is not None else None
         self._skip = np.flatnonzero(skip) if skip is not None else np.zeros(0, dtype=np.intp)
         self._skipped = np.zeros(self.n_pairs, dtype=bool)
@@ -486,7 +487,7 @@ class CollisionChecker:
                 contained = set(overlapping[self.contained(pos, rot, overlapping)].tolist())
         placed: dict[int, fcl.Transform] = {}
         for pair in near:
-            g, o = int(self.geom_index[pair]), int(self.obstacle_index[pair])
+            g, o = self._pair_geom[pair], self._pair_obstacle[pair]
             if g not in placed:
                 placed[g] = fcl.Transform(rot[g], pos[g])
                 self._core_objects[g].setTransform(placed[g])
@@ -515,7 +516,7 @@ class CollisionChecker:
         3 cm of a box), and three times slower. The signed query is asked only for a sphere that
         meets the box, where the plain one reads -1.
         """
-        g, o = int(self.geom_index[pair]), int(self.obstacle_index[pair])
+        g, o = self._pair_geom[pair], self._pair_obstacle[pair]
         if self.geoms[g].shape != "capsule":
             return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
         pos, rot = self.geom_poses(q)

@@ -248,10 +248,15 @@ class Robot:
 
     def point_jacobian(self, q: ArrayLike, body: int | str, point: ArrayLike) -> Array:
         """3×n Jacobian of the world-frame velocity of ``point`` (world coordinates) fixed to ``body``."""
+        return self.point_jacobians(q, body, np.asarray(point, dtype=float)[None])[0]
+
+    def point_jacobians(self, q: ArrayLike, body: int | str, points: Array) -> Array:
+        """:meth:`point_jacobian` of each of ``points`` (k, 3), all fixed to ``body``: (k, 3, n)."""
         self.forward(q)
         bid = body if isinstance(body, int) and 0 <= body < self.model.nbody else self.model.body(body).id
-        jacp = np.zeros((3, self.model.nv))
-        mujoco.mj_jac(self.model, self.data, jacp, None, np.asarray(point, dtype=float), bid)
+        jacp = np.zeros((len(points), 3, self.model.nv))
+        for k, point in enumerate(points):
+            mujoco.mj_jac(self.model, self.data, jacp[k], None, point, bid)
         return jacp
 
     def geom_poses(self, q: ArrayLike) -> tuple[Array, Array]:

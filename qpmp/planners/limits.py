@@ -385,9 +385,9 @@ class CollisionRows(PairRows[Distances]):
             self.names.append(label)
             if self.checker.geoms[g].shape == "capsule":
                 self.names += [f"{label} axis point {end}" for end in range(1, AXIS_SAMPLES + 1)]
-        self._witness_row = np.array(witness_row, dtype=np.intp)
-        self._body = np.array([g.body_id for g in self.checker.geoms], dtype=np.intp)
+        self._witness_row = witness_row  # (lists: the rows' loop reads them entry by entry)
         c = self.checker
+        self._pair_body = [c.geoms[g].body_id for g in c.geom_index.tolist()]
         motion = PairMotion(
             joint_reach(robot, c.geoms, product)[c.geom_index],
             np.array([g.bounding_radius for g in c.geoms]),
@@ -425,16 +425,16 @@ class CollisionRows(PairRows[Distances]):
         dist = self.cache(q, carrying, pairs=pairs)
         near = _near(dist.exact, dist.distance, s.d_influence, pairs)
         for pair in near.tolist():
-            k, d = int(self._witness_row[pair]), float(dist.distance[pair])
-            body = int(self._body[dist.geom[pair]])
+            k, d, body = self._witness_row[pair], float(dist.distance[pair]), self._pair_body[pair]
             C[k] = dist.normal[pair] @ self.robot.point_jacobian(q, body, dist.point_robot[pair])
             lo[k] = -s.gain * (d - s.d_safe)
             active.append(k)
             if d >= s.d_safe + AXIS_ROW_BAND:
                 continue  # far enough that the witness row's slack covers its ambiguity
-            d_ends, points, normals = self.checker.axis_samples(q, int(pair))
+            d_ends, points, normals = self.checker.axis_samples(q, pair)
+            jacobians = self.robot.point_jacobians(q, body, points)
             for e in range(len(d_ends)):
-                C[k + 1 + e] = normals[e] @ self.robot.point_jacobian(q, body, points[e])
+                C[k + 1 + e] = normals[e] @ jacobians[e]
             lo[k + 1 : k + 1 + len(d_ends)] = -s.gain * (d_ends - s.d_safe)
             active += range(k + 1, k + 1 + len(d_ends))
         return C, lo, np.array(active, dtype=np.intp)
@@ -617,9 +617,10 @@ class SelfCollisionRows(PairRows[PairDistances]):
         self.checker = SelfCollisionChecker(robot, product)
         c = self.checker
         self.pair_names = [f"{kind} {name}" for kind, name in zip(c.kind, c.pair_names, strict=True)]
-        self._body_a = np.array([c.geoms[a].body_id for a in c.a], dtype=np.intp)
-        self._body_b = np.array([c.geoms[b].body_id for b in c.b], dtype=np.intp)
-        self._static_b = np.array([c.geoms[b].static for b in c.b], dtype=bool)
+        # per pair, read entry by entry in the rows' loop
+        self._body_a = [c.geoms[a].body_id for a in c.a.tolist()]
+        self._body_b = [c.geoms[b].body_id for b in c.b.tolist()]
+        self._static_b = [c.geoms[b].static for b in c.b.tolist()]
         motion = PairMotion(
             pair_reach(joint_reach(robot, c.geoms, product), c.a, c.b, revolution_joints(robot, c.geoms)),
             np.array([g.bounding_radius for g in c.geoms]),
@@ -651,9 +652,9 @@ class SelfCollisionRows(PairRows[PairDistances]):
         dist = self.cache(q, carrying, pairs=pairs)
         active = _near(dist.exact, dist.distance, s.d_influence, pairs)
         for k in active.tolist():
-            jac = self.robot.point_jacobian(q, int(self._body_a[k]), dist.point_a[k])
+            jac = self.robot.point_jacobian(q, self._body_a[k], dist.point_a[k])
             if not self._static_b[k]:
-                jac -= self.robot.point_jacobian(q, int(self._body_b[k]), dist.point_b[k])
+                jac -= self.robot.point_jacobian(q, self._body_b[k], dist.point_b[k])
             C[k] = dist.normal[k] @ jac
             lo[k] = -s.gain * (dist.distance[k] - s.d_safe)
         return C, lo, active
