@@ -148,12 +148,17 @@ def product_geom(robot: Robot, product: Product) -> CollisionGeom:
     )
 
 
-def product_pose(robot: Robot, product: Product) -> tuple[Array, Array]:
-    """World position and rotation of the carried product's centre, from ``robot.data`` (call
-    ``robot.forward(q)`` first)."""
+def product_pose(
+    robot: Robot, product: Product, out: tuple[Array, Array] | None = None
+) -> tuple[Array, Array]:
+    """World position (3,) and rotation (3, 3) of the carried product's centre, from ``robot.data``
+    (call ``robot.forward(q)`` first); written into ``out`` if given."""
     tool = robot.tool_site
-    R = robot.data.site_xmat[tool].reshape(3, 3)
-    return robot.data.site_xpos[tool] + R @ product.offset, R
+    position, rotation = out if out is not None else (np.empty(3), np.empty((3, 3)))
+    rotation[:] = robot.data.site_xmat[tool].reshape(3, 3)
+    np.matmul(rotation, product.offset, out=position)
+    position += robot.data.site_xpos[tool]
+    return position, rotation
 
 
 class GeomPoses:
@@ -183,7 +188,7 @@ class GeomPoses:
         data.geom_xpos.take(self._geom_ids, axis=0, out=self.pos[:n])
         data.geom_xmat.take(self._geom_ids, axis=0, out=self._mat[:n])
         if self.product is not None:
-            self.pos[-1], self.rot[-1] = product_pose(self.robot, self.product)
+            product_pose(self.robot, self.product, out=(self.pos[-1], self.rot[-1]))
         self._key = key
         return self.pos, self.rot
 

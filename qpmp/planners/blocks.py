@@ -205,7 +205,7 @@ class BlockStack:
         """Whether no row at ``request`` is broken by ``dtheta`` by more than ``tol``: the bound rows
         computed (:meth:`fill_bounds`) and checked, every other block by its :meth:`RowBlock.holds`."""
         lower, upper = self.fill_bounds(request)
-        if np.any(lower - dtheta > tol) or np.any(dtheta - upper > tol):
+        if (lower - dtheta > tol).any() or (dtheta - upper > tol).any():
             return False
         return all(block.holds(request, dtheta, tol) for block in self.row_blocks)
 

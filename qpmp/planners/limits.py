@@ -531,7 +531,7 @@ class PairBlock(RowBlock):
     ) -> NDArray[np.intp] | None:
         """After :meth:`fill_screened`: adds the rows of the pairs left out that might not hold for
         ``dtheta`` and returns the rows that can bind; None when every pair left out holds."""
-        if self._screened is None or np.all(np.abs(dtheta) <= self._screen_step):
+        if self._screened is None or (np.abs(dtheta) <= self._screen_step).all():
             return None  # every pair left out is sure for a step as large in every joint
         rows = self.collisions
         more = uncertain_pairs(rows.cache, rows.settings, request.q, self.carrying(request), dtheta)
