@@ -20,6 +20,7 @@ reported as that bound, ``exact = False``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import fcl
@@ -34,6 +35,7 @@ from qpmp.scene import Box, Product
 
 _TOUCH = 1e-9
 _EPS = 1e-12
+FEW_PAIRS = 8  # up to this many pairs, segment_distances works on Python floats
 
 
 @dataclass(frozen=True)
@@ -94,7 +96,11 @@ def collision_pairs(robot: Robot, product: Product | None = None) -> list[tuple[
 
 def segment_distances(p1: Array, q1: Array, p2: Array, q2: Array) -> tuple[Array, Array, Array]:
     """Closest points of segments ``p1 q1`` and ``p2 q2`` (arrays of shape (P, 3)) and their
-    distances (Ericson, Real-Time Collision Detection, 5.1.9), vectorised; a segment may be a point."""
+    distances (Ericson, Real-Time Collision Detection, 5.1.9), vectorised; a segment may be a point.
+    Up to FEW_PAIRS pairs, the same arithmetic runs on Python floats (:func:`_few_segment_distances`):
+    a numpy call costs more than one pair's whole closed form."""
+    if len(p1) <= FEW_PAIRS:
+        return _few_segment_distances(p1, q1, p2, q2)
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
     a = np.einsum("ij,ij->i", d1, d1)
     e = np.einsum("ij,ij->i", d2, d2)
@@ -119,6 +125,51 @@ def segment_distances(p1: Array, q1: Array, p2: Array, q2: Array) -> tuple[Array
     gap = c1 - c2
     gap *= gap
     return c1, c2, np.sqrt(np.add.reduce(gap, axis=1))  # np.linalg.norm(c1 - c2, axis=1), its own sum
+
+
+def _few_segment_distances(p1: Array, q1: Array, p2: Array, q2: Array) -> tuple[Array, Array, Array]:
+    """:func:`segment_distances`, pair by pair in Python floats, operation for operation as the
+    arrays' version (its dot products sum as numpy's ``einsum`` does: the first and third terms
+    first), so that both give the same bits."""
+    near_a: list[list[float]] = []
+    near_b: list[list[float]] = []
+    gaps: list[float] = []
+    for (x1, y1, z1), (x2, y2, z2), (x3, y3, z3), (x4, y4, z4) in zip(
+        p1.tolist(), q1.tolist(), p2.tolist(), q2.tolist(), strict=True
+    ):
+        d1x, d1y, d1z = x2 - x1, y2 - y1, z2 - z1
+        d2x, d2y, d2z = x4 - x3, y4 - y3, z4 - z3
+        rx, ry, rz = x1 - x3, y1 - y3, z1 - z3
+        a = (d1x * d1x + d1z * d1z) + d1y * d1y
+        e = (d2x * d2x + d2z * d2z) + d2y * d2y
+        f = (d2x * rx + d2z * rz) + d2y * ry
+        c = (d1x * rx + d1z * rz) + d1y * ry
+        b = (d1x * d2x + d1z * d2z) + d1y * d2y
+        ae = a * e
+        denom = ae - b * b
+        s = _clamp((b * f - c * e) / denom) if denom > _EPS * max(ae, _EPS) else 0.0
+        t = (b * s + f) / e if e > _EPS else 0.0
+        if e <= _EPS or t < 0.0:  # the second segment is a point, or s's nearest lies before it
+            s = _clamp(-c / a) if a > _EPS else 0.0
+        elif t > 1.0:
+            s = _clamp((b - c) / a) if a > _EPS else 0.0
+        t = _clamp(t)
+        ax, ay, az = x1 + s * d1x, y1 + s * d1y, z1 + s * d1z
+        bx, by, bz = x3 + t * d2x, y3 + t * d2y, z3 + t * d2z
+        gx, gy, gz = ax - bx, ay - by, az - bz
+        near_a.append([ax, ay, az])
+        near_b.append([bx, by, bz])
+        gaps.append(math.sqrt((gx * gx + gy * gy) + gz * gz))
+    return (
+        np.array(near_a).reshape(-1, 3),
+        np.array(near_b).reshape(-1, 3),
+        np.array(gaps, dtype=float),
+    )
+
+
+def _clamp(x: float) -> float:
+    """``x`` clamped to [0, 1] (as :func:`_unit_clamp`)."""
+    return min(max(x, 0.0), 1.0)
 
 
 def _unit_clamp(x: Array) -> Array:

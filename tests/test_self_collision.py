@@ -8,17 +8,26 @@ import pytest
 
 import qpmp
 from qpmp.planners.limits import CollisionSettings, SelfCollisionRows
-from qpmp.self_collision import SelfCollisionChecker, collision_pairs, segment_distances
+from qpmp.self_collision import FEW_PAIRS, SelfCollisionChecker, collision_pairs, segment_distances
 from tests.conftest import check_pair_subset_queries
 
 
-def test_segment_distances_match_a_dense_search() -> None:
-    rng = np.random.default_rng(0)
-    p1, q1, p2, q2 = (rng.normal(size=(300, 3)) for _ in range(4))
-    q2[:50] = p2[:50]  # points
-    q1[50:80] = p1[50:80]
-    q2[100:150] = p2[100:150] + (q1[100:150] - p1[100:150])  # parallel
-    c1, c2, d = segment_distances(p1, q1, p2, q2)
+def _segments(rng: np.random.Generator, count: int) -> tuple[np.ndarray, ...]:
+    """Random segment pairs, among them points and parallel pairs."""
+    p1, q1, p2, q2 = (rng.normal(size=(count, 3)) for _ in range(4))
+    q2[: count // 6] = p2[: count // 6]  # points
+    q1[count // 6 : count // 4] = p1[count // 6 : count // 4]
+    q2[count // 3 : count // 2] = p2[count // 3 : count // 2] + (q1 - p1)[count // 3 : count // 2]  # parallel
+    return p1, q1, p2, q2
+
+
+@pytest.mark.parametrize("chunk", [300, 1, 3, FEW_PAIRS])
+def test_segment_distances_match_a_dense_search(chunk: int) -> None:
+    """Both of segment_distances' paths (arrays; Python floats up to FEW_PAIRS pairs) against a
+    dense sampling of both segments."""
+    p1, q1, p2, q2 = _segments(np.random.default_rng(0), 300)
+    parts = [segment_distances(*(x[k : k + chunk] for x in (p1, q1, p2, q2))) for k in range(0, 300, chunk)]
+    c1, c2, d = (np.concatenate(part) for part in zip(*parts, strict=True))
     np.testing.assert_allclose(np.linalg.norm(c1 - c2, axis=1), d, atol=1e-12)
     t = np.linspace(0.0, 1.0, 301)
     for i in range(300):
@@ -26,6 +35,20 @@ def test_segment_distances_match_a_dense_search() -> None:
         b = p2[i] + np.outer(t, q2[i] - p2[i])
         dense = np.min(np.linalg.norm(a[:, None] - b[None], axis=2))
         assert dense - 0.02 <= d[i] <= dense + 1e-12  # never above a sampled distance
+
+
+def test_few_segment_pairs_are_the_arrays_arithmetic() -> None:
+    """Up to FEW_PAIRS pairs the closed form runs on Python floats, operation for operation as on
+    arrays: the two agree to rounding (bit for bit where numpy's einsum sums three terms as the
+    floats' version does, the first and third first: so on this project's x86-64 machines)."""
+    p1, q1, p2, q2 = _segments(np.random.default_rng(1), 3000)
+    arrays = segment_distances(p1, q1, p2, q2)
+    few = [
+        segment_distances(*(x[k : k + FEW_PAIRS] for x in (p1, q1, p2, q2)))
+        for k in range(0, 3000, FEW_PAIRS)
+    ]
+    for whole, part in zip(arrays, zip(*few, strict=True), strict=True):
+        np.testing.assert_allclose(np.concatenate(part), whole, rtol=1e-14, atol=1e-15)
 
 
 @pytest.mark.parametrize("name", ["elbow6", "baxter_left"])
