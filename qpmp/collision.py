@@ -29,6 +29,7 @@ on, one bounding sphere per geom first picks the boxes that get the chains.
 
 from __future__ import annotations
 
+import functools
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -47,6 +48,10 @@ _UNSET = sys.float_info.max  # a DistanceResult's min_distance before any query
 SUB_SPHERES = 4  # spheres per capsule in the pre-filter
 BROADPHASE_OBSTACLES = 8  # from this many obstacles on, the pre-filter starts with one sphere per geom
 AXIS_SAMPLES = 5  # spheres along a capsule's axis that add collision rows (qpmp.planners.limits)
+# FCL shapes kept per shape and size (python-fcl's objects keep a reference to their geometry
+# and never free it themselves, so one geometry serves many objects): every checker of a plan,
+# and of every plan of a sweep, builds the robot's same ones.
+SHAPE_CACHE = 4096
 
 _CUBE_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
 _CUBE_TRIANGLES = np.array(
@@ -96,17 +101,35 @@ def _mesh(vertices: Array, triangles: NDArray[np.intp]) -> fcl.BVHModel:
 
 
 def box_mesh(size: ArrayLike) -> fcl.BVHModel:
-    """Triangle mesh (12 triangles) of a box with full extents ``size``, centred at the origin."""
-    return _mesh(_CUBE_CORNERS * (np.asarray(size, dtype=float) / 2.0), _CUBE_TRIANGLES)
+    """Triangle mesh (12 triangles) of a box with full extents ``size``, centred at the origin
+    (shared by every caller asking for that size: do not modify it)."""
+    return _box_mesh(*(float(v) for v in np.asarray(size, dtype=float)))
+
+
+@functools.lru_cache(maxsize=SHAPE_CACHE)
+def _box_mesh(x: float, y: float, z: float) -> fcl.BVHModel:
+    return _mesh(_CUBE_CORNERS * (np.array([x, y, z]) / 2.0), _CUBE_TRIANGLES)
+
+
+@functools.lru_cache(maxsize=SHAPE_CACHE)
+def box_shape(x: float, y: float, z: float) -> fcl.Box:
+    """FCL's box primitive of full extents ``(x, y, z)`` (shared, as :func:`box_mesh`)."""
+    return fcl.Box(x, y, z)
 
 
 def core_shapes(geom: CollisionGeom) -> tuple[fcl.BVHModel, fcl.CollisionGeometry, float]:
-    """The geom's core as a mesh, the geom itself as an FCL primitive, and the core's inflation radius."""
-    if geom.shape == "box":
-        size = 2.0 * np.asarray(geom.size)
-        return box_mesh(size), fcl.Box(*size), 0.0
-    radius = geom.size[0]
-    half = geom.size[1] if geom.shape == "capsule" else 0.0
+    """The geom's core as a mesh, the geom itself as an FCL primitive, and the core's inflation
+    radius (shared by the geoms of the same shape and size: every checker builds the same ones)."""
+    return _core_shapes(geom.shape, geom.size)
+
+
+@functools.lru_cache(maxsize=SHAPE_CACHE)
+def _core_shapes(shape: str, size: tuple[float, ...]) -> tuple[fcl.BVHModel, fcl.CollisionGeometry, float]:
+    if shape == "box":
+        full = 2.0 * np.asarray(size)
+        return box_mesh(full), box_shape(*full.tolist()), 0.0
+    radius = size[0]
+    half = size[1] if shape == "capsule" else 0.0
     segment = np.array([[0.0, 0.0, -half], [0.0, 0.0, half], [0.0, 0.0, half]])
     primitive = fcl.Capsule(radius, 2.0 * half) if half > 0.0 else fcl.Sphere(radius)
     return _mesh(segment, np.array([[0, 1, 2]])), primitive, radius
@@ -246,7 +269,8 @@ class CollisionChecker:
             fcl.CollisionObject(box_mesh(b.size), fcl.Transform(np.eye(3), b.center)) for b in self.obstacles
         ]
         self._obstacle_shapes = [
-            fcl.CollisionObject(fcl.Box(*b.size), fcl.Transform(np.eye(3), b.center)) for b in self.obstacles
+            fcl.CollisionObject(box_shape(*b.size.tolist()), fcl.Transform(np.eye(3), b.center))
+            for b in self.obstacles
         ]
         self._box_centre = np.array([b.center for b in self.obstacles]).reshape(-1, 3)
         self._box_half = np.array([b.half for b in self.obstacles]).reshape(-1, 3)

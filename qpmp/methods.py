@@ -32,7 +32,6 @@ from qpmp.planners.escape import OmplEscape, StateValidity
 from qpmp.planners.ik import posture_targets
 from qpmp.planners.loop import LoopOptions, StepRule
 from qpmp.planners.qp import QpOptions, QpStep, default_blocks
-from qpmp.self_collision import SelfCollisionChecker
 from qpmp.task import Task
 
 Builder = Callable[[Task, Any, LoopOptions], tuple[StepRule, dict[str, Any]]]
@@ -173,7 +172,8 @@ def build_qp(task: Task, options: QpOptions, loop: LoopOptions) -> tuple[QpStep,
     robot, product = task.robot, task.product
     checker = CollisionChecker(robot, task.obstacles, product)
     carrying = bool(product and product.carried(0))
-    start = checker.distances(task.start, carrying=carrying)
+    # exact only where the pre-filter allows an overlap (a pair it bounds at 0 or more does not overlap)
+    start = checker.distances(task.start, max_distance=0.0, carrying=carrying)
     worst = int(np.argmin(start.distance)) if start.distance.size else -1
     if worst >= 0 and start.distance[worst] < 0.0:
         geom = checker.geoms[start.geom[worst]].name
@@ -183,8 +183,17 @@ def build_qp(task: Task, options: QpOptions, loop: LoopOptions) -> tuple[QpStep,
             f"in collision: {geom} penetrates {task.obstacle_names[start.obstacle[worst]]} "
             f"by {-start.distance[worst]:.4f} m",
         )
-    own_checker = SelfCollisionChecker(robot, product)
-    own = own_checker.distances(task.start, carrying=carrying)
+    validity = StateValidity(
+        robot,
+        task.obstacles,
+        product,
+        options.d_safe,
+        options.d_safe_self if options.self_collision else -np.inf,
+        options.limit_margin,
+        options.constraints,
+    )
+    own_checker = validity.own  # (the escape's, and the IK targets' clearance)
+    own = own_checker.distances(task.start, max_distance=0.0, carrying=carrying)
     if own.distance.size and own.distance.min() < 0.0:
         k = int(np.argmin(own.distance))
         raise JointError(
@@ -201,15 +210,6 @@ def build_qp(task: Task, options: QpOptions, loop: LoopOptions) -> tuple[QpStep,
                     W[:3, 3].tolist(),
                     f"the tool point lies inside obstacle {task.obstacle_names[b]}",
                 )
-    validity = StateValidity(
-        robot,
-        task.obstacles,
-        product,
-        options.d_safe,
-        options.d_safe_self if options.self_collision else -np.inf,
-        options.limit_margin,
-        options.constraints,
-    )
     targets, t_ik = None, time.perf_counter()
     if options.wants_posture(robot):
         key = _posture_key(task, options)

@@ -3,6 +3,7 @@ field and the value, at once (a 2 s guard catches hangs), never a traceback from
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import time
@@ -15,6 +16,8 @@ import pytest
 
 import qpmp
 from qpmp import dualquat as dq
+from qpmp.collision import CollisionChecker
+from qpmp.self_collision import SelfCollisionChecker
 
 START6 = np.radians([3.0] * 6)
 
@@ -190,3 +193,32 @@ def test_the_cli_reports_bad_input_without_a_traceback(tmp_path: Path) -> None:
     result = subprocess.run([sys.executable, "-m", "qpmp", "plan", str(bad)], capture_output=True, text=True)
     assert result.returncode == 2
     assert "waypoints[0].rotation" in result.stderr and "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize("robot_name", ["elbow6", "baxter_left"])
+def test_a_start_in_collision_names_the_deepest_overlap(robot_name: str) -> None:
+    """The QP's set-up measures the start only where the pre-filter allows an overlap; the pair and
+    depth it reports are those of a full query (every pair exact), for the obstacles and the own body."""
+    robot = qpmp.Robot.load(robot_name)
+    rng = np.random.default_rng(5)
+    box = qpmp.Box((0.35, 0.35, 0.45), (0.3, 0.3, 0.3), name="crate")
+    own_checker, checker = SelfCollisionChecker(robot), CollisionChecker(robot, [box])
+    found = {"obstacle": False, "own": False}
+    for q in rng.uniform(robot.lower, robot.upper, size=(400, robot.n)):
+        full_own, full = own_checker.distances(q), checker.distances(q)
+        kind = "obstacle" if full.min_distance() < 0.0 else "own" if full_own.min_distance() < 0.0 else None
+        if kind is None or found[kind]:
+            continue
+        found[kind] = True
+        if kind == "obstacle":
+            k = int(np.argmin(full.distance))
+            expected = f"{checker.geoms[full.geom[k]].name} penetrates crate by {-full.distance[k]:.4f} m"
+        else:
+            k = int(np.argmin(full_own.distance))
+            expected = f"pair {own_checker.pair_names[k]} overlaps by {-full_own.distance[k]:.4f} m"
+        bad = qpmp.Task(robot=robot, start=q, waypoints=[robot.fk(robot.lower)], obstacles=[box])
+        with pytest.raises(qpmp.JointError, match=re.escape(expected)):
+            qpmp.plan(bad, method="qp")
+        if all(found.values()):
+            break
+    assert all(found.values())
