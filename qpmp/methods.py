@@ -192,7 +192,7 @@ def build_qp(task: Task, options: QpOptions, loop: LoopOptions) -> tuple[QpStep,
         options.limit_margin,
         options.constraints,
     )
-    own_checker = validity.own  # (the escape's, and the IK targets' clearance)
+    own_checker = validity.own  # (the escape's, the IK targets' clearance and the rows')
     own = own_checker.distances(task.start, max_distance=0.0, carrying=carrying)
     if own.distance.size and own.distance.min() < 0.0:
         k = int(np.argmin(own.distance))
@@ -231,7 +231,8 @@ def build_qp(task: Task, options: QpOptions, loop: LoopOptions) -> tuple[QpStep,
             if key is not None:
                 POSTURE_CACHE.put(key, targets)
     ik_time = time.perf_counter() - t_ik
-    rule = QpStep(robot, default_blocks(robot, task.obstacles, options, product), options, targets)
+    blocks = default_blocks(robot, task.obstacles, options, product, own_checker)
+    rule = QpStep(robot, blocks, options, targets)
     rule.ik_time = ik_time
     recorded = {"posture_targets": [None if t is None else t.tolist() for t in targets] if targets else None}
     if options.escape == "ompl":

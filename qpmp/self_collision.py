@@ -205,12 +205,10 @@ class SelfCollisionChecker:
         # Own-body pairs with an axis-aligned static box go to a CollisionChecker whose obstacles are
         # those boxes (its sphere-chain pre-filter is tighter than one bounding sphere per box).
         robot.forward(np.clip(np.zeros(robot.n), robot.lower, robot.upper))
+        frames = robot.data.geom_xmat[[g.geom_id for g in robot.collision_geoms]]
+        unturned = np.isclose(frames, np.eye(3).ravel()).all(axis=1)  # (np.allclose, geom by geom)
         aligned = [
-            k
-            for k, g in enumerate(robot.collision_geoms)
-            if g.static
-            and g.shape == "box"
-            and np.allclose(robot.data.geom_xmat[g.geom_id], np.eye(3).ravel())
+            k for k, g in enumerate(robot.collision_geoms) if g.static and g.shape == "box" and unturned[k]
         ]
         boxes = [
             Box(

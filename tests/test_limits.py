@@ -5,9 +5,17 @@ from __future__ import annotations
 import mink
 import mujoco
 import numpy as np
+import pytest
 
 import qpmp
-from qpmp.planners.limits import CollisionSettings, FclCollisionLimit, JointPositionLimit, JointVelocityLimit
+from qpmp.planners.limits import (
+    CollisionSettings,
+    FclCollisionLimit,
+    JointPositionLimit,
+    JointVelocityLimit,
+    SelfCollisionBlock,
+)
+from qpmp.self_collision import SelfCollisionChecker
 
 
 def mujoco_clearance(robot: qpmp.Robot, boxes: list[qpmp.Box], q: np.ndarray) -> float:
@@ -54,3 +62,16 @@ def test_mink_solve_ik_with_qpmp_limits_keeps_the_clearance(elbow: qpmp.Robot) -
     assert min(unconstrained) < 0.0
     assert min(clearances) >= settings.d_safe - 1e-3
     assert min(clearances) < settings.d_safe + 0.01  # the limit was engaged, not idle
+
+
+def test_the_own_body_rows_take_a_checker_only_for_their_robot_and_product() -> None:
+    """The set-up hands the rows the checker it built for the start and the escape; one built for
+    another robot or product is refused, and a matching one is used as it is."""
+    elbow, baxter = qpmp.Robot.load("elbow6"), qpmp.Robot.load("baxter_left")
+    product = qpmp.Product(0, 1, (0.06, 0.08, 0.05))
+    with pytest.raises(qpmp.OptionError, match="checker"):
+        SelfCollisionBlock(elbow, checker=SelfCollisionChecker(baxter))
+    with pytest.raises(qpmp.OptionError, match="checker"):
+        SelfCollisionBlock(elbow, product=product, checker=SelfCollisionChecker(elbow))
+    shared = SelfCollisionChecker(elbow, product)
+    assert SelfCollisionBlock(elbow, product=product, checker=shared).collisions.checker is shared

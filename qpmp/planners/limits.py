@@ -610,11 +610,17 @@ class SelfCollisionRows(PairRows[PairDistances]):
     points may move, so ``C[k] = n̂ᵀ (J_a(p_a) - J_b(p_b))``; rows of far pairs get ``lo = -inf``."""
 
     def __init__(
-        self, robot: Robot, settings: CollisionSettings | None = None, product: Product | None = None
+        self,
+        robot: Robot,
+        settings: CollisionSettings | None = None,
+        product: Product | None = None,
+        checker: SelfCollisionChecker | None = None,
     ) -> None:
         self.robot = robot
         self.settings = settings or CollisionSettings()
-        self.checker = SelfCollisionChecker(robot, product)
+        if checker is not None and (checker.robot is not robot or checker.product != product):
+            raise OptionError("checker", repr(checker.robot), "must be built for this robot and product")
+        self.checker = checker if checker is not None else SelfCollisionChecker(robot, product)
         c = self.checker
         self.pair_names = [f"{kind} {name}" for kind, name in zip(c.kind, c.pair_names, strict=True)]
         # per pair, read entry by entry in the rows' loop
@@ -676,8 +682,9 @@ class SelfCollisionBlock(PairBlock):
         settings: CollisionSettings | None = None,
         product: Product | None = None,
         slots: int = OWN_ROW_SLOTS,
+        checker: SelfCollisionChecker | None = None,
     ) -> None:
-        self.collisions = SelfCollisionRows(robot, settings, product)
+        self.collisions = SelfCollisionRows(robot, settings, product, checker)
         self.product = product
         self.slots = min(slots, self.collisions.n_rows)
         self.names = [f"own-body/self slot {k}" for k in range(self.slots)]

@@ -67,6 +67,7 @@ from qpmp.planners.limits import (
 from qpmp.planners.loop import Status, StepFailed, StepRequest
 from qpmp.robot import Robot
 from qpmp.scene import Box, Product
+from qpmp.self_collision import SelfCollisionChecker
 
 PERSISTENT = "osqp"
 SCREEN_ROUNDS = 4  # widenings of a screened fill before the QP step fills every row
@@ -226,16 +227,21 @@ class QpOptions:
 
 
 def default_blocks(
-    robot: Robot, obstacles: Sequence[Box], options: QpOptions, product: Product | None = None
+    robot: Robot,
+    obstacles: Sequence[Box],
+    options: QpOptions,
+    product: Product | None = None,
+    own_checker: SelfCollisionChecker | None = None,
 ) -> list[RowBlock]:
     """Joint position (with the margin), joint velocity, FCL obstacle and (unless switched off)
-    own-body and self collision blocks, then the user's."""
+    own-body and self collision blocks, then the user's; ``own_checker`` (for ``robot`` and
+    ``product``) is one the caller has built already."""
     return [
         JointPositionBlock(robot, options.limit_margin),
         JointVelocityBlock(robot),
         CollisionBlock(robot, obstacles, options.collision, product),
         *(
-            [SelfCollisionBlock(robot, options.self_collision_settings, product)]
+            [SelfCollisionBlock(robot, options.self_collision_settings, product, checker=own_checker)]
             if options.self_collision
             else []
         ),
