@@ -285,8 +285,12 @@ class SelfCollisionChecker:
             boxes = self._boxes.distances_from_poses(
                 pos[self._moving], rot[self._moving], max_distance, carrying, pairs=box_pairs
             )
-            distance[k], exact[k] = boxes.distance[i], boxes.exact[i]
-            point_a[k], point_b[k], normal[k] = boxes.point_robot[i], boxes.point_obstacle[i], boxes.normal[i]
+            measured = boxes.exact[i]
+            distance[k], exact[k] = boxes.distance[i], measured
+            if measured.any():  # (the other pairs' witnesses are NaN there as here)
+                k, i = k[measured], i[measured]
+                point_a[k], point_b[k] = boxes.point_robot[i], boxes.point_obstacle[i]
+                normal[k] = boxes.normal[i]
         if not pairs.size:
             return PairDistances(distance, exact, point_a, point_b, normal)
         a, b = self.a[pairs], self.b[pairs]

@@ -165,8 +165,8 @@ class StateValidity:
 
     def _grade(self, q: Array, carrying: bool, tilt_bound: float, band: float, limit_tol: float) -> int:
         grade = VALID
-        if np.any(q < self.lower) or np.any(q > self.upper):
-            if np.any(q < self.lower - limit_tol) or np.any(q > self.upper + limit_tol):
+        if (q < self.lower).any() or (q > self.upper).any():
+            if (q < self.lower - limit_tol).any() or (q > self.upper + limit_tol).any():
                 return 0
             grade = RETRACEABLE
         if carrying and tilt_bound < np.pi and tilt(self.robot.fk(q)[:3, :3], self.up) > tilt_bound:
