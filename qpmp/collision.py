@@ -100,6 +100,17 @@ def _mesh(vertices: Array, triangles: NDArray[np.intp]) -> fcl.BVHModel:
     return model
 
 
+def fcl_distance(
+    o1: fcl.CollisionObject, o2: fcl.CollisionObject, request: fcl.DistanceRequest, result: fcl.DistanceResult
+) -> tuple[float, Array, Array]:
+    """FCL's distance of two objects and their nearest points, into a reused ``result``: python-fcl
+    writes the points only when the distance is below ``result.min_distance``, which is reset first."""
+    result.min_distance = _UNSET
+    d = fcl.distance(o1, o2, request, result)
+    a, b = result.nearest_points  # new arrays each query
+    return d, a, b
+
+
 def box_mesh(size: ArrayLike) -> fcl.BVHModel:
     """Triangle mesh (12 triangles) of a box with full extents ``size``, centred at the origin
     (shared by every caller asking for that size: do not modify it)."""
@@ -329,7 +340,7 @@ class CollisionChecker:
         self._skipped[self._skip] = True
         self._plain_request = fcl.DistanceRequest(enable_nearest_points=True)
         self._signed_request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
-        self._result = fcl.DistanceResult()  # reused by the plain queries (_pair, axis_samples)
+        self._result = fcl.DistanceResult()  # reused by every query (fcl_distance)
 
     @property
     def n_pairs(self) -> int:
@@ -553,16 +564,14 @@ class CollisionChecker:
         centres += pos[g]
         sphere, box, result = self._axis_sphere[g], self._obstacle_shapes[o], self._result
         d = np.empty(AXIS_SAMPLES)
-        points: list[list[Array]] = []
+        points: list[tuple[Array, Array]] = []
         for k, centre in enumerate(centres):
             sphere.setTranslation(centre)
-            result.min_distance = _UNSET
-            dist = fcl.distance(sphere, box, self._plain_request, result)
+            dist, a, b = fcl_distance(sphere, box, self._plain_request, result)
             if dist <= 0.0:
-                result.min_distance = _UNSET
-                dist = fcl.distance(sphere, box, self._signed_request, result)
+                dist, a, b = fcl_distance(sphere, box, self._signed_request, result)
             d[k] = dist
-            points.append(result.nearest_points)
+            points.append((a, b))
         ends = np.array(points)
         a, b = ends[:, 0], ends[:, 1]
         touching = np.abs(d) <= _TOUCH
@@ -578,10 +587,9 @@ class CollisionChecker:
     def _pair(
         self, g: int, o: int, contained: bool, pose: fcl.Transform
     ) -> tuple[float, Array, Array, Array]:
-        result = self._result
-        result.min_distance = _UNSET  # (FCL's binding keeps the smaller of it and the pair's)
-        d_core = fcl.distance(self._core_objects[g], self._obstacle_meshes[o], self._plain_request, result)
-        a, b = result.nearest_points  # new arrays each query
+        d_core, a, b = fcl_distance(
+            self._core_objects[g], self._obstacle_meshes[o], self._plain_request, self._result
+        )
         radius = self._inflation[g]
         if d_core > _TOUCH and not contained:
             n = a - b
@@ -589,8 +597,8 @@ class CollisionChecker:
             return d_core - radius, a - radius * n, b, n
         # The core touches or enters the box: penetration deeper than the radius.
         self._shape_objects[g].setTransform(pose)
-        result = fcl.DistanceResult()
-        d = fcl.distance(self._shape_objects[g], self._obstacle_shapes[o], self._signed_request, result)
-        a, b = (np.asarray(x, dtype=float) for x in result.nearest_points)
+        d, a, b = fcl_distance(
+            self._shape_objects[g], self._obstacle_shapes[o], self._signed_request, self._result
+        )
         n = (a - b) / d if d < -_TOUCH else box_face_normal(self.obstacles[o], b)
         return min(d, -radius), a, b, n

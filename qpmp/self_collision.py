@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from qpmp._typing import Array
 from qpmp.allowed_collisions import adjacent, excluded_body_pairs
-from qpmp.collision import CollisionChecker, GeomPoses, core_shapes, product_geom
+from qpmp.collision import CollisionChecker, GeomPoses, core_shapes, fcl_distance, product_geom
 from qpmp.robot import Robot
 from qpmp.scene import Box, Product
 
@@ -242,6 +242,7 @@ class SelfCollisionChecker:
         self._shape_objects = [fcl.CollisionObject(prim, fcl.Transform()) for _, prim, _ in cores]
         self._plain_request = fcl.DistanceRequest(enable_nearest_points=True)
         self._signed_request = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
+        self._result = fcl.DistanceResult()  # reused by every query (fcl_distance)
         self._poses = GeomPoses(robot, [g.geom_id for g in robot.collision_geoms], product)
 
     @property
@@ -355,9 +356,9 @@ class SelfCollisionChecker:
         poses = [fcl.Transform(rot[g], pos[g]) for g in (a, b)]
         self._core_objects[a].setTransform(poses[0])
         self._core_objects[b].setTransform(poses[1])
-        result = fcl.DistanceResult()
-        d_core = fcl.distance(self._core_objects[a], self._core_objects[b], self._plain_request, result)
-        pa, pb = (np.asarray(x, dtype=float) for x in result.nearest_points)
+        d_core, pa, pb = fcl_distance(
+            self._core_objects[a], self._core_objects[b], self._plain_request, self._result
+        )
         ra, rb = self._radius[a], self._radius[b]
         contained = (self._is_box[a] and self._holds(a, b, pos, rot)) or (
             self._is_box[b] and self._holds(b, a, pos, rot)
@@ -367,8 +368,8 @@ class SelfCollisionChecker:
             return d_core - ra - rb, pa - ra * n, pb + rb * n, n
         self._shape_objects[a].setTransform(poses[0])
         self._shape_objects[b].setTransform(poses[1])
-        result = fcl.DistanceResult()
-        d = fcl.distance(self._shape_objects[a], self._shape_objects[b], self._signed_request, result)
-        pa, pb = (np.asarray(x, dtype=float) for x in result.nearest_points)
+        d, pa, pb = fcl_distance(
+            self._shape_objects[a], self._shape_objects[b], self._signed_request, self._result
+        )
         n = (pa - pb) / d if d < -_TOUCH else (pos[a] - pos[b]) / max(np.linalg.norm(pos[a] - pos[b]), _EPS)
         return (min(d, -(ra + rb)) if d_core <= _TOUCH and not contained else d), pa, pb, n
