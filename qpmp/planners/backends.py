@@ -132,7 +132,7 @@ class OsqpWorkspace:
         k = len(live)
         if k > self.slots:
             self.slots, self._solver = max(k, int(np.ceil(1.5 * self.slots))), None
-        if self._solver is None or self._packed[0].shape != (self.slots, n):
+        if self._solver is None:  # (a new size, of rows or of slots, always sets up anew)
             self._packed = _open_rows(self.slots, n)
             self._filled = 0
         A_packed, l_packed, u_packed = self._packed
