@@ -8,8 +8,10 @@ previous waypoint's target is kept, so consecutive targets lie on one IK branch.
 
 from __future__ import annotations
 
+import ctypes
 from collections.abc import Callable, Sequence
 
+import daqp
 import mink
 import numpy as np
 
@@ -50,14 +52,25 @@ class IkSolver:
             best, since = (err, 0) if err < 0.9 * best else (best, since + 1)
             if since > 10:
                 return None
-            try:
-                v = mink.solve_ik(
-                    self._config, [self._task], dt=1.0, solver="daqp", damping=1e-9, limits=self._limits
-                )
-            except mink.NoSolutionFound:  # rows that cannot all hold (a seed in collision)
+            dq = self._step()
+            if dq is None:  # rows that cannot all hold (a seed in collision)
                 return None
-            self._config.integrate_inplace(v, 1.0)
+            self._config.integrate_inplace(dq, 1.0)
         return None
+
+    def _step(self) -> Array | None:
+        """One IK step Δq (dt = 1): mink's problem (``mink.build_ik``) solved by DAQP as
+        ``mink.solve_ik(..., solver="daqp")`` solves it (the same call on the same arrays, so the
+        same bits), without its limit warning and qpsolvers' dispatch (a third of an iteration's
+        cost); None where DAQP finds no solution."""
+        problem = mink.build_ik(self._config, [self._task], dt=1.0, damping=1e-9, limits=self._limits)
+        G, h = problem.G, problem.h
+        assert G is not None and h is not None  # (the joint limits always give rows)
+        # DAQP's lower bounds on G's rows (none) and its row kinds (all inequalities), fresh each
+        # call as qpsolvers passes them: DAQP keeps its working set in ``sense``
+        lower, sense = np.full(len(h), -1e30), np.zeros(len(h), dtype=ctypes.c_int)
+        x, _, exitflag, _ = daqp.solve(problem.P, problem.q, G, h, lower, sense)
+        return np.asarray(x) if exitflag > 0 else None
 
 
 def posture_targets(
