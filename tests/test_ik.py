@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import mink
 import numpy as np
 
 import qpmp
 from qpmp import dualquat as dq
 from qpmp.planners.ik import IkSolver, _cheapest_chain, posture_targets
+from qpmp.planners.limits import FclCollisionLimit
 from qpmp.self_collision import SelfCollisionChecker
 
 
@@ -27,6 +29,32 @@ def test_ik_reaches_poses_of_random_configurations(robot: qpmp.Robot) -> None:
         assert d < 1e-6 and phi < 1e-6
         assert robot.within_limits(q, tol=-0.02 + 1e-9)
     assert solved >= 8
+
+
+def test_an_ik_step_is_mink_solve_ik_with_daqp(robot: qpmp.Robot) -> None:
+    """IkSolver's step (mink's problem handed to DAQP directly) is, bit for bit, what
+    ``mink.solve_ik(..., solver="daqp")`` returns, away from the limits and against them, and
+    with a collision-aware IK's extra rows."""
+    task = qpmp.Task.load("report_baxter" if robot.name == "baxter_left" else "report_elbow")
+    rng = np.random.default_rng(3)
+    for limits in ((), (FclCollisionLimit(robot, task.obstacles),)):
+        ik = IkSolver(robot, margin=0.02, limits=limits)
+        for k in range(20):
+            seed = rng.uniform(robot.lower + 0.02, robot.upper - 0.02)
+            if k % 4 == 0:  # a seed on its margin: the limit rows bind
+                seed[k % robot.n] = robot.upper[k % robot.n] - 0.02
+            ik._task.set_target(mink.SE3.from_matrix(robot.fk(rng.uniform(robot.lower, robot.upper))))
+            ik._config.update(q=seed)
+            step = ik._step()
+            try:
+                reference = mink.solve_ik(
+                    ik._config, [ik._task], dt=1.0, solver="daqp", damping=1e-9, limits=ik._limits
+                )
+            except mink.NoSolutionFound:
+                assert step is None
+                continue
+            assert step is not None
+            np.testing.assert_array_equal(step, reference)
 
 
 def test_posture_targets_are_valid_solutions_of_the_report_task() -> None:
