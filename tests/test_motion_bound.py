@@ -309,41 +309,6 @@ def test_the_cache_reads_what_a_full_query_reads_below_its_threshold(name: str) 
 
 
 @pytest.mark.parametrize("name", ["report_baxter", "report_elbow"])
-def test_a_lazy_cache_leaves_the_guards_full_query_until_more_is_asked(name: str) -> None:
-    """Along the task's QP plan, the guard's query at each new configuration and, every few
-    configurations, the rows' query after it: a lazy cache whose guard query finds every pair's
-    joint bound clear of its distance measures nothing there, and its later queries read bit for
-    bit what a cache that made the full query at once reads; it makes far fewer full queries."""
-    task = qpmp.Task.load(name)
-    robot = task.robot
-    path = qpmp.plan(task, method="qp", escape="none").q
-    settings = CollisionSettings(0.02, 0.10, 0.3)
-    top = settings.d_safe + 0.01  # (above the guard's d_s - 0.1 mm: the plans slide along d_s)
-    deferring = CollisionRows(robot, task.obstacles, settings, task.product)
-    at_once = CollisionRows(robot, task.obstacles, settings, task.product)
-    at_once.cache._defer = lambda q, carrying, below: False  # type: ignore[method-assign]
-    counts: list[list[int]] = [[], []]
-    for rows, measured in zip((deferring, at_once), counts, strict=True):
-        rows.cache.measure = counting(rows.cache.measure, len(rows.cache.motion.a), measured)
-    truth = CollisionChecker(robot, task.obstacles, task.product, moving_only=True)
-    for k, q in enumerate(path):
-        exact = truth.distances(q).distance
-        # the guard's query; on some configurations a second one asking for more
-        for below in (top, settings.d_influence) if k % 7 == 3 else (top,):
-            near = exact < below
-            for rows in (deferring, at_once):  # exact below ``below``, at least it elsewhere
-                bounds = rows.cache.distance_bounds(q, False, below)
-                np.testing.assert_array_equal(bounds[near], exact[near])
-                assert np.all(bounds[~near] >= below) and np.all(bounds <= exact + 1e-12)
-        if k % 7 == 0:
-            a, b = (rows.distances(q, False) for rows in (deferring, at_once))
-            for field in ("distance", "exact", "normal", "point_robot"):
-                np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
-    full = [m.count(len(deferring.cache.motion.a)) for m in counts]
-    assert full[1] >= len(path) and full[0] < 0.5 * full[1]
-
-
-@pytest.mark.parametrize("name", ["report_baxter", "report_elbow"])
 def test_rows_hold_only_when_every_row_holds(name: str) -> None:
     """rows_hold (no distance query) is never True for a step that breaks a row of the full rows.
     Configurations from the task's QP plan, which slides along the bench and the body at the

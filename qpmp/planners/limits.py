@@ -115,10 +115,7 @@ class PairDistanceCache(Generic[D]):
     bounds' use there is :func:`uncertain_pairs`, with every distance exact. With ``lazy`` such a
     full query is exact only below the distance asked for (the guard's: the safety distance), and
     every other pair reads the checker's pre-filter bound until a query asks for it: FCL is called
-    for the pairs the step's rows need, not for every pair within the influence distance. Where
-    every pair's bound (the last configuration's less the joints' bound) clears the guard's
-    distance, the guard's query makes no full query at all; the first query that asks for more
-    makes it as it would have been made (:meth:`distance_bounds`). After a
+    for the pairs the step's rows need, not for every pair within the influence distance. After a
     configuration whose rows were asked for (every pair's, or some pairs' by :meth:`rows_asked`:
     steps that bind come in runs) the first query of the next one is exact to the influence
     distance at once, in either mode.
@@ -146,7 +143,6 @@ class PairDistanceCache(Generic[D]):
         self.lazy = lazy and not self.cull
         self._bound = np.full(len(motion.a), -np.inf)  # nothing measured yet
         self._posed = False  # whether the bounds at ``_key`` have the poses' bound (:meth:`refine`)
-        self._deferred: float | None = None  # a lazy full query at ``_key`` not yet made: its cutoff
         self._carrying: bool | None = None
         self._key = b""
         self._last: D | None = None  # the distances at ``_key``
@@ -160,17 +156,17 @@ class PairDistanceCache(Generic[D]):
         q = np.asarray(q, dtype=float)
         key = q.tobytes()
         if key != self._key:
-            if self.cull or self.lazy:
+            if self.cull:
                 self._bound -= self.motion.joint_fall(q)
                 self._posed = False
             else:
                 self._bound.fill(-np.inf)
-            self._key, self._last, self._answered, self._deferred = key, None, -np.inf, None
+            self._key, self._last, self._answered = key, None, -np.inf
             self._measured.fill(False)
             self._wide = (self._wide[1], False)
         if carrying != self._carrying:
             self._bound.fill(-np.inf)
-            self._carrying, self._last, self._answered, self._deferred = carrying, None, -np.inf, None
+            self._carrying, self._last, self._answered = carrying, None, -np.inf
             self._measured.fill(False)
         return self._bound
 
@@ -182,9 +178,6 @@ class PairDistanceCache(Generic[D]):
         only where those bounds leave some pair to be measured or checked, and before any pair is
         measured (each measurement, like the poses, starts the bounds anew there)."""
         bound = self.bounds(q, carrying)
-        if self._deferred is not None:
-            self._full_query(q, carrying, self._deferred)
-            return True
         if not self.cull or self._posed:
             return False
         self._posed = True
@@ -242,39 +235,8 @@ class PairDistanceCache(Generic[D]):
         """Every pair's distance at ``q`` where below ``below``, a lower bound (at least ``below``)
         elsewhere: the ``distance`` of :meth:`__call__`, without building the rest of a result
         where nothing is measured (a buffer that a query at another configuration overwrites)."""
-        if not self._defer(q, carrying, below):
-            self._query(q, carrying, below, None)
+        self._query(q, carrying, below, None)
         return self._bound
-
-    def _defer(self, q: Array, carrying: bool, below: float) -> bool:
-        """Whether a lazy cache's first query at ``q``, the guard's ``below``, can leave the full
-        query (that would be exact to the same distance) until a query asks for more: whether
-        every pair's bound (the last configuration's, less the joints' bound) is at least that
-        distance, so that the full query would measure none. It is made, as it would have been,
-        at the first query that asks for more (:meth:`_query`, :meth:`refine`)."""
-        bound = self.bounds(q, carrying)
-        if not self.lazy or self._last is not None:
-            return False
-        below = min(below, self.max_distance)
-        if below == self.max_distance:  # as in :meth:`_query`
-            self._wide = (self._wide[0], True)
-        if self._wide[0]:
-            below = self.max_distance
-        if self._deferred is not None:
-            return below <= self._deferred
-        if (bound < below).any():
-            return False
-        self._deferred = below
-        return True
-
-    def _full_query(self, q: Array, carrying: bool, cutoff: float) -> D:
-        """One query of every pair at ``q``, exact below ``cutoff``: the bounds read it."""
-        dist = self.measure(q, max_distance=cutoff, carrying=carrying, pairs=None)
-        np.copyto(self._bound, dist.distance)
-        # exact, or beyond the influence distance: what a query of the pair would read
-        np.logical_or(dist.exact, dist.distance >= self.max_distance, out=self._measured)
-        self._last, self._answered, self._deferred = dist, cutoff, None
-        return dist
 
     def _query(
         self, q: Array, carrying: bool, below: float | None, pairs: NDArray[np.intp] | None
@@ -282,8 +244,6 @@ class PairDistanceCache(Generic[D]):
         """Measures what :meth:`__call__` asks for; the distances at ``q`` (None while no pair is
         measured there: every pair reads ``bounds``)."""
         bound = self.bounds(q, carrying)
-        if self._deferred is not None:  # the first query here left its full query: made now
-            self._full_query(q, carrying, self._deferred)
         last = self._last
         if pairs is None:
             below = self.max_distance if below is None else min(below, self.max_distance)
@@ -302,7 +262,11 @@ class PairDistanceCache(Generic[D]):
             self.refine(q, carrying)  # (before any pair is measured)
         if not self.cull and last is None:  # a new configuration: one query of every pair
             cutoff = below if self.lazy and below is not None else self.max_distance
-            dist = self._full_query(q, carrying, cutoff)
+            dist = self.measure(q, max_distance=cutoff, carrying=carrying, pairs=None)
+            np.copyto(bound, dist.distance)
+            # exact, or beyond the influence distance: what a query of the pair would read
+            np.logical_or(dist.exact, dist.distance >= self.max_distance, out=self._measured)
+            self._last, self._answered = dist, cutoff
             if pairs is None or self._measured[pairs].all():
                 return dist
             last = dist  # the pairs asked for that it left to the pre-filter are measured below
