@@ -184,8 +184,7 @@ def _time_inside(rule: Any, clock: Stopwatch) -> bool:
     for cache in _collision_caches(rule):
         cache.measure = clock.wrap(cache.measure, "collision")
         cache.poses = clock.wrap(cache.poses, "collision")
-        cache.motion.joint_fall = clock.wrap(cache.motion.joint_fall, "collision")
-        cache.motion.regained = clock.wrap(cache.motion.regained, "collision")
+        cache.motion.fall = clock.wrap(cache.motion.fall, "collision")
         if cache.lower is not None:
             cache.lower = clock.wrap(cache.lower, "collision")
     backend = getattr(rule, "backend", None)

@@ -36,12 +36,9 @@ links of the arm only the joints between them count (:func:`pair_reach`). Nor do
 axis is fixed in the world change a link's distance to a static body of revolution about that
 axis (the elbow's base column about its first joint; :func:`revolution_joints`): turning the link
 about the axis is turning the column about it, which leaves the column where it was.
-:class:`PairMotion` takes the smaller of the two bounds for every pair: the joints' summed move
-by move (a product with :math:`R`), the poses' over the whole run of moves since they were last
-taken (only the run's two ends are posed, and the poses' bound over a run is at most the sum of
-its moves' bounds); :class:`qpmp.planners.limits.PairDistanceCache` uses it to measure only the
-pairs that may have come near since they were last measured, and takes the poses only where the
-joints' bound leaves some pair in doubt.
+:class:`PairMotion` takes the smaller of the two bounds for every pair, step by step;
+:class:`qpmp.planners.limits.PairDistanceCache` uses it to measure only the pairs that may have
+come near since they were last measured.
 """
 
 from __future__ import annotations
@@ -161,11 +158,8 @@ class PairMotion:
     """Per pair of geoms ``(a[k], b[k])``: how much their distance can have fallen since the last call.
 
     ``reach`` (P, n) is :func:`pair_reach` of the pairs; ``radius`` (G,) the geoms' bounding
-    radii; ``b[k] = -1`` for a pair with a fixed obstacle. :meth:`joint_fall` is the joints'
-    bound over one move (a product with ``reach``, no poses); :meth:`regained` then compares the
-    joints' bound summed since the last :meth:`regained` with the poses' bound over the same
-    interval (the poses of both ends, not of every step between) and gives back the difference
-    where the poses' is smaller. :meth:`fall` is the two in one move.
+    radii; ``b[k] = -1`` for a pair with a fixed obstacle. Each :meth:`fall` takes the smaller of
+    the joints' bound and the poses' bound, pair by pair.
     """
 
     def __init__(self, reach: Array, radius: Array, a: NDArray[np.intp], b: NDArray[np.intp]) -> None:
@@ -174,55 +168,33 @@ class PairMotion:
         self.a, self.b = a, b
         g = len(radius)
         self._q: Array | None = None
-        self._anchored = False  # whether _pos, _rot hold the poses where the sum below started
         self._pos, self._rot = np.zeros((g, 3)), np.zeros((g, 9))
         self._move = np.zeros(g + 1)  # the last entry stays 0 (obstacles)
         self._dq = np.zeros(reach.shape[1])
-        self._pending = np.zeros(len(a))  # the joints' bound summed since the poses were taken
 
-    def joint_fall(self, q: Array) -> Array:
+    def fall(self, q: Array, pos: Array, rot: Array) -> Array:
         """Upper bound (P,) on how much each pair's distance fell from the last call's configuration
-        to ``q``, from the joints alone (``inf`` on the first call); summed until :meth:`regained`."""
+        to ``q``, whose geom poses are ``pos`` (G, 3) and ``rot`` (G, 3, 3); ``inf`` on the first call."""
+        rot = rot.reshape(len(pos), 9)
         if self._q is None:
             self._q = np.array(q, dtype=float)
+            np.copyto(self._pos, pos)
+            np.copyto(self._rot, rot)
             return np.full(len(self.a), np.inf)
         np.subtract(q, self._q, out=self._dq)
         np.abs(self._dq, out=self._dq)
         joints = self.reach @ self._dq  # BLAS: 1.5 µs against vecdot's 3.7 for 403 pairs
-        joints += SLACK
-        self._pending += joints
+        move = self._move[:-1]
+        self._pos -= pos
+        self._rot -= rot
+        np.sqrt(np.vecdot(self._pos, self._pos), out=move)
+        turn = np.sqrt(0.5 * np.vecdot(self._rot, self._rot))
+        turn *= self.radius[:-1]
+        move += turn
+        poses = self._move[self.a] + self._move[self.b]
         np.copyto(self._q, q)
-        return joints
-
-    def regained(self, pos: Array, rot: Array) -> Array:
-        """How much of the joints' bound summed since the last call (by :meth:`joint_fall`) the poses'
-        bound gives back (P,), at least 0: the poses ``pos`` (G, 3), ``rot`` (G, 3, 3) are those at
-        the last :meth:`joint_fall`'s configuration. The first call takes them and gives back nothing."""
-        rot = rot.reshape(len(pos), 9)
-        if not self._anchored:
-            self._anchored = True
-            give = np.zeros(len(self.a))
-        else:
-            move = self._move[:-1]
-            self._pos -= pos
-            self._rot -= rot
-            np.sqrt(np.vecdot(self._pos, self._pos), out=move)
-            turn = np.sqrt(0.5 * np.vecdot(self._rot, self._rot))
-            turn *= self.radius[:-1]
-            move += turn
-            poses = self._move[self.a] + self._move[self.b]
-            poses += SLACK
-            give = np.subtract(self._pending, poses, out=poses)
-            np.maximum(give, 0.0, out=give)
         np.copyto(self._pos, pos)
         np.copyto(self._rot, rot)
-        self._pending.fill(0.0)
-        return give
-
-    def fall(self, q: Array, pos: Array, rot: Array) -> Array:
-        """Upper bound (P,) on how much each pair's distance fell from the last call's configuration
-        to ``q``, whose geom poses are ``pos`` (G, 3) and ``rot`` (G, 3, 3): the smaller of the joints'
-        and the poses' bound, pair by pair (``inf`` on the first call)."""
-        joints = self.joint_fall(q)
-        joints -= self.regained(pos, rot)
-        return joints
+        fall = np.minimum(joints, poses, out=poses)
+        fall += SLACK
+        return fall

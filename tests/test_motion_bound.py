@@ -158,35 +158,6 @@ def test_pair_distances_fall_no_faster_than_the_pair_bound(name: str) -> None:
         assert tight > 10  # the bound is close on some pairs, not just safe
 
 
-def test_the_poses_bound_over_many_moves_is_sound_and_gives_back_the_joints_slack(
-    baxter: qpmp.Robot,
-) -> None:
-    """The joints' bound summed over runs of small moves, less what :meth:`PairMotion.regained`
-    gives back from the poses at both ends of the run, still bounds how far every own pair's exact
-    distance fell over the run; and the poses give back a large share of the sum (a wandering
-    walk returns near where it began: the sum of the moves grows, the displacement does not)."""
-    own = SelfCollisionChecker(baxter)
-    reach = pair_reach(joint_reach(baxter, own.geoms), own.a, own.b, revolution_joints(baxter, own.geoms))
-    motion = PairMotion(reach, np.array([g.bounding_radius for g in own.geoms]), own.a, own.b)
-    rng = np.random.default_rng(4)
-    q = rng.uniform(baxter.lower, baxter.upper)
-    assert np.all(np.isinf(motion.joint_fall(q)))
-    assert not motion.regained(*own.geom_poses(q)).any()  # the first poses start the sum
-    d = own.distances(q).distance
-    given, summed = 0.0, 0.0
-    for _ in range(12):
-        total = np.zeros(own.n_pairs)
-        for _ in range(int(rng.integers(1, 15))):
-            q = np.clip(q + rng.normal(size=baxter.n) * 0.01, baxter.lower, baxter.upper)
-            total += motion.joint_fall(q)
-        back = motion.regained(*own.geom_poses(q))
-        assert np.all(back >= 0.0) and np.all(back <= total)
-        d_next = own.distances(q).distance
-        assert np.all(d_next >= d - (total - back) - 1e-12)
-        given, summed, d = given + float(back.sum()), summed + float(total.sum()), d_next
-    assert given > 0.5 * summed
-
-
 def test_turning_about_a_static_body_of_revolution_leaves_its_distances(robot: qpmp.Robot) -> None:
     """revolution_joints flags the elbow's base column and column top (capsules along the first
     joint's axis) for that joint and nothing on Baxter; turning the joint leaves every distance to

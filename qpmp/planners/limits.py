@@ -101,15 +101,12 @@ class PairDistanceCache(Generic[D]):
     or that may have come within the distance asked for.
 
     Each pair keeps a lower bound on its distance: what it read when last measured (its distance,
-    or the checker's own lower bound), less how far it may have closed since
-    (:class:`qpmp.motion_bound.PairMotion`): the joints' bound, summed configuration by
-    configuration, and where that leaves some pair to measure or to check, the poses' bound over
-    the same run (:meth:`refine`; most configurations need no pose update). A query ``below`` a
-    distance (at most ``max_distance``, the influence distance, which is also the checker's
-    pre-filter cutoff) measures the pairs whose bound is less, and a query of ``pairs`` those;
-    every other pair reads its bound (``exact`` False), as pairs the checker's own pre-filter
-    skips do. So every pair asked for reads exactly what a full query would. A change of
-    ``carrying`` measures every pair.
+    or the checker's own lower bound), less how far it may have closed since, summed query by
+    query (:class:`qpmp.motion_bound.PairMotion`). A query ``below`` a distance (at most
+    ``max_distance``, the influence distance, which is also the checker's pre-filter cutoff)
+    measures the pairs whose bound is less, and a query of ``pairs`` those; every other pair reads
+    its bound (``exact`` False), as pairs the checker's own pre-filter skips do. So every pair asked
+    for reads exactly what a full query would. A change of ``carrying`` measures every pair.
     Unless told to ``cull``, checkers with fewer than CULL_PAIRS pairs measure every pair at every
     new configuration (their full query costs about what the bounds would; ``cull`` False): the
     bounds' use there is :func:`uncertain_pairs`, with every distance exact. With ``lazy`` such a
@@ -142,7 +139,6 @@ class PairDistanceCache(Generic[D]):
         self.cull = len(motion.a) >= CULL_PAIRS if cull is None else cull
         self.lazy = lazy and not self.cull
         self._bound = np.full(len(motion.a), -np.inf)  # nothing measured yet
-        self._posed = False  # whether the bounds at ``_key`` have the poses' bound (:meth:`refine`)
         self._carrying: bool | None = None
         self._key = b""
         self._last: D | None = None  # the distances at ``_key``
@@ -157,8 +153,7 @@ class PairDistanceCache(Generic[D]):
         key = q.tobytes()
         if key != self._key:
             if self.cull:
-                self._bound -= self.motion.joint_fall(q)
-                self._posed = False
+                self._bound -= self.motion.fall(q, *self.poses(q))
             else:
                 self._bound.fill(-np.inf)
             self._key, self._last, self._answered = key, None, -np.inf
@@ -169,22 +164,6 @@ class PairDistanceCache(Generic[D]):
             self._carrying, self._last, self._answered = carrying, None, -np.inf
             self._measured.fill(False)
         return self._bound
-
-    def refine(self, q: Array, carrying: bool) -> bool:
-        """Every pair's lower bound at ``q`` with the poses' bound (:meth:`PairMotion.regained`: the
-        geoms' poses at ``q``) as well as the joints'; whether that was not done at ``q`` yet.
-
-        A new configuration's bounds are the joints' alone (no pose update); the poses are taken
-        only where those bounds leave some pair to be measured or checked, and before any pair is
-        measured (each measurement, like the poses, starts the bounds anew there)."""
-        bound = self.bounds(q, carrying)
-        if not self.cull or self._posed:
-            return False
-        self._posed = True
-        bound += self.motion.regained(*self.poses(q))
-        if self._last is not None:  # distances at ``q`` with no pair measured: they read the bounds
-            np.copyto(self._last.distance, bound)
-        return True
 
     def unmeasured(self, pairs: NDArray[np.bool_]) -> NDArray[np.bool_]:
         """Those of ``pairs`` (a mask) not measured at the configuration of the last query."""
@@ -202,10 +181,9 @@ class PairDistanceCache(Generic[D]):
 
         A pair whose bound has fallen below the influence distance over many steps is mostly still
         far: the pre-filter settles it for a fraction of a measurement's cost."""
+        bound = self.bounds(q, carrying)
         if self.lower is None or self.lazy:  # a lazy cache's bounds are the pre-filter's already
             return False
-        self.refine(q, carrying)
-        bound = self._bound
         pairs = pairs[~self._measured[pairs]]
         if not pairs.size:
             return False
@@ -254,12 +232,9 @@ class PairDistanceCache(Generic[D]):
             if last is None and self._wide[0]:  # the configuration before needed every near pair's
                 below = self.max_distance  # row: steps that bind come in runs, the next one will too
             wanted = bound < below
-            if wanted.any() and self.refine(q, carrying):
-                wanted = bound < below
         else:
             wanted = np.zeros(len(bound), dtype=bool)
             wanted[pairs] = True
-            self.refine(q, carrying)  # (before any pair is measured)
         if not self.cull and last is None:  # a new configuration: one query of every pair
             cutoff = below if self.lazy and below is not None else self.max_distance
             dist = self.measure(q, max_distance=cutoff, carrying=carrying, pairs=None)
@@ -338,10 +313,6 @@ class PairRows(Generic[D]):
         pairs = uncertain_pairs(self.cache, self.settings, q, carrying, dtheta)
         if not pairs.size:
             return True
-        if self.cache.refine(q, carrying):
-            pairs = uncertain_pairs(self.cache, self.settings, q, carrying, dtheta, pairs)
-            if not pairs.size:
-                return True
         near = np.flatnonzero(self.cache.bounds(q, carrying) < self.settings.d_influence)
         if self.cache.tighten(q, carrying, near):
             pairs = uncertain_pairs(self.cache, self.settings, q, carrying, dtheta, pairs)
@@ -543,7 +514,6 @@ class PairBlock(RowBlock):
         them out would save no query, only a few rows, and cost a check of the solution."""
         rows, carrying = self.collisions, self.carrying(request)
         cache = rows.cache
-        cache.refine(request.q, carrying)
         left_out = cache.bounds(request.q, carrying) < rows.settings.d_influence
         if not left_out.any():
             return self.fill(request, A, lower, upper)  # no pair near: no row
