@@ -157,7 +157,7 @@ def _sphere_box_gaps(centres: Array, radius: Array, box_centre: Array, box_half:
     return gaps
 
 
-def _gap_outside(rel: Array, half: Array, radius: Array) -> Array:
+def sphere_box_gap(rel: Array, half: Array, radius: Array) -> Array:
     """``‖max(|rel| - h, 0)‖ - r`` over the last axis: a sphere's gap to an axis-aligned box, for
     ``rel`` its centre less the box's (overwritten), ``half`` the box's half extents."""
     np.abs(rel, out=rel)  # per axis, how far the centre lies outside the box's slab
@@ -370,7 +370,7 @@ class CollisionChecker:
             rel = self._row_gap
             c.take(self._row_sphere, axis=0, out=rel)
             rel -= self._row_box_centre
-            gap = _gap_outside(rel, self._row_box_half, self._row_radius)
+            gap = sphere_box_gap(rel, self._row_box_half, self._row_radius)
             return np.minimum.reduceat(gap, self._row_start)
         gaps = _sphere_box_gaps(c, self._sphere_radius, box_centre, box_half)
         fine = np.minimum.reduceat(gaps, self._sphere_start, axis=0)  # (geoms, near boxes)
@@ -385,7 +385,7 @@ class CollisionChecker:
         rel = rotations[owner, :, 2] * self._sphere_offset[spheres]  # as _sphere_centres, for these
         rel += centres[owner]
         rel -= self._box_centre[o, None]
-        gap = _gap_outside(rel, self._box_half[o, None], self._sphere_radius[spheres])
+        gap = sphere_box_gap(rel, self._box_half[o, None], self._sphere_radius[spheres])
         return np.asarray(gap.min(axis=1))
 
     def _sphere_centres(self, centres: Array, rotations: Array) -> Array:
@@ -437,6 +437,20 @@ class CollisionChecker:
             return self._distances(self._poses.pos, self._poses.rot, max_distance, carrying, pairs=pairs)
         pos, rot = self.geom_poses(q)
         return self._distances(pos, rot, max_distance, carrying, pairs=pairs)
+
+    def near_pairs(self, q: ArrayLike, below: float, carrying: bool = False) -> NDArray[np.intp]:
+        """The pairs (indices) whose geom's bounding sphere comes within ``below`` of the box at ``q``,
+        the product's only when ``carrying`` and no skipped pair: every pair :meth:`distances` can
+        find closer than ``below`` is among them. A broad phase (one sphere per geom) for a query
+        that asks only whether some pair is that close: ``distances(q, pairs=near_pairs(q, d))``
+        reads every pair closer than ``d`` as :meth:`distances` does."""
+        pos, _ = self.geom_poses(q)
+        gaps = _sphere_box_gaps(pos, self._bounding_radius, self._box_centre, self._box_half)
+        near = gaps.reshape(-1) < below  # (pairs are geom-major: g * obstacles + o)
+        near &= ~self._skipped
+        if self._product_pairs is not None and not carrying:
+            near &= ~self._product_pairs
+        return np.flatnonzero(near)
 
     def pair_bounds(self, q: ArrayLike, carrying: bool, pairs: NDArray[np.intp]) -> Array:
         """Lower bounds, where positive, on the distances of ``pairs`` at ``q`` (len(pairs),), from

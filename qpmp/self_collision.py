@@ -29,7 +29,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from qpmp._typing import Array
 from qpmp.allowed_collisions import adjacent, excluded_body_pairs
-from qpmp.collision import CollisionChecker, GeomPoses, core_shapes, fcl_distance, product_geom
+from qpmp.collision import (
+    CollisionChecker,
+    GeomPoses,
+    core_shapes,
+    fcl_distance,
+    product_geom,
+    sphere_box_gap,
+)
 from qpmp.robot import Robot
 from qpmp.scene import Box, Product
 
@@ -236,6 +243,15 @@ class SelfCollisionChecker:
         skip[self._box_index] = False
         self._boxes = CollisionChecker(robot, boxes, product, moving_only=True, skip=skip)
         self._moving = np.array(moving, dtype=np.intp)  # the box checker's geoms among ours
+        # the broad phase of :meth:`near_pairs`: the pairs with an aligned static box (the box's
+        # centre and half extents) and the others (the two bounding radii)
+        box_of = [aligned.index(int(self.b[k])) for k in self._box_pairs]
+        self._broad_box = (
+            self.a[self._box_pairs],
+            np.array([boxes[i].center for i in box_of]).reshape(-1, 3),
+            np.array([boxes[i].half for i in box_of]).reshape(-1, 3),
+        )
+        self._broad_radii = self._sphere_radius[self.a[others]] + self._sphere_radius[self.b[others]]
         self._fcl_pairs = (is_box[self.a] | is_box[self.b]) & ~box_pairs
         cores = [core_shapes(g) for g in self.geoms]
         self._core_objects = [fcl.CollisionObject(mesh, fcl.Transform()) for mesh, _, _ in cores]
@@ -324,6 +340,25 @@ class SelfCollisionChecker:
                 int(self.a[k]), int(self.b[k]), pos, rot
             )
         return PairDistances(distance, exact, point_a, point_b, normal)
+
+    def near_pairs(self, q: ArrayLike, below: float, carrying: bool = False) -> NDArray[np.intp]:
+        """The counted pairs (indices) whose geoms' bounding spheres come within ``below`` of each
+        other at ``q`` (of the box, for a pair with an aligned static box), the product's only when
+        ``carrying``: every pair :meth:`distances` can find closer than ``below`` is among them. A
+        broad phase for a query that asks only whether some pair is that close:
+        ``distances(q, pairs=near_pairs(q, d))`` reads every pair closer than ``d`` as
+        :meth:`distances` does."""
+        pos, _ = self.geom_poses(q)
+        bound = np.empty(len(self.a))
+        geom, centre, half = self._broad_box
+        bound[self._box_pairs] = sphere_box_gap(pos[geom] - centre, half, self._sphere_radius[geom])
+        others = self._segment_pairs
+        gap = pos[self.a[others]] - pos[self.b[others]]
+        bound[others] = np.sqrt(np.vecdot(gap, gap)) - self._broad_radii
+        near = bound < below
+        if not carrying:
+            near &= ~self._product_pairs
+        return np.flatnonzero(near)
 
     def pair_bounds(self, q: ArrayLike, carrying: bool, pairs: NDArray[np.intp]) -> Array:
         """Lower bounds, where positive, on the distances of ``pairs`` at ``q`` (len(pairs),), without

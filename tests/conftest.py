@@ -76,3 +76,26 @@ def check_pair_subset_queries(
         assert np.all(np.isinf(part.distance[rest])) and not part.exact[rest].any()
         exact += len(e)
     assert exact > 20
+
+
+def check_near_pairs(checker: CollisionChecker | SelfCollisionChecker, robot: qpmp.Robot, seed: int) -> None:
+    """``checker.near_pairs`` at random configurations (product held or not) and thresholds: every
+    pair closer than the threshold (an exact query of every pair) is among them, their query reads
+    bitwise what a full query to the threshold reads for those pairs, and the broad phase leaves
+    most pairs out."""
+    rng = np.random.default_rng(seed)
+    close = kept = total = 0
+    for _ in range(100):
+        q = rng.uniform(robot.lower, robot.upper)
+        carrying = bool(rng.integers(2))
+        exact = checker.distances(q, carrying=carrying).distance
+        for below in (0.011, 0.021, 0.1):
+            near = checker.near_pairs(q, below, carrying)
+            closer = np.flatnonzero(exact < below)
+            assert np.isin(closer, near).all()
+            full = checker.distances(q, below, carrying)
+            part = checker.distances(q, below, carrying, pairs=near)
+            np.testing.assert_array_equal(part.distance[closer], full.distance[closer])
+            assert part.min_distance() == full.min_distance() or full.min_distance() >= below
+            close, kept, total = close + len(closer), kept + len(near), total + checker.n_pairs
+    assert close > 20 and kept < 0.5 * total

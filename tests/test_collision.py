@@ -9,7 +9,7 @@ import pytest
 import qpmp
 from qpmp.collision import CollisionChecker
 from qpmp.scene import scene_model
-from tests.conftest import check_pair_subset_queries
+from tests.conftest import check_near_pairs, check_pair_subset_queries
 
 OBSTACLES = [
     *qpmp.workbench((0.0, 0.5, 0.0)),
@@ -253,3 +253,12 @@ def test_axis_spheres_read_the_closed_form_sphere_box_distance(elbow: qpmp.Robot
                     sphere_centre = centre + t * axis
                     assert abs(np.linalg.norm(point - sphere_centre) - geom.size[0]) < 0.01
     assert apart > 50 and depth_errors and max(depth_errors) < 1e-3
+
+
+@pytest.mark.parametrize("task_name", ["report_elbow", "report_baxter"])
+def test_the_broad_phase_keeps_every_pair_closer_than_its_threshold(task_name: str) -> None:
+    """``near_pairs`` (one bounding sphere per geom against the boxes): every pair closer than the
+    threshold is kept and reads what the full query reads; most pairs are left out."""
+    task = qpmp.Task.load(task_name)
+    checker = CollisionChecker(task.robot, task.obstacles, task.product, moving_only=True)
+    check_near_pairs(checker, task.robot, seed=13)

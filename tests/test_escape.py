@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 import qpmp
-from qpmp.planners.escape import StateValidity, path_exists
+from qpmp.planners.escape import RETRACE_BAND, RETRACEABLE, VALID, StateValidity, path_exists
 from qpmp.planners.qp import QpOptions
+from qpmp.self_collision import SelfCollisionChecker
 
 
 @pytest.fixture(scope="module")
@@ -223,3 +224,44 @@ def test_path_exists_joins_free_configurations_and_not_across_a_cut() -> None:
     cut = StateValidity(robot, [], None, 0.02, 0.01, 0.02, [OutsideBand(0, 0.4)])
     assert cut.valid(a, False) and cut.valid(b, False)
     assert not path_exists(cut, a, b, seed=1, max_checks=20_000)  # joint 1 must cross [0.4, 0.6]
+
+
+@pytest.mark.parametrize("name", ["report_elbow_direct", "report_baxter_executable"])
+def test_the_state_test_grades_as_the_full_distance_queries(name: str) -> None:
+    """The escape's state test (broad phase, then the pairs it keeps) grades every state as the
+    thresholds grade the full exact queries of separate checkers: along the task's plan (sliding at
+    the safety distances), near it and at random, product held or not, for the start and the
+    retrace grades alike; and every grade occurs."""
+    task = qpmp.Task.load(name)
+    robot = task.robot
+    validity = StateValidity(robot, task.obstacles, task.product, 0.02, 0.01, 0.0)
+    obstacles = qpmp.CollisionChecker(robot, task.obstacles, task.product, moving_only=True)
+    own = SelfCollisionChecker(robot, task.product)
+    rng = np.random.default_rng(14)
+    path = qpmp.plan(task, method="qp", escape="none").q[::6]
+    states = [
+        *path,
+        *(path + rng.normal(size=path.shape) * 0.03),
+        *rng.uniform(robot.lower, robot.upper, (150, robot.n)),
+    ]
+    seen = set()
+    for q in states:
+        if not robot.within_limits(q):
+            continue
+        for carrying in (False, True):
+            d_obstacles = obstacles.distances(q, carrying=carrying).min_distance()
+            d_own = own.distances(q, carrying=carrying).min_distance()
+            for band, grade in (
+                (0.0, validity.valid(q, carrying)),
+                (RETRACE_BAND, validity.retrace_grade(q, carrying)),
+            ):
+                expected = VALID
+                for d, threshold in ((d_obstacles, 0.02), (d_own, 0.01)):
+                    if d < threshold - band:
+                        expected = 0
+                        break
+                    if d < threshold:
+                        expected = RETRACEABLE
+                assert grade == (expected == VALID if band == 0.0 else expected)
+                seen.add(expected)
+    assert seen == {0, RETRACEABLE, VALID}

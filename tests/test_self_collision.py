@@ -9,7 +9,7 @@ import pytest
 import qpmp
 from qpmp.planners.limits import CollisionSettings, SelfCollisionRows
 from qpmp.self_collision import FEW_PAIRS, SelfCollisionChecker, collision_pairs, segment_distances
-from tests.conftest import check_pair_subset_queries
+from tests.conftest import check_near_pairs, check_pair_subset_queries
 
 
 def _segments(rng: np.random.Generator, count: int) -> tuple[np.ndarray, ...]:
@@ -113,3 +113,11 @@ def test_a_query_of_some_pairs_reads_what_the_full_query_reads(name: str) -> Non
     robot = qpmp.Robot.load(name)
     checker = SelfCollisionChecker(robot, qpmp.Product(0, 1, (0.06, 0.08, 0.05)))
     check_pair_subset_queries(checker, robot, ("point_a", "point_b", "normal"), seed=9)
+
+
+@pytest.mark.parametrize("name", ["elbow6", "baxter_left"])
+def test_the_broad_phase_keeps_every_pair_closer_than_its_threshold(name: str) -> None:
+    """``near_pairs`` (bounding spheres, a static box's own extents): every pair closer than the
+    threshold is kept and reads what the full query reads; most pairs are left out."""
+    robot = qpmp.Robot.load(name)
+    check_near_pairs(SelfCollisionChecker(robot, qpmp.Product(0, 1, (0.06, 0.08, 0.05))), robot, seed=12)

@@ -171,11 +171,15 @@ class StateValidity:
             grade = RETRACEABLE
         if carrying and tilt_bound < np.pi and tilt(self.robot.fk(q)[:3, :3], self.up) > tilt_bound:
             return 0
-        # cheapest test first: the obstacles (~20 us), then the own body (~230 us)
-        for distance, threshold in (
-            (self._obstacle_distances(q, carrying).min_distance(), self.d_safe),
-            (self._own_distances(q, carrying).min_distance(), self.d_self),
-        ):
+        # cheapest test first: the obstacles, then the own body; each measures only the pairs its
+        # broad phase finds within the threshold plus 1 mm, which reads every pair below the
+        # threshold as the full query (:meth:`_obstacle_distances`, :meth:`_own_distances`) does
+        checker: CollisionChecker | SelfCollisionChecker
+        for checker, threshold in ((self.obstacles, self.d_safe), (self.own, self.d_self)):
+            cutoff = threshold + 1e-3
+            pairs = checker.near_pairs(q, cutoff, carrying)
+            measured = checker.distances(q, max_distance=cutoff, carrying=carrying, pairs=pairs)
+            distance = measured.min_distance()
             if distance < threshold - band:
                 return 0
             if distance < threshold:
