@@ -178,6 +178,8 @@ class StateValidity:
         for checker, threshold in ((self.obstacles, self.d_safe), (self.own, self.d_self)):
             cutoff = threshold + 1e-3
             pairs = checker.near_pairs(q, cutoff, carrying)
+            if not pairs.size:  # no pair within the cutoff: none below the threshold
+                continue
             measured = checker.distances(q, max_distance=cutoff, carrying=carrying, pairs=pairs)
             distance = measured.min_distance()
             if distance < threshold - band:
