@@ -277,10 +277,12 @@ class SelfCollisionChecker:
         max_distance: float = np.inf,
         carrying: bool = False,
         pairs: NDArray[np.intp] | None = None,
+        witnesses: bool = True,
     ) -> PairDistances:
         """Signed distance, witness points and normal of every counted pair at ``q``; the product's
         pairs only when ``carrying`` (``inf`` otherwise). With ``pairs`` (indices), only those are
-        measured; the others read ``inf`` (``exact`` False)."""
+        measured; the others read ``inf`` (``exact`` False). Without ``witnesses`` the capsule
+        pairs' witness points and normals are left NaN (the distances are the same)."""
         P = len(self.a)
         distance, exact = np.full(P, np.inf), np.zeros(P, dtype=bool)
         witness = np.full((3, P, 3), np.nan)
@@ -319,7 +321,7 @@ class SelfCollisionChecker:
         distance[pairs] = bound
         exact[pairs] = close = bound < cutoff
         closed_form = close & ~self._fcl_pairs[pairs] & (d_core > _TOUCH)
-        if closed_form.any():
+        if witnesses and closed_form.any():
             k = pairs[closed_form]
             n = (pa[closed_form] - pb[closed_form]) / d_core[closed_form, None]
             normal[k] = n
@@ -328,10 +330,11 @@ class SelfCollisionChecker:
         crossing = close & ~self._fcl_pairs[pairs] & ~closed_form  # capsule cores that meet
         if crossing.any():
             k = pairs[crossing]
+            distance[k] = -(self._radius[a[crossing]] + self._radius[b[crossing]])
+        if witnesses and crossing.any():
             n = _crossing_normal(
                 rot[a[crossing], :, 2], rot[b[crossing], :, 2], pos[a[crossing]] - pos[b[crossing]]
             )
-            distance[k] = -(self._radius[a[crossing]] + self._radius[b[crossing]])
             normal[k] = n
             point_a[k] = pa[crossing] - self._radius[a[crossing], None] * n
             point_b[k] = pb[crossing] + self._radius[b[crossing], None] * n

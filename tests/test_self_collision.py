@@ -121,3 +121,21 @@ def test_the_broad_phase_keeps_every_pair_closer_than_its_threshold(name: str) -
     threshold is kept and reads what the full query reads; most pairs are left out."""
     robot = qpmp.Robot.load(name)
     check_near_pairs(SelfCollisionChecker(robot, qpmp.Product(0, 1, (0.06, 0.08, 0.05))), robot, seed=12)
+
+
+def test_distances_without_witnesses_are_the_same_distances(baxter: qpmp.Robot) -> None:
+    """``witnesses=False`` (the escape's state test) reads bitwise the distances and flags of the
+    full query, crossing capsule cores included, and leaves the capsule pairs' normals NaN."""
+    checker = SelfCollisionChecker(baxter, qpmp.Product(0, 1, (0.06, 0.08, 0.05)))
+    rng = np.random.default_rng(15)
+    crossing = 0
+    for q in rng.uniform(baxter.lower, baxter.upper, (600, baxter.n)):
+        carrying = bool(rng.integers(2))
+        full = checker.distances(q, 0.1, carrying)
+        bare = checker.distances(q, 0.1, carrying, witnesses=False)
+        np.testing.assert_array_equal(bare.distance, full.distance)
+        np.testing.assert_array_equal(bare.exact, full.exact)
+        capsules = full.exact & ~np.isin(np.arange(checker.n_pairs), checker._box_pairs) & ~checker._fcl_pairs
+        assert np.isnan(bare.normal[capsules]).all()
+        crossing += int(np.sum(full.distance[capsules] < 0.0))
+    assert crossing > 5

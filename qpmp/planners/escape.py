@@ -135,6 +135,24 @@ class StateValidity:
         """Own-body and self pairs, refined up to ``d_self`` plus 1 mm."""
         return self.own.distances(q, max_distance=self.d_self + 1e-3, carrying=carrying)
 
+    def _smallest_obstacle(self, q: Array, carrying: bool) -> float:
+        """The smallest obstacle distance where below ``d_safe`` plus 1 mm (at least that otherwise):
+        the pairs the broad phase keeps (:meth:`CollisionChecker.near_pairs`), measured. Every pair
+        below ``d_safe`` reads what :meth:`_obstacle_distances` reads for it."""
+        cutoff = self.d_safe + 1e-3
+        pairs = self.obstacles.near_pairs(q, cutoff, carrying)
+        if not pairs.size:  # no pair within the cutoff
+            return np.inf
+        return self.obstacles.distances(q, max_distance=cutoff, carrying=carrying, pairs=pairs).min_distance()
+
+    def _smallest_own(self, q: Array, carrying: bool) -> float:
+        """:meth:`_smallest_obstacle` for the own-body and self pairs and ``d_self`` (no witnesses)."""
+        cutoff = self.d_self + 1e-3
+        pairs = self.own.near_pairs(q, cutoff, carrying)
+        if not pairs.size:
+            return np.inf
+        return self.own.distances(q, cutoff, carrying, pairs, witnesses=False).min_distance()
+
     def slack(self, q: Array, carrying: bool) -> tuple[float, str, float]:
         """The smallest ``d - d_safe`` (obstacle pairs) or ``d - d_self`` (own pairs), the pair's
         name and its distance; pairs farther than their threshold plus 1 mm are not refined."""
@@ -171,17 +189,10 @@ class StateValidity:
             grade = RETRACEABLE
         if carrying and tilt_bound < np.pi and tilt(self.robot.fk(q)[:3, :3], self.up) > tilt_bound:
             return 0
-        # cheapest test first: the obstacles, then the own body; each measures only the pairs its
-        # broad phase finds within the threshold plus 1 mm, which reads every pair below the
-        # threshold as the full query (:meth:`_obstacle_distances`, :meth:`_own_distances`) does
-        checker: CollisionChecker | SelfCollisionChecker
-        for checker, threshold in ((self.obstacles, self.d_safe), (self.own, self.d_self)):
-            cutoff = threshold + 1e-3
-            pairs = checker.near_pairs(q, cutoff, carrying)
-            if not pairs.size:  # no pair within the cutoff: none below the threshold
-                continue
-            measured = checker.distances(q, max_distance=cutoff, carrying=carrying, pairs=pairs)
-            distance = measured.min_distance()
+        # cheapest test first: the obstacles, then the own body
+        tests = ((self._smallest_obstacle, self.d_safe), (self._smallest_own, self.d_self))
+        for smallest, threshold in tests:
+            distance = smallest(q, carrying)
             if distance < threshold - band:
                 return 0
             if distance < threshold:
