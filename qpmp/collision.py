@@ -157,7 +157,7 @@ def _sphere_box_gaps(centres: Array, radius: Array, box_centre: Array, box_half:
     return gaps
 
 
-def sphere_box_gap(rel: Array, half: Array, radius: Array) -> Array:
+def _gap_outside(rel: Array, half: Array, radius: Array) -> Array:
     """``‖max(|rel| - h, 0)‖ - r`` over the last axis: a sphere's gap to an axis-aligned box, for
     ``rel`` its centre less the box's (overwritten), ``half`` the box's half extents."""
     np.abs(rel, out=rel)  # per axis, how far the centre lies outside the box's slab
@@ -360,7 +360,7 @@ class CollisionChecker:
         box_centre, box_half = self._box_centre, self._box_half
         coarse: Array | None = None
         if len(self.obstacles) >= BROADPHASE_OBSTACLES:
-            coarse = _sphere_box_gaps(centres, self._bounding_radius, box_centre, box_half)
+            coarse = self.bounding_gaps(centres)
             near = np.flatnonzero((coarse < max_distance).any(axis=0))
             if near.size == 0:
                 return coarse.reshape(-1)
@@ -370,12 +370,17 @@ class CollisionChecker:
             rel = self._row_gap
             c.take(self._row_sphere, axis=0, out=rel)
             rel -= self._row_box_centre
-            gap = sphere_box_gap(rel, self._row_box_half, self._row_radius)
+            gap = _gap_outside(rel, self._row_box_half, self._row_radius)
             return np.minimum.reduceat(gap, self._row_start)
         gaps = _sphere_box_gaps(c, self._sphere_radius, box_centre, box_half)
         fine = np.minimum.reduceat(gaps, self._sphere_start, axis=0)  # (geoms, near boxes)
         coarse[:, near] = fine  # a covering chain's bound is never below the bounding sphere's
         return coarse.reshape(-1)
+
+    def bounding_gaps(self, centres: Array) -> Array:
+        """Gap (G, B) of every geom's bounding sphere about its centre (``centres`` (G, 3)) to every
+        box, ``‖max(|c - m| - h, 0)‖ - ρ``: where positive, no more than the pair's distance."""
+        return _sphere_box_gaps(centres, self._bounding_radius, self._box_centre, self._box_half)
 
     def pair_lower_bounds(self, centres: Array, rotations: Array, pairs: NDArray[np.intp]) -> Array:
         """The covering spheres' bound of :meth:`lower_bounds` for ``pairs`` only, shape (len(pairs),)."""
@@ -385,7 +390,7 @@ class CollisionChecker:
         rel = rotations[owner, :, 2] * self._sphere_offset[spheres]  # as _sphere_centres, for these
         rel += centres[owner]
         rel -= self._box_centre[o, None]
-        gap = sphere_box_gap(rel, self._box_half[o, None], self._sphere_radius[spheres])
+        gap = _gap_outside(rel, self._box_half[o, None], self._sphere_radius[spheres])
         return np.asarray(gap.min(axis=1))
 
     def _sphere_centres(self, centres: Array, rotations: Array) -> Array:
@@ -445,8 +450,7 @@ class CollisionChecker:
         that asks only whether some pair is that close: ``distances(q, pairs=near_pairs(q, d))``
         reads every pair closer than ``d`` as :meth:`distances` does."""
         pos, _ = self.geom_poses(q)
-        gaps = _sphere_box_gaps(pos, self._bounding_radius, self._box_centre, self._box_half)
-        near = gaps.reshape(-1) < below  # (pairs are geom-major: g * obstacles + o)
+        near = self.bounding_gaps(pos).reshape(-1) < below  # (pairs are geom-major: g * obstacles + o)
         near &= ~self._skipped
         if self._product_pairs is not None and not carrying:
             near &= ~self._product_pairs
@@ -592,10 +596,10 @@ class CollisionChecker:
         n = a - b
         if touching.any():
             n[touching] = [box_face_normal(self.obstacles[o], b[k]) for k in np.flatnonzero(touching)]
-            d_safe = np.where(touching, 1.0, d)
+            length = np.where(touching, 1.0, d)  # (a face normal is a unit vector already)
         else:
-            d_safe = d
-        n /= d_safe[:, None]
+            length = d
+        n /= length[:, None]
         return d, a, n
 
     def _pair(

@@ -35,7 +35,6 @@ from qpmp.collision import (
     core_shapes,
     fcl_distance,
     product_geom,
-    sphere_box_gap,
 )
 from qpmp.robot import Robot
 from qpmp.scene import Box, Product
@@ -243,14 +242,9 @@ class SelfCollisionChecker:
         skip[self._box_index] = False
         self._boxes = CollisionChecker(robot, boxes, product, moving_only=True, skip=skip)
         self._moving = np.array(moving, dtype=np.intp)  # the box checker's geoms among ours
-        # the broad phase of :meth:`near_pairs`: the pairs with an aligned static box (the box's
-        # centre and half extents) and the others (the two bounding radii)
-        box_of = [aligned.index(int(self.b[k])) for k in self._box_pairs]
-        self._broad_box = (
-            self.a[self._box_pairs],
-            np.array([boxes[i].center for i in box_of]).reshape(-1, 3),
-            np.array([boxes[i].half for i in box_of]).reshape(-1, 3),
-        )
+        # the broad phase of :meth:`near_pairs` for the pairs without a static box: both geoms
+        # and their two bounding radii
+        self._broad_pairs = (self.a[others], self.b[others])
         self._broad_radii = self._sphere_radius[self.a[others]] + self._sphere_radius[self.b[others]]
         self._fcl_pairs = (is_box[self.a] | is_box[self.b]) & ~box_pairs
         cores = [core_shapes(g) for g in self.geoms]
@@ -353,11 +347,11 @@ class SelfCollisionChecker:
         :meth:`distances` does."""
         pos, _ = self.geom_poses(q)
         bound = np.empty(len(self.a))
-        geom, centre, half = self._broad_box
-        bound[self._box_pairs] = sphere_box_gap(pos[geom] - centre, half, self._sphere_radius[geom])
-        others = self._segment_pairs
-        gap = pos[self.a[others]] - pos[self.b[others]]
-        bound[others] = np.sqrt(np.vecdot(gap, gap)) - self._broad_radii
+        box_gaps = self._boxes.bounding_gaps(pos[self._moving])  # (the box checker's pair order)
+        bound[self._box_pairs] = box_gaps.reshape(-1)[self._box_index]
+        a, b = self._broad_pairs
+        gap = pos[a] - pos[b]
+        bound[self._segment_pairs] = np.sqrt(np.vecdot(gap, gap)) - self._broad_radii
         near = bound < below
         if not carrying:
             near &= ~self._product_pairs
