@@ -456,6 +456,42 @@ class CollisionChecker:
             near &= ~self._product_pairs
         return np.flatnonzero(near)
 
+    def smallest_distance(self, q: ArrayLike, below: float, carrying: bool = False) -> float:
+        """The smallest distance of any pair at ``q`` as :meth:`distances` reads it, where that is
+        less than ``below``; a value of at least ``below`` otherwise. Only the pairs the broad phase
+        keeps (:meth:`near_pairs`) are measured, and no array over every pair is built: for a test
+        that asks only whether some pair is closer than a threshold."""
+        pairs = self.near_pairs(q, below, carrying)
+        if not pairs.size:
+            return np.inf
+        pos, rot = self.geom_poses(q)
+        return self.smallest_distance_from_poses(pos, rot, below, pairs)
+
+    def smallest_distance_from_poses(
+        self, pos: Array, rot: Array, below: float, pairs: NDArray[np.intp]
+    ) -> float:
+        """:meth:`smallest_distance` over ``pairs`` (pairs :meth:`distances` measures: not skipped,
+        the product's only while carried) with the geoms at ``pos``, ``rot``. The pairs whose
+        pre-filter bound reaches ``below`` are left out, as they are not sent to FCL there."""
+        cutoff = max(below, 0.0)
+        bound = self.pair_lower_bounds(pos, rot, pairs)
+        close = bound < cutoff
+        if not close.any():
+            return np.inf
+        overlapping = pairs[bound < 0.0]  # as in :meth:`distances`: a core wholly inside its box
+        contained = (
+            set(overlapping[self.contained(pos, rot, overlapping)].tolist()) if overlapping.size else set()
+        )
+        placed: dict[int, fcl.Transform] = {}
+        smallest = np.inf
+        for pair in pairs[close].tolist():
+            g, o = self._pair_geom[pair], self._pair_obstacle[pair]
+            if g not in placed:
+                placed[g] = fcl.Transform(rot[g], pos[g])
+                self._core_objects[g].setTransform(placed[g])
+            smallest = min(smallest, self._pair(g, o, pair in contained, placed[g])[0])
+        return float(smallest)
+
     def pair_bounds(self, q: ArrayLike, carrying: bool, pairs: NDArray[np.intp]) -> Array:
         """Lower bounds, where positive, on the distances of ``pairs`` at ``q`` (len(pairs),), from
         the pre-filter alone (:meth:`pair_lower_bounds`): no FCL query. Pairs that

@@ -41,7 +41,7 @@ def random_task(
     for _ in range(max_tries):
         count = int(rng.integers(waypoints[0], waypoints[1] + 1))
         configs = [rng.uniform(lower, upper) for _ in range(count + 1)]
-        if min(own.distances(q, max_distance=own_clearance).min_distance() for q in configs) < own_clearance:
+        if min(own.smallest_distance(q, own_clearance) for q in configs) < own_clearance:
             continue
         poses = [robot.fk(q) for q in configs]
         points = [T[:3, 3] for T in poses]
@@ -52,7 +52,7 @@ def random_task(
             seg = int(rng.integers(0, count))
             obstacles.append(_box_near(points[seg], points[seg + 1], rng, f"box{k}"))
         checker = CollisionChecker(robot, obstacles)
-        if min(checker.distances(q).min_distance() for q in configs) < clearance:
+        if min(checker.smallest_distance(q, clearance) for q in configs) < clearance:
             continue
         names = [f"goal{k}" for k in range(count)] if count > 1 else ["goal"]
         return Task(robot, configs[0], poses[1:], obstacles, name=name, waypoint_names=names)

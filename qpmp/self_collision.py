@@ -21,6 +21,7 @@ reported as that bound, ``exact = False``.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import fcl
@@ -134,43 +135,53 @@ def segment_distances(p1: Array, q1: Array, p2: Array, q2: Array) -> tuple[Array
 
 
 def _few_segment_distances(p1: Array, q1: Array, p2: Array, q2: Array) -> tuple[Array, Array, Array]:
-    """:func:`segment_distances`, pair by pair in Python floats, operation for operation as the
-    arrays' version (its dot products sum as numpy's ``einsum`` does: the first and third terms
-    first), so that both give the same bits."""
-    near_a: list[list[float]] = []
-    near_b: list[list[float]] = []
+    """:func:`segment_distances`, pair by pair in Python floats (:func:`_segment_closest`)."""
+    near_a: list[tuple[float, float, float]] = []
+    near_b: list[tuple[float, float, float]] = []
     gaps: list[float] = []
-    for (x1, y1, z1), (x2, y2, z2), (x3, y3, z3), (x4, y4, z4) in zip(
-        p1.tolist(), q1.tolist(), p2.tolist(), q2.tolist(), strict=True
-    ):
-        d1x, d1y, d1z = x2 - x1, y2 - y1, z2 - z1
-        d2x, d2y, d2z = x4 - x3, y4 - y3, z4 - z3
-        rx, ry, rz = x1 - x3, y1 - y3, z1 - z3
-        a = (d1x * d1x + d1z * d1z) + d1y * d1y
-        e = (d2x * d2x + d2z * d2z) + d2y * d2y
-        f = (d2x * rx + d2z * rz) + d2y * ry
-        c = (d1x * rx + d1z * rz) + d1y * ry
-        b = (d1x * d2x + d1z * d2z) + d1y * d2y
-        ae = a * e
-        denom = ae - b * b
-        s = _clamp((b * f - c * e) / denom) if denom > _EPS * max(ae, _EPS) else 0.0
-        t = (b * s + f) / e if e > _EPS else 0.0
-        if e <= _EPS or t < 0.0:  # the second segment is a point, or s's nearest lies before it
-            s = _clamp(-c / a) if a > _EPS else 0.0
-        elif t > 1.0:
-            s = _clamp((b - c) / a) if a > _EPS else 0.0
-        t = _clamp(t)
-        ax, ay, az = x1 + s * d1x, y1 + s * d1y, z1 + s * d1z
-        bx, by, bz = x3 + t * d2x, y3 + t * d2y, z3 + t * d2z
-        gx, gy, gz = ax - bx, ay - by, az - bz
-        near_a.append([ax, ay, az])
-        near_b.append([bx, by, bz])
-        gaps.append(math.sqrt((gx * gx + gy * gy) + gz * gz))
+    for e1, e2, e3, e4 in zip(p1.tolist(), q1.tolist(), p2.tolist(), q2.tolist(), strict=True):
+        a, b, gap = _segment_closest(e1, e2, e3, e4)
+        near_a.append(a)
+        near_b.append(b)
+        gaps.append(gap)
     return (
         np.array(near_a).reshape(-1, 3),
         np.array(near_b).reshape(-1, 3),
         np.array(gaps, dtype=float),
     )
+
+
+def _segment_closest(
+    p1: Sequence[float], q1: Sequence[float], p2: Sequence[float], q2: Sequence[float]
+) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
+    """Closest points and distance of segments ``p1 q1`` and ``p2 q2`` (three floats each), operation
+    for operation as :func:`segment_distances` on arrays (its dot products sum as numpy's
+    ``einsum`` does: the first and third terms first), so that both give the same bits."""
+    x1, y1, z1 = p1
+    x2, y2, z2 = q1
+    x3, y3, z3 = p2
+    x4, y4, z4 = q2
+    d1x, d1y, d1z = x2 - x1, y2 - y1, z2 - z1
+    d2x, d2y, d2z = x4 - x3, y4 - y3, z4 - z3
+    rx, ry, rz = x1 - x3, y1 - y3, z1 - z3
+    a = (d1x * d1x + d1z * d1z) + d1y * d1y
+    e = (d2x * d2x + d2z * d2z) + d2y * d2y
+    f = (d2x * rx + d2z * rz) + d2y * ry
+    c = (d1x * rx + d1z * rz) + d1y * ry
+    b = (d1x * d2x + d1z * d2z) + d1y * d2y
+    ae = a * e
+    denom = ae - b * b
+    s = _clamp((b * f - c * e) / denom) if denom > _EPS * max(ae, _EPS) else 0.0
+    t = (b * s + f) / e if e > _EPS else 0.0
+    if e <= _EPS or t < 0.0:  # the second segment is a point, or s's nearest lies before it
+        s = _clamp(-c / a) if a > _EPS else 0.0
+    elif t > 1.0:
+        s = _clamp((b - c) / a) if a > _EPS else 0.0
+    t = _clamp(t)
+    ax, ay, az = x1 + s * d1x, y1 + s * d1y, z1 + s * d1z
+    bx, by, bz = x3 + t * d2x, y3 + t * d2y, z3 + t * d2z
+    gx, gy, gz = ax - bx, ay - by, az - bz
+    return (ax, ay, az), (bx, by, bz), math.sqrt((gx * gx + gy * gy) + gz * gz)
 
 
 def _clamp(x: float) -> float:
@@ -206,6 +217,9 @@ class SelfCollisionChecker:
             [g.size[0] if g.shape != "box" else g.bounding_radius for g in self.geoms]
         )
         self._sphere_radius = np.array([g.bounding_radius for g in self.geoms])  # about the centre
+        # the same, as Python floats, for the few-pairs path of :meth:`smallest_distance`
+        self._pair_geoms = list(zip(self.a.tolist(), self.b.tolist(), strict=True))
+        self._radii, self._bound_radii = self._radius.tolist(), self._bound_radius.tolist()
         is_box = np.array([g.shape == "box" for g in self.geoms])
         self._is_box = is_box
         # Own-body pairs with an axis-aligned static box go to a CollisionChecker whose obstacles are
@@ -356,6 +370,63 @@ class SelfCollisionChecker:
         if not carrying:
             near &= ~self._product_pairs
         return np.flatnonzero(near)
+
+    def smallest_distance(self, q: ArrayLike, below: float, carrying: bool = False) -> float:
+        """The smallest distance of any counted pair at ``q`` as :meth:`distances` reads it, where
+        that is less than ``below``; a value of at least ``below`` otherwise. Only the pairs the
+        broad phase keeps (:meth:`near_pairs`) are measured, by the same arithmetic as there, and no
+        array over every pair is built: for a test that asks only whether some pair is that close."""
+        pairs = self.near_pairs(q, below, carrying)
+        if not pairs.size:
+            return np.inf
+        pos, rot = self.geom_poses(q)
+        slot = self._box_slot[pairs]
+        boxed = slot >= 0
+        smallest = np.inf
+        if boxed.any():
+            smallest = self._boxes.smallest_distance_from_poses(
+                pos[self._moving], rot[self._moving], below, self._box_index[slot[boxed]]
+            )
+        pairs = pairs[~boxed]
+        if not pairs.size:
+            return smallest
+        measure = self._smallest_few if len(pairs) <= FEW_PAIRS else self._smallest_many
+        return min(smallest, measure(pairs, pos, rot, max(below, 0.0)))
+
+    def _smallest_few(self, pairs: NDArray[np.intp], pos: Array, rot: Array, cutoff: float) -> float:
+        """The smallest distance of up to FEW_PAIRS ``pairs`` without a static box, where below
+        ``cutoff``, pair by pair in Python floats (as :func:`segment_distances` there: the same bits)."""
+        axis = rot[:, :, 2] * self._half[:, None]
+        starts, ends = (pos - axis).tolist(), (pos + axis).tolist()
+        smallest = np.inf
+        for k in pairs.tolist():
+            a, b = self._pair_geoms[k]
+            d_core = _segment_closest(starts[a], ends[a], starts[b], ends[b])[2]
+            distance = d_core - self._bound_radii[a] - self._bound_radii[b]
+            if distance < cutoff:
+                if self._fcl_pairs[k]:
+                    distance = self._fcl_pair(a, b, pos, rot)[0]
+                elif d_core <= _TOUCH:  # capsule cores that meet
+                    distance = -(self._radii[a] + self._radii[b])
+            smallest = min(smallest, distance)
+        return float(smallest)
+
+    def _smallest_many(self, pairs: NDArray[np.intp], pos: Array, rot: Array, cutoff: float) -> float:
+        """:meth:`_smallest_few` for more pairs, on arrays."""
+        a, b = self.a[pairs], self.b[pairs]
+        axis_a = rot[a, :, 2] * self._half[a, None]
+        axis_b = rot[b, :, 2] * self._half[b, None]
+        pos_a, pos_b = pos[a], pos[b]
+        _, _, d_core = segment_distances(pos_a - axis_a, pos_a + axis_a, pos_b - axis_b, pos_b + axis_b)
+        distance = d_core - self._bound_radius[a] - self._bound_radius[b]
+        close = distance < cutoff
+        fcl_pairs = self._fcl_pairs[pairs]
+        crossing = close & ~fcl_pairs & (d_core <= _TOUCH)  # capsule cores that meet
+        if crossing.any():
+            distance[crossing] = -(self._radius[a[crossing]] + self._radius[b[crossing]])
+        for k in np.flatnonzero(close & fcl_pairs).tolist():
+            distance[k] = self._fcl_pair(int(a[k]), int(b[k]), pos, rot)[0]
+        return float(distance.min())
 
     def pair_bounds(self, q: ArrayLike, carrying: bool, pairs: NDArray[np.intp]) -> Array:
         """Lower bounds, where positive, on the distances of ``pairs`` at ``q`` (len(pairs),), without

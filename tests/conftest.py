@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 import qpmp
 from qpmp.collision import CollisionChecker
-from qpmp.self_collision import SelfCollisionChecker
+from qpmp.self_collision import FEW_PAIRS, SelfCollisionChecker
 
 settings.register_profile("qpmp", deadline=None, max_examples=150, derandomize=True)
 settings.load_profile("qpmp")
@@ -99,3 +99,29 @@ def check_near_pairs(checker: CollisionChecker | SelfCollisionChecker, robot: qp
             assert part.min_distance() == full.min_distance() or full.min_distance() >= below
             close, kept, total = close + len(closer), kept + len(near), total + checker.n_pairs
     assert close > 20 and kept < 0.5 * total
+
+
+def check_smallest_distance(
+    checker: CollisionChecker | SelfCollisionChecker, robot: qpmp.Robot, seed: int
+) -> None:
+    """``checker.smallest_distance`` at random configurations (product held or not) and thresholds:
+    bitwise the smallest distance of an exact query of every pair where that is below the
+    threshold, at least the threshold otherwise; both occur often, and the broad phase keeps up to
+    FEW_PAIRS pairs (the floats' path) as well as more (the arrays')."""
+    rng = np.random.default_rng(seed)
+    closer = farther = few = many = 0
+    for _ in range(100):
+        q = rng.uniform(robot.lower, robot.upper)
+        carrying = bool(rng.integers(2))
+        exact = checker.distances(q, carrying=carrying).min_distance()
+        for below in (0.011, 0.021, 0.1, 0.3):
+            smallest = checker.smallest_distance(q, below, carrying)
+            if exact < below:
+                assert smallest == exact
+                closer += 1
+            else:
+                assert smallest >= below
+                farther += 1
+            kept = len(checker.near_pairs(q, below, carrying))
+            few, many = few + (0 < kept <= FEW_PAIRS), many + (kept > FEW_PAIRS)
+    assert closer > 20 and farther > 20 and few > 20 and many > 20

@@ -9,7 +9,7 @@ import pytest
 import qpmp
 from qpmp.collision import CollisionChecker
 from qpmp.scene import scene_model
-from tests.conftest import check_near_pairs, check_pair_subset_queries
+from tests.conftest import check_near_pairs, check_pair_subset_queries, check_smallest_distance
 
 OBSTACLES = [
     *qpmp.workbench((0.0, 0.5, 0.0)),
@@ -262,3 +262,12 @@ def test_the_broad_phase_keeps_every_pair_closer_than_its_threshold(task_name: s
     task = qpmp.Task.load(task_name)
     checker = CollisionChecker(task.robot, task.obstacles, task.product, moving_only=True)
     check_near_pairs(checker, task.robot, seed=13)
+
+
+@pytest.mark.parametrize("task_name", ["report_elbow", "report_baxter"])
+def test_the_smallest_distance_is_the_full_querys_below_its_threshold(task_name: str) -> None:
+    """``smallest_distance`` (the broad phase, then FCL on the kept pairs): the full query's smallest
+    distance, bitwise, wherever that is below the threshold."""
+    task = qpmp.Task.load(task_name)
+    checker = CollisionChecker(task.robot, task.obstacles, task.product, moving_only=True)
+    check_smallest_distance(checker, task.robot, seed=17)

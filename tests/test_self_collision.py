@@ -9,7 +9,7 @@ import pytest
 import qpmp
 from qpmp.planners.limits import CollisionSettings, SelfCollisionRows
 from qpmp.self_collision import FEW_PAIRS, SelfCollisionChecker, collision_pairs, segment_distances
-from tests.conftest import check_near_pairs, check_pair_subset_queries
+from tests.conftest import check_near_pairs, check_pair_subset_queries, check_smallest_distance
 
 
 def _segments(rng: np.random.Generator, count: int) -> tuple[np.ndarray, ...]:
@@ -121,6 +121,16 @@ def test_the_broad_phase_keeps_every_pair_closer_than_its_threshold(name: str) -
     threshold is kept and reads what the full query reads; most pairs are left out."""
     robot = qpmp.Robot.load(name)
     check_near_pairs(SelfCollisionChecker(robot, qpmp.Product(0, 1, (0.06, 0.08, 0.05))), robot, seed=12)
+
+
+@pytest.mark.parametrize("name", ["elbow6", "baxter_left"])
+def test_the_smallest_distance_is_the_full_querys_below_its_threshold(name: str) -> None:
+    """``smallest_distance`` (the broad phase, then the kept pairs in Python floats or arrays): the
+    full query's smallest distance, bitwise, wherever that is below the threshold."""
+    robot = qpmp.Robot.load(name)
+    check_smallest_distance(
+        SelfCollisionChecker(robot, qpmp.Product(0, 1, (0.06, 0.08, 0.05))), robot, seed=16
+    )
 
 
 def test_distances_without_witnesses_are_the_same_distances(baxter: qpmp.Robot) -> None:

@@ -136,22 +136,14 @@ class StateValidity:
         return self.own.distances(q, max_distance=self.d_self + 1e-3, carrying=carrying)
 
     def _smallest_obstacle(self, q: Array, carrying: bool) -> float:
-        """The smallest obstacle distance where below ``d_safe`` plus 1 mm (at least that otherwise):
-        the pairs the broad phase keeps (:meth:`CollisionChecker.near_pairs`), measured. Every pair
-        below ``d_safe`` reads what :meth:`_obstacle_distances` reads for it."""
-        cutoff = self.d_safe + 1e-3
-        pairs = self.obstacles.near_pairs(q, cutoff, carrying)
-        if not pairs.size:  # no pair within the cutoff
-            return np.inf
-        return self.obstacles.distances(q, max_distance=cutoff, carrying=carrying, pairs=pairs).min_distance()
+        """The smallest obstacle distance where below ``d_safe`` plus 1 mm (at least that
+        otherwise): every pair below it reads what :meth:`_obstacle_distances` reads for it
+        (:meth:`CollisionChecker.smallest_distance`: the broad phase, then the pairs it keeps)."""
+        return self.obstacles.smallest_distance(q, self.d_safe + 1e-3, carrying)
 
     def _smallest_own(self, q: Array, carrying: bool) -> float:
-        """:meth:`_smallest_obstacle` for the own-body and self pairs and ``d_self`` (no witnesses)."""
-        cutoff = self.d_self + 1e-3
-        pairs = self.own.near_pairs(q, cutoff, carrying)
-        if not pairs.size:
-            return np.inf
-        return self.own.distances(q, cutoff, carrying, pairs, witnesses=False).min_distance()
+        """:meth:`_smallest_obstacle` for the own-body and self pairs and ``d_self``."""
+        return self.own.smallest_distance(q, self.d_self + 1e-3, carrying)
 
     def slack(self, q: Array, carrying: bool) -> tuple[float, str, float]:
         """The smallest ``d - d_safe`` (obstacle pairs) or ``d - d_self`` (own pairs), the pair's
