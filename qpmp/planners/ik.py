@@ -19,6 +19,8 @@ from qpmp._typing import Array
 from qpmp.planners.limits import JointPositionLimit
 from qpmp.robot import Robot
 
+_C_INT = np.dtype(ctypes.c_int)  # DAQP's row kinds (numpy's conversion of the ctypes type costs 5 µs a call)
+
 
 class IkSolver:
     """Pose → joints with mink, within the joint limits less ``margin`` and any further mink
@@ -68,7 +70,7 @@ class IkSolver:
         assert G is not None and h is not None  # (the joint limits always give rows)
         # DAQP's lower bounds on G's rows (none) and its row kinds (all inequalities), fresh each
         # call as qpsolvers passes them: DAQP keeps its working set in ``sense``
-        lower, sense = np.full(len(h), -1e30), np.zeros(len(h), dtype=ctypes.c_int)
+        lower, sense = np.full(len(h), -1e30), np.zeros(len(h), dtype=_C_INT)
         x, _, exitflag, _ = daqp.solve(problem.P, problem.q, G, h, lower, sense)
         return np.asarray(x) if exitflag > 0 else None
 
