@@ -390,12 +390,14 @@ class SelfCollisionChecker:
         pairs = pairs[~boxed]
         if not pairs.size:
             return smallest
-        measure = self._smallest_few if len(pairs) <= FEW_PAIRS else self._smallest_many
-        return min(smallest, measure(pairs, pos, rot, max(below, 0.0)))
+        if len(pairs) > FEW_PAIRS:  # the arrays' arithmetic of :meth:`distances`
+            return min(smallest, self.distances(q, below, carrying, pairs, witnesses=False).min_distance())
+        return min(smallest, self._smallest_few(pairs, pos, rot, max(below, 0.0)))
 
     def _smallest_few(self, pairs: NDArray[np.intp], pos: Array, rot: Array, cutoff: float) -> float:
         """The smallest distance of up to FEW_PAIRS ``pairs`` without a static box, where below
-        ``cutoff``, pair by pair in Python floats (as :func:`segment_distances` there: the same bits)."""
+        ``cutoff``, pair by pair in Python floats (:func:`_segment_closest`: the bits of
+        :meth:`distances`)."""
         axis = rot[:, :, 2] * self._half[:, None]
         starts, ends = (pos - axis).tolist(), (pos + axis).tolist()
         smallest = np.inf
@@ -410,23 +412,6 @@ class SelfCollisionChecker:
                     distance = -(self._radii[a] + self._radii[b])
             smallest = min(smallest, distance)
         return float(smallest)
-
-    def _smallest_many(self, pairs: NDArray[np.intp], pos: Array, rot: Array, cutoff: float) -> float:
-        """:meth:`_smallest_few` for more pairs, on arrays."""
-        a, b = self.a[pairs], self.b[pairs]
-        axis_a = rot[a, :, 2] * self._half[a, None]
-        axis_b = rot[b, :, 2] * self._half[b, None]
-        pos_a, pos_b = pos[a], pos[b]
-        _, _, d_core = segment_distances(pos_a - axis_a, pos_a + axis_a, pos_b - axis_b, pos_b + axis_b)
-        distance = d_core - self._bound_radius[a] - self._bound_radius[b]
-        close = distance < cutoff
-        fcl_pairs = self._fcl_pairs[pairs]
-        crossing = close & ~fcl_pairs & (d_core <= _TOUCH)  # capsule cores that meet
-        if crossing.any():
-            distance[crossing] = -(self._radius[a[crossing]] + self._radius[b[crossing]])
-        for k in np.flatnonzero(close & fcl_pairs).tolist():
-            distance[k] = self._fcl_pair(int(a[k]), int(b[k]), pos, rot)[0]
-        return float(distance.min())
 
     def pair_bounds(self, q: ArrayLike, carrying: bool, pairs: NDArray[np.intp]) -> Array:
         """Lower bounds, where positive, on the distances of ``pairs`` at ``q`` (len(pairs),), without

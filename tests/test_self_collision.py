@@ -134,8 +134,9 @@ def test_the_smallest_distance_is_the_full_querys_below_its_threshold(name: str)
 
 
 def test_distances_without_witnesses_are_the_same_distances(baxter: qpmp.Robot) -> None:
-    """``witnesses=False`` (the escape's state test) reads bitwise the distances and flags of the
-    full query, crossing capsule cores included, and leaves the capsule pairs' normals NaN."""
+    """``witnesses=False`` (``smallest_distance`` over more than FEW_PAIRS pairs) reads bitwise the
+    distances and flags of the full query, crossing capsule cores included, and leaves the capsule
+    pairs' normals NaN."""
     checker = SelfCollisionChecker(baxter, qpmp.Product(0, 1, (0.06, 0.08, 0.05)))
     rng = np.random.default_rng(15)
     crossing = 0
