@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import functools
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import fcl
@@ -478,19 +478,8 @@ class CollisionChecker:
         close = bound < cutoff
         if not close.any():
             return np.inf
-        overlapping = pairs[bound < 0.0]  # as in :meth:`distances`: a core wholly inside its box
-        contained = (
-            set(overlapping[self.contained(pos, rot, overlapping)].tolist()) if overlapping.size else set()
-        )
-        placed: dict[int, fcl.Transform] = {}
-        smallest = np.inf
-        for pair in pairs[close].tolist():
-            g, o = self._pair_geom[pair], self._pair_obstacle[pair]
-            if g not in placed:
-                placed[g] = fcl.Transform(rot[g], pos[g])
-                self._core_objects[g].setTransform(placed[g])
-            smallest = min(smallest, self._pair(g, o, pair in contained, placed[g])[0])
-        return float(smallest)
+        measured = self._exact(pos, rot, pairs[close].tolist(), pairs[bound < 0.0])
+        return float(min(distance for _, (distance, *_) in measured))
 
     def pair_bounds(self, q: ArrayLike, carrying: bool, pairs: NDArray[np.intp]) -> Array:
         """Lower bounds, where positive, on the distances of ``pairs`` at ``q`` (len(pairs),), from
@@ -573,21 +562,28 @@ class CollisionChecker:
         witness.fill(np.nan)
         p_r, p_o, normal = witness[0], witness[1], witness[2]
         near = exact.nonzero()[0].tolist()
-        contained: set[int] = set()
         if near:
-            # A core wholly inside its box puts a covering sphere's centre in the box: bound < 0.
-            overlapping = np.flatnonzero(distance < 0.0)
-            if overlapping.size:
-                contained = set(overlapping[self.contained(pos, rot, overlapping)].tolist())
+            for pair, measured in self._exact(pos, rot, near, np.flatnonzero(distance < 0.0)):
+                distance[pair], p_r[pair], p_o[pair], normal[pair] = measured
+        return Distances(distance, exact, p_r, p_o, normal, self.geom_index, self.obstacle_index)
+
+    def _exact(
+        self, pos: Array, rot: Array, near: list[int], overlapping: NDArray[np.intp]
+    ) -> Iterator[tuple[int, tuple[float, Array, Array, Array]]]:
+        """FCL's distance, witness points and normal of each pair of ``near`` with the geoms at
+        ``pos``, ``rot``. ``overlapping`` are the pairs whose pre-filter bound is negative: a core
+        wholly inside its box puts a covering sphere's centre in the box, so those are tested for
+        containment (:meth:`contained`), which surface meshes miss."""
+        contained = (
+            set(overlapping[self.contained(pos, rot, overlapping)].tolist()) if overlapping.size else set()
+        )
         placed: dict[int, fcl.Transform] = {}
         for pair in near:
             g, o = self._pair_geom[pair], self._pair_obstacle[pair]
             if g not in placed:
                 placed[g] = fcl.Transform(rot[g], pos[g])
                 self._core_objects[g].setTransform(placed[g])
-            inside = pair in contained
-            distance[pair], p_r[pair], p_o[pair], normal[pair] = self._pair(g, o, inside, placed[g])
-        return Distances(distance, exact, p_r, p_o, normal, self.geom_index, self.obstacle_index)
+            yield pair, self._pair(g, o, pair in contained, placed[g])
 
     def axis_distances(self, q: ArrayLike, pair: int) -> list[tuple[float, Array, Array]]:
         """For a capsule's pair: distance, witness point and normal of spheres along the capsule's axis.

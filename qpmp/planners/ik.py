@@ -19,7 +19,7 @@ from qpmp._typing import Array
 from qpmp.planners.limits import JointPositionLimit
 from qpmp.robot import Robot
 
-_C_INT = np.dtype(ctypes.c_int)  # DAQP's row kinds (numpy's conversion of the ctypes type costs 5 µs a call)
+_C_INT = np.dtype(ctypes.c_int)  # DAQP's row kinds (numpy's conversion of the ctypes type costs 2 µs a call)
 
 
 class IkSolver:
