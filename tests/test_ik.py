@@ -32,9 +32,10 @@ def test_ik_reaches_poses_of_random_configurations(robot: qpmp.Robot) -> None:
 
 
 def test_an_ik_step_is_mink_solve_ik_with_daqp(robot: qpmp.Robot) -> None:
-    """IkSolver's step (mink's problem handed to DAQP directly) is, bit for bit, what
-    ``mink.solve_ik(..., solver="daqp")`` returns, away from the limits and against them, and
-    with a collision-aware IK's extra rows."""
+    """IkSolver's step (mink's problem assembled from the task's residual and handed to DAQP
+    directly) is, bit for bit, what ``mink.solve_ik(..., solver="daqp")`` returns, away from the
+    limits and against them, and with a collision-aware IK's extra rows; the residual's error has
+    the task error's norm, bit for bit (the solver's stopping test reads it)."""
     task = qpmp.Task.load("report_baxter" if robot.name == "baxter_left" else "report_elbow")
     rng = np.random.default_rng(3)
     for limits in ((), (FclCollisionLimit(robot, task.obstacles),)):
@@ -45,7 +46,9 @@ def test_an_ik_step_is_mink_solve_ik_with_daqp(robot: qpmp.Robot) -> None:
                 seed[k % robot.n] = robot.upper[k % robot.n] - 0.02
             ik._task.set_target(mink.SE3.from_matrix(robot.fk(rng.uniform(robot.lower, robot.upper))))
             ik._config.update(q=seed)
-            step = ik._step()
+            jacobian, error, mu = ik._task.compute_qp_residual(ik._config)
+            assert np.linalg.norm(error) == np.linalg.norm(ik._task.compute_error(ik._config))
+            step = ik._step(jacobian, error, mu)
             try:
                 reference = mink.solve_ik(
                     ik._config, [ik._task], dt=1.0, solver="daqp", damping=1e-9, limits=ik._limits

@@ -9,6 +9,7 @@ previous waypoint's target is kept, so consecutive targets lie on one IK branch.
 from __future__ import annotations
 
 import ctypes
+import math
 from collections.abc import Callable, Sequence
 
 import daqp
@@ -16,7 +17,7 @@ import mink
 import numpy as np
 
 from qpmp._typing import Array
-from qpmp.planners.limits import JointPositionLimit
+from qpmp.planners.limits import JointPositionLimit, box_rows, box_sides
 from qpmp.robot import Robot
 
 _C_INT = np.dtype(ctypes.c_int)  # DAQP's row kinds (numpy's conversion of the ctypes type costs 2 µs a call)
@@ -38,9 +39,13 @@ class IkSolver:
         self.margin = margin
         self.tol = tol
         self.max_iter = max_iter
+        self.damping = 1e-9  # mink's global Levenberg-Marquardt damping λ
         self._config = mink.Configuration(robot.model)
         self._task = mink.FrameTask("tool", "site", position_cost=1.0, orientation_cost=1.0, lm_damping=1e-6)
-        self._limits = [JointPositionLimit(robot, margin), *limits]
+        joint_limit = JointPositionLimit(robot, margin)
+        self._limits = [joint_limit, *limits]  # (as mink.build_ik is handed them)
+        self._joints, self._further = joint_limit.joints, list(limits)
+        self._box = np.array(box_rows(robot.n))  # the joint rows' G, writable as DAQP takes it (unchanged)
 
     def solve(self, target: Array, seed: Array) -> Array | None:
         """Joints reaching ``target`` (4×4) from ``seed``, or None if this seed gets stuck."""
@@ -48,30 +53,47 @@ class IkSolver:
         self._config.update(q=np.asarray(seed, dtype=float))
         best, since = np.inf, 0
         for _ in range(self.max_iter):
-            err = float(np.linalg.norm(self._task.compute_error(self._config)))
+            jacobian, error, mu = self._task.compute_qp_residual(self._config)
+            # the weighted error is -e (unit costs and gain), so its norm is the task error's, bit for bit
+            err = math.sqrt(error.dot(error))  # (np.linalg.norm's own formula, without its dispatch)
             if err < self.tol:
                 return np.array(self._config.q)
             best, since = (err, 0) if err < 0.9 * best else (best, since + 1)
             if since > 10:
                 return None
-            dq = self._step()
+            dq = self._step(jacobian, error, mu)
             if dq is None:  # rows that cannot all hold (a seed in collision)
                 return None
             self._config.integrate_inplace(dq, 1.0)
         return None
 
-    def _step(self) -> Array | None:
-        """One IK step Δq (dt = 1): mink's problem (``mink.build_ik``) solved by DAQP as
-        ``mink.solve_ik(..., solver="daqp")`` solves it (the same call on the same arrays, so the
-        same bits), without its limit warning and qpsolvers' dispatch (a third of an iteration's
-        cost); None where DAQP finds no solution."""
-        problem = mink.build_ik(self._config, [self._task], dt=1.0, damping=1e-9, limits=self._limits)
-        G, h = problem.G, problem.h
-        assert G is not None and h is not None  # (the joint limits always give rows)
+    def _step(self, jacobian: Array, error: Array, mu: float) -> Array | None:
+        r"""One IK step Δq (dt = 1) from the task's weighted residual ``(W, e, μ)``
+        (``FrameTask.compute_qp_residual``): mink's problem as ``mink.build_ik`` assembles it,
+
+        .. math:: \min_{Δq} \tfrac12 Δq^T (W^T W + (λ + μ) I) Δq - e^T W Δq
+                  \quad \text{s.t.} \quad G Δq \le h \text{ (the limits' rows, stacked)},
+
+        solved by DAQP as ``mink.solve_ik(..., solver="daqp")`` solves it: the same operations on the
+        same arrays, so the same bits, without the second residual, qpsolvers' problem checks and
+        dispatch, and the limit warning (half an iteration's cost). None where DAQP finds no solution.
+        """
+        H = jacobian.T @ jacobian
+        H.flat[:: H.shape[0] + 1] += self.damping + mu
+        c = -(error @ jacobian)
+        G, h = self._box, box_sides(*self._joints.position_bounds(self._config.q))
+        Gs, hs = [G], [h]
+        for rows in (limit.compute_qp_inequalities(self._config, 1.0) for limit in self._further):
+            if not rows.inactive:
+                assert rows.G is not None and rows.h is not None
+                Gs.append(rows.G)
+                hs.append(rows.h)
+        if len(Gs) > 1:
+            G, h = np.vstack(Gs), np.hstack(hs)
         # DAQP's lower bounds on G's rows (none) and its row kinds (all inequalities), fresh each
         # call as qpsolvers passes them: DAQP keeps its working set in ``sense``
         lower, sense = np.full(len(h), -1e30), np.zeros(len(h), dtype=_C_INT)
-        x, _, exitflag, _ = daqp.solve(problem.P, problem.q, G, h, lower, sense)
+        x, _, exitflag, _ = daqp.solve(H, c, G, h, lower, sense)
         return np.asarray(x) if exitflag > 0 else None
 
 

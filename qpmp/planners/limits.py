@@ -827,12 +827,18 @@ class FclCollisionLimit(mink.Limit):
 
 def _box_constraint(lb: Array, ub: Array) -> mink.Constraint:
     """``[I; -I] Δq ≤ [ub; -lb]`` (the IK's posture solves build one every iteration: ``G`` is kept)."""
-    return mink.Constraint(G=_box_rows(len(lb)), h=np.concatenate([ub, -lb]))
+    return mink.Constraint(G=box_rows(len(lb)), h=box_sides(lb, ub))
 
 
 @functools.cache
-def _box_rows(n: int) -> Array:
-    """``[I; -I]`` (2n, n), read-only (mink stacks the limits' rows into a new array)."""
+def box_rows(n: int) -> Array:
+    """``[I; -I]`` (2n, n) of the box rows ``lb ≤ Δq ≤ ub``, read-only (mink stacks the limits' rows
+    into a new array)."""
     rows = np.vstack([np.eye(n), -np.eye(n)])
     rows.flags.writeable = False
     return rows
+
+
+def box_sides(lb: Array, ub: Array) -> Array:
+    """``[ub; -lb]``, the sides of the box rows ``[I; -I] Δq ≤ [ub; -lb]``."""
+    return np.concatenate([ub, -lb])
