@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
 
 import qpmp
-from qpmp.planners.escape import RETRACE_BAND, RETRACEABLE, VALID, StateValidity, path_exists
+from qpmp.planners.escape import RETRACE_BAND, RETRACEABLE, STATE_MEMO, VALID, StateValidity, path_exists
 from qpmp.planners.qp import QpOptions
 from qpmp.self_collision import SelfCollisionChecker
 
@@ -265,3 +267,41 @@ def test_the_state_test_grades_as_the_full_distance_queries(name: str) -> None:
                 assert grade == (expected == VALID if band == 0.0 else expected)
                 seen.add(expected)
     assert seen == {0, RETRACEABLE, VALID}
+
+
+def test_the_state_test_remembers_what_it_measured() -> None:
+    """A state tested again (as OMPL, the retrace and the goals' samples do) reads the distances
+    measured the first time, without a query; the product held or not are two states; the memory
+    keeps the last STATE_MEMO states, so a long search cannot grow it without bound."""
+    task = qpmp.Task.load("report_baxter")
+    robot = task.robot
+    validity = StateValidity(robot, task.obstacles, task.product, 0.02, 0.01, 0.0)
+    reference = StateValidity(robot, task.obstacles, task.product, 0.02, 0.01, 0.0)
+    queries = {"obstacles": 0, "own": 0}
+
+    def counting(name: str, measure: Callable[..., float]) -> Callable[..., float]:
+        def counted(*args: Any) -> float:
+            queries[name] += 1
+            return measure(*args)
+
+        return counted
+
+    validity.obstacles.smallest_distance = counting("obstacles", validity.obstacles.smallest_distance)  # type: ignore[method-assign]
+    validity.own.smallest_distance = counting("own", validity.own.smallest_distance)  # type: ignore[method-assign]
+    rng = np.random.default_rng(5)
+    path = qpmp.plan(task, method="qp", escape="none").q[::40]
+    states = [*path, *rng.uniform(robot.lower, robot.upper, (20, robot.n))]
+    grades = {}
+    for carrying in (False, True):
+        for q in states:
+            grades[q.tobytes(), carrying] = validity.retrace_grade(q, carrying)
+    first = dict(queries)
+    assert first["obstacles"] == 2 * len(states) and 0 < first["own"] <= first["obstacles"]
+    for carrying in (True, False):
+        for q in states:
+            assert validity.retrace_grade(q.copy(), carrying) == grades[q.tobytes(), carrying]
+            assert validity.valid(q, carrying) == (reference.retrace_grade(q, carrying) == VALID)
+            assert grades[q.tobytes(), carrying] == reference.retrace_grade(q, carrying)
+    assert queries == first  # nothing measured again
+    assert set(grades.values()) >= {0, VALID}
+    assert validity._obstacle_memo.cache_info().maxsize == STATE_MEMO

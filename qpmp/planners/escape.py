@@ -42,6 +42,7 @@ repeatable.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from itertools import pairwise
@@ -76,6 +77,7 @@ RECHECK_REFINE = 4  # a path failing the dense re-check is planned again this mu
 RETRACE_BAND = 2.5 * GUARD_TOL  # m: the plan's own rows may be retraced down to this below d_s
 RETRACE_LIMIT_TOL = 1e-6  # rad: ... and this far past the limits less the margin
 VALID, RETRACEABLE = 2, 1  # StateValidity.retrace_grade
+STATE_MEMO = 8192  # configurations whose smallest distances a StateValidity remembers (each test)
 
 
 def tilt(rotation: Array, up: Array) -> float:
@@ -126,6 +128,8 @@ class StateValidity:
         self.blocks = [b for b in blocks if callable(getattr(b, "valid", None))]
         self.obstacle_names = obstacle_names(obstacles)
         self.up = np.array([0.0, 0.0, 1.0])  # the product's up axis in the tool frame (set per task)
+        self._obstacle_memo = functools.lru_cache(maxsize=STATE_MEMO)(self._measure_obstacle)
+        self._own_memo = functools.lru_cache(maxsize=STATE_MEMO)(self._measure_own)
 
     def _obstacle_distances(self, q: Array, carrying: bool) -> Distances:
         """Obstacle pairs, refined up to ``d_safe`` plus 1 mm."""
@@ -138,12 +142,21 @@ class StateValidity:
     def _smallest_obstacle(self, q: Array, carrying: bool) -> float:
         """The smallest obstacle distance where below ``d_safe`` plus 1 mm (at least that
         otherwise): every pair below it reads what :meth:`_obstacle_distances` reads for it
-        (:meth:`CollisionChecker.smallest_distance`: the broad phase, then the pairs it keeps)."""
-        return self.obstacles.smallest_distance(q, self.d_safe + 1e-3, carrying)
+        (:meth:`CollisionChecker.smallest_distance`: the broad phase, then the pairs it keeps).
+        Remembered for the last STATE_MEMO configurations tested (the escape tests a quarter of its
+        states again: OMPL's checks of a re-planned path, the retrace of the rows before a second
+        escape, the goals' samples)."""
+        return self._obstacle_memo(np.asarray(q, dtype=float).tobytes(), carrying)
 
     def _smallest_own(self, q: Array, carrying: bool) -> float:
         """:meth:`_smallest_obstacle` for the own-body and self pairs and ``d_self``."""
-        return self.own.smallest_distance(q, self.d_self + 1e-3, carrying)
+        return self._own_memo(np.asarray(q, dtype=float).tobytes(), carrying)
+
+    def _measure_obstacle(self, q: bytes, carrying: bool) -> float:
+        return self.obstacles.smallest_distance(np.frombuffer(q), self.d_safe + 1e-3, carrying)
+
+    def _measure_own(self, q: bytes, carrying: bool) -> float:
+        return self.own.smallest_distance(np.frombuffer(q), self.d_self + 1e-3, carrying)
 
     def slack(self, q: Array, carrying: bool) -> tuple[float, str, float]:
         """The smallest ``d - d_safe`` (obstacle pairs) or ``d - d_self`` (own pairs), the pair's
