@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import gc
 import time
+import weakref
 from collections.abc import Callable
 from typing import Any
 
@@ -305,3 +307,10 @@ def test_the_state_test_remembers_what_it_measured() -> None:
     assert queries == first  # nothing measured again
     assert set(grades.values()) >= {0, VALID}
     assert validity._obstacle_memo.cache_info().maxsize == STATE_MEMO
+    gc.disable()  # the memory holds no reference cycle: a state test is freed when dropped
+    try:
+        dropped = weakref.ref(reference)
+        del reference
+        assert dropped() is None
+    finally:
+        gc.enable()

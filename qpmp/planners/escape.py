@@ -128,8 +128,8 @@ class StateValidity:
         self.blocks = [b for b in blocks if callable(getattr(b, "valid", None))]
         self.obstacle_names = obstacle_names(obstacles)
         self.up = np.array([0.0, 0.0, 1.0])  # the product's up axis in the tool frame (set per task)
-        self._obstacle_memo = functools.lru_cache(maxsize=STATE_MEMO)(self._measure_obstacle)
-        self._own_memo = functools.lru_cache(maxsize=STATE_MEMO)(self._measure_own)
+        self._obstacle_memo = _remembered(self.obstacles, d_safe + 1e-3)
+        self._own_memo = _remembered(self.own, d_self + 1e-3)
 
     def _obstacle_distances(self, q: Array, carrying: bool) -> Distances:
         """Obstacle pairs, refined up to ``d_safe`` plus 1 mm."""
@@ -151,12 +151,6 @@ class StateValidity:
     def _smallest_own(self, q: Array, carrying: bool) -> float:
         """:meth:`_smallest_obstacle` for the own-body and self pairs and ``d_self``."""
         return self._own_memo(np.asarray(q, dtype=float).tobytes(), carrying)
-
-    def _measure_obstacle(self, q: bytes, carrying: bool) -> float:
-        return self.obstacles.smallest_distance(np.frombuffer(q), self.d_safe + 1e-3, carrying)
-
-    def _measure_own(self, q: bytes, carrying: bool) -> float:
-        return self.own.smallest_distance(np.frombuffer(q), self.d_self + 1e-3, carrying)
 
     def slack(self, q: Array, carrying: bool) -> tuple[float, str, float]:
         """The smallest ``d - d_safe`` (obstacle pairs) or ``d - d_self`` (own pairs), the pair's
@@ -203,6 +197,20 @@ class StateValidity:
             if distance < threshold:
                 grade = RETRACEABLE
         return grade if all(block.valid(q) for block in self.blocks) else 0  # type: ignore[attr-defined]
+
+
+def _remembered(
+    checker: CollisionChecker | SelfCollisionChecker, below: float
+) -> functools._lru_cache_wrapper[float]:
+    """``checker.smallest_distance(q, below, carrying)`` by q's bytes, remembered for the last
+    STATE_MEMO configurations (the cache holds the checker, not the state test: no cycle keeps a
+    state test alive)."""
+
+    @functools.lru_cache(maxsize=STATE_MEMO)
+    def smallest(q: bytes, carrying: bool) -> float:
+        return checker.smallest_distance(np.frombuffer(q), below, carrying)
+
+    return smallest
 
 
 @dataclass(frozen=True)
