@@ -10,6 +10,7 @@ tree. Nothing calls into the planners.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -28,6 +29,7 @@ OWN_DIST_MAX = 1.0  # metres: own-body and self clearances beyond this are repor
 LIMIT_TOL = 1e-9  # rad: a joint further than this outside its range is a violation
 SPEED_RTOL = 1e-6  # a speed above (1 + this) x its limit is a violation
 HOLD_TOL = 1e-9  # waypoint rotations this close to R_0 count as "holding the orientation"
+SKIP_MARGIN = 1e-3  # m: a pair is queried unless a lower bound on its distance exceeds the nearest by this
 
 
 @dataclass(frozen=True)
@@ -108,20 +110,31 @@ def _phi(Ra: Array, Rb: Array) -> float:
 
 @dataclass(frozen=True)
 class Measurements:
-    """Per-row quantities measured with MuJoCo: tool poses and every geom–obstacle distance.
+    """Per-row quantities measured with MuJoCo: tool poses, each geom's nearest obstacle and the
+    nearest own pairs.
 
-    ``clearance[i, a, b]`` is the signed distance at row ``i`` from ``geom_names[a]`` (robot
-    collision geoms, then the product) to obstacle ``b``; ``DIST_MAX`` where farther, and on
-    the product's rows while it is not carried. ``own_clearance[i, k]`` is the same for the robot's
-    own pair ``own_pairs[k]`` (self, or own-body where ``own_static[k]``).
+    ``clearance[i, a]`` is the signed distance at row ``i`` from ``geom_names[a]`` (robot collision
+    geoms, then the product) to its nearest obstacle, ``obstacle[i, a]`` (the first of equals);
+    ``DIST_MAX`` where farther, and on the product's rows while it is not carried (no columns
+    without obstacles). ``self_clearance[i]`` is the signed distance of the nearest self pair (two
+    moving geoms) at row ``i``, ``self_pair[i]`` its index into ``own_pairs`` (the first of
+    equals); ``body_clearance`` and ``body_pair`` the same for the own-body pairs (a moving geom
+    and a static one); ``OWN_DIST_MAX`` where farther (and the category's first pair, or -1
+    without one). Each is the minimum of MuJoCo's ``mj_geomDistance`` over every candidate; a
+    candidate is not queried only where a lower bound on its distance (:func:`_box_bounds`,
+    :func:`_sphere_bounds`) exceeds the nearest found by more than ``SKIP_MARGIN``.
     """
 
     positions: Array
     rotations: Array
-    clearance: Array
+    clearance: Array  # (rows, geoms) or (rows, 0) without obstacles
+    obstacle: NDArray[np.intp]
     geom_names: list[str]
     carrying: NDArray[np.bool_]
-    own_clearance: Array  # (rows, pairs): signed distance of each own pair, OWN_DIST_MAX where farther
+    self_clearance: Array  # (rows,)
+    self_pair: NDArray[np.intp]
+    body_clearance: Array  # (rows,)
+    body_pair: NDArray[np.intp]
     own_pairs: list[tuple[str, str]]
     own_static: NDArray[np.bool_]  # per own pair: is its second geom static (an own-body pair)?
 
@@ -133,8 +146,53 @@ def carried_rows(traj: Trajectory, task: Task) -> NDArray[np.bool_]:
     return task.product.carried(traj.segment)
 
 
+def _sphere_bounds(data: mujoco.MjData, a: NDArray[np.intp], b: NDArray[np.intp], reach: Array) -> Array:
+    """``‖c_a - c_b‖ - (ρ_a + ρ_b)`` per pair (``reach`` the sums of MuJoCo's ``geom_rbound``,
+    about ``geom_xpos``): the signed distance of the geoms' bounding spheres, no more than the
+    geoms' (penetration included: shapes inside the spheres are no deeper in each other)."""
+    return np.linalg.norm(data.geom_xpos[a] - data.geom_xpos[b], axis=1) - reach
+
+
+def _box_bounds(
+    data: mujoco.MjData, rbound: Array, geoms: NDArray[np.intp], boxes: NDArray[np.intp], half: Array
+) -> Array:
+    """(geoms, boxes): the signed distance of each geom's bounding sphere to each box (half extents
+    ``half``, any orientation), no more than the geom's: outside the box ``‖max(|l| - h, 0)‖ - ρ``,
+    inside it ``max(|l| - h) - ρ``, for ``l`` the sphere's centre in the box's frame."""
+    rel = data.geom_xpos[geoms][:, None, :] - data.geom_xpos[boxes][None, :, :]
+    local = np.abs(np.einsum("bji,gbj->gbi", data.geom_xmat[boxes].reshape(-1, 3, 3), rel)) - half
+    worst = local.max(axis=2)  # > 0 where the centre lies outside the box
+    outside = np.maximum(local, 0.0)
+    depth = np.where(worst > 0.0, np.sqrt(np.einsum("gbi,gbi->gb", outside, outside)), worst)
+    return depth - rbound[geoms][:, None]
+
+
+def _nearest(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    pairs: Sequence[tuple[int, int]],
+    bound: Sequence[float],
+    order: Sequence[int],
+    first: int,
+    far: float,
+) -> tuple[float, int]:
+    """The smallest ``mj_geomDistance`` of ``pairs[k]`` (up to ``far``) over the candidates
+    ``order`` (ascending in their lower bounds ``bound[k]``) and its ``k``, the least of equals;
+    ``(far, first)`` if none is nearer than ``far``. The search stops at a bound above the nearest
+    plus ``SKIP_MARGIN``: no candidate after it can be nearer."""
+    best, best_k = far, first
+    for k in order:
+        if bound[k] > best + SKIP_MARGIN:
+            break
+        d = mujoco.mj_geomDistance(model, data, *pairs[k], far, None)
+        if d < best or (d == best and k < best_k):
+            best, best_k = d, k
+    return best, best_k
+
+
 def measure(traj: Trajectory, task: Task) -> Measurements:
-    """Tool poses and clearances of every row of ``traj``, from a fresh MuJoCo model of the scene."""
+    """Tool poses, each geom's nearest obstacle and the nearest own pairs of every row of
+    ``traj``, from a fresh MuJoCo model of the scene."""
     robot = task.robot
     model, obstacle_ids = scene_model(robot, task.obstacles, task.product)
     data = mujoco.MjData(model)
@@ -144,35 +202,75 @@ def measure(traj: Trajectory, task: Task) -> Measurements:
     geom_names = [g.name for g in robot.collision_geoms]
     if task.product is not None:
         geom_names.append(PRODUCT_GEOM)
-    carrying = carried_rows(traj, task)
-    robot_geoms = [model.geom(name).id for name in geom_names]
+    carrying = carried_rows(traj, task).tolist()
+    robot_geoms = np.array([model.geom(name).id for name in geom_names], dtype=np.intp)
+    is_product = [name == PRODUCT_GEOM for name in geom_names]
+    boxes = np.array(obstacle_ids, dtype=np.intp)
+    assert np.all(model.geom_type[boxes] == mujoco.mjtGeom.mjGEOM_BOX)  # (scene_model's obstacles)
+    half = model.geom_size[boxes]
+    to_boxes = [[(g, o) for o in obstacle_ids] for g in robot_geoms.tolist()]
+    # a geom welded to the world keeps its distances on every row: measured on the first only
+    moving = model.body_weldid[model.geom_bodyid[robot_geoms]] != 0
+    searched = np.flatnonzero(moving)
 
-    own_a, own_b, static = own_pairs(model, robot_geoms)
+    own_a, own_b, static = own_pairs(model, robot_geoms.tolist())
+    own = list(zip(own_a, own_b, strict=True))
     product_pair = np.array([model.geom(g).name == PRODUCT_GEOM for g in own_a], dtype=bool)
     own_a_arr, own_b_arr = np.array(own_a, dtype=np.intp), np.array(own_b, dtype=np.intp)
-    reach = model.geom_rbound[own_a_arr] + model.geom_rbound[own_b_arr]
+    categories = [np.flatnonzero(~static), np.flatnonzero(static)]  # self pairs, own-body pairs
+    rbound = model.geom_rbound
+    reach = rbound[own_a_arr] + rbound[own_b_arr]
     positions = np.empty((rows, 3))
     rotations = np.empty((rows, 3, 3))
-    clearance = np.full((rows, len(robot_geoms), len(obstacle_ids)), DIST_MAX)
-    own = np.full((rows, len(own_a)), OWN_DIST_MAX)
+    clearance = np.full((rows, len(robot_geoms) if len(boxes) else 0), DIST_MAX)
+    obstacle = np.zeros(clearance.shape, dtype=np.intp)
+    nearest_own = np.full((2, rows), OWN_DIST_MAX)
+    nearest_pair = np.array([[c[0] if c.size else -1] * rows for c in categories], dtype=np.intp)
     for i in range(rows):
         data.qpos[:] = q[i]
         mujoco.mj_kinematics(model, data)
         positions[i] = data.site_xpos[tool]
         rotations[i] = data.site_xmat[tool].reshape(3, 3)
-        for a, g in enumerate(robot_geoms):
-            if geom_names[a] == PRODUCT_GEOM and not carrying[i]:
-                continue
-            for b, o in enumerate(obstacle_ids):
-                clearance[i, a, b] = mujoco.mj_geomDistance(model, data, g, o, DIST_MAX, None)
-        # MuJoCo's bounding spheres: pairs that cannot come within OWN_DIST_MAX are not queried
-        gap = np.linalg.norm(data.geom_xpos[own_a_arr] - data.geom_xpos[own_b_arr], axis=1) - reach
-        for k in np.flatnonzero(gap < OWN_DIST_MAX).tolist():
-            if product_pair[k] and not carrying[i]:
-                continue
-            own[i, k] = mujoco.mj_geomDistance(model, data, own_a[k], own_b[k], OWN_DIST_MAX, None)
-    names = [(model.geom(a).name, model.geom(b).name) for a, b in zip(own_a, own_b, strict=True)]
-    return Measurements(positions, rotations, clearance, geom_names, carrying, own, names, static)
+        if len(boxes):
+            geoms = searched if i else np.arange(len(robot_geoms))
+            bounds = _box_bounds(data, rbound, robot_geoms[geoms], boxes, half)
+            orders = np.argsort(bounds, axis=1, kind="stable").tolist()
+            for a, bound, order in zip(geoms.tolist(), bounds.tolist(), orders, strict=True):
+                if not is_product[a] or carrying[i]:  # (the product's rows read DIST_MAX unless carried)
+                    clearance[i, a], obstacle[i, a] = _nearest(
+                        model, data, to_boxes[a], bound, order, 0, DIST_MAX
+                    )
+        if not own:
+            continue
+        bound = _sphere_bounds(data, own_a_arr, own_b_arr, reach)
+        counted = bound < OWN_DIST_MAX  # (pairs that cannot come within OWN_DIST_MAX read it)
+        if not carrying[i]:
+            counted &= ~product_pair
+        listed = bound.tolist()
+        for c, members in enumerate(categories):
+            if members.size:
+                candidates = members[counted[members]]
+                order = candidates[np.argsort(bound[candidates], kind="stable")].tolist()
+                nearest_own[c, i], nearest_pair[c, i] = _nearest(
+                    model, data, own, listed, order, int(members[0]), OWN_DIST_MAX
+                )
+    if len(boxes):
+        clearance[1:, ~moving], obstacle[1:, ~moving] = clearance[0, ~moving], obstacle[0, ~moving]
+    names = [(model.geom(a).name, model.geom(b).name) for a, b in own]
+    return Measurements(
+        positions,
+        rotations,
+        clearance,
+        obstacle,
+        geom_names,
+        np.array(carrying, dtype=bool),
+        nearest_own[0],
+        nearest_pair[0],
+        nearest_own[1],
+        nearest_pair[1],
+        names,
+        static,
+    )
 
 
 def own_pairs(model: mujoco.MjModel, geoms: list[int]) -> tuple[list[int], list[int], NDArray[np.bool_]]:
@@ -247,11 +345,11 @@ def evaluate(traj: Trajectory, task: Task) -> Report:
         ee_obstacle, centre_list = None, None
 
     if clearance.size:
-        worst_row, a, b = (int(x) for x in np.unravel_index(int(np.argmin(clearance)), clearance.shape))
-        min_clear = float(clearance[worst_row, a, b])
-        pair = (geom_names[a], task.obstacle_names[b])
+        worst_row, a = (int(x) for x in np.unravel_index(int(np.argmin(clearance)), clearance.shape))
+        min_clear = float(clearance[worst_row, a])
+        pair = (geom_names[a], task.obstacle_names[int(m.obstacle[worst_row, a])])
         per_link = {name: float(clearance[:, k].min()) for k, name in enumerate(geom_names)}
-        penetrating = int(np.sum(clearance.min(axis=(1, 2)) < 0.0))
+        penetrating = int(np.sum(clearance.min(axis=1) < 0.0))
     else:
         worst_row, min_clear, pair, per_link, penetrating = 0, DIST_MAX, ("", ""), {}, 0
 
@@ -274,18 +372,16 @@ def evaluate(traj: Trajectory, task: Task) -> Report:
         for r in switch_rows
     ]
 
-    own, own_names, own_static = m.own_clearance, m.own_pairs, m.own_static
-
-    def worst_pair(mask: NDArray[np.bool_]) -> tuple[float, tuple[str, str]]:
-        if not mask.any() or not own.size:
+    def worst_pair(nearest: Array, pair: NDArray[np.intp]) -> tuple[float, tuple[str, str]]:
+        """The least distance over the rows and its pair (the first of the pairs that reach it)."""
+        if not len(nearest) or pair[0] < 0:  # (no rows, or no pair of the kind)
             return OWN_DIST_MAX, ("", "")
-        sub = own[:, mask]
-        k = int(np.argmin(sub.min(axis=0)))
-        return float(sub[:, k].min()), own_names[int(np.flatnonzero(mask)[k])]
+        least = float(nearest.min())
+        return least, m.own_pairs[int(pair[nearest == least].min())]
 
-    self_clear, self_pair = worst_pair(~own_static)
-    body_clear, body_pair = worst_pair(own_static)
-    own_penetrating = int(np.sum(own.min(axis=1) < 0.0)) if own.size else 0
+    self_clear, self_pair = worst_pair(m.self_clearance, m.self_pair)
+    body_clear, body_pair = worst_pair(m.body_clearance, m.body_pair)
+    own_penetrating = int(np.sum(np.minimum(m.self_clearance, m.body_clearance) < 0.0))
 
     tilt_max: float | None = None
     beyond: float | None = None

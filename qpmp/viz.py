@@ -268,7 +268,7 @@ def plot_joints(traj: Trajectory, task: Task, path: str | Path) -> Path:
 def plot_clearance(traj: Trajectory, task: Task, path: str | Path, d_safe: float | None = None) -> Path:
     """Whole-arm clearance against time, per link (MuJoCo's distances), with the safety distance."""
     m = measure(traj, task)
-    per_geom = m.clearance.min(axis=2) if m.clearance.size else np.zeros((len(traj.q), 0))
+    per_geom = m.clearance
     fig = Figure(figsize=(9, 4.5), dpi=100)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
@@ -277,7 +277,7 @@ def plot_clearance(traj: Trajectory, task: Task, path: str | Path, d_safe: float
         if np.all(np.isnan(series)) or np.nanmin(series) > 0.5:
             continue
         ax.plot(traj.t, series, lw=1.1, label=name)
-    own = m.own_clearance.min(axis=1) if m.own_clearance.size else None
+    own = np.minimum(m.self_clearance, m.body_clearance) if m.own_pairs else None
     if own is not None and np.nanmin(own) < 0.5:
         ax.plot(traj.t, own, lw=1.1, color="black", ls=":", label="own body / self (nearest pair)")
     _mark_escapes(ax, traj, label=True)

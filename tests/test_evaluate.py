@@ -2,11 +2,22 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 
 import qpmp
 from qpmp.collision import CollisionChecker
+from qpmp.evaluate import (
+    DIST_MAX,
+    OWN_DIST_MAX,
+    _box_bounds,
+    _sphere_bounds,
+    carried_rows,
+    measure,
+    own_pairs,
+)
+from qpmp.scene import PRODUCT_GEOM, scene_model
 
 
 def elbow_task(obstacles: list[qpmp.Box] | None = None) -> qpmp.Task:
@@ -85,3 +96,123 @@ def test_report_shows_the_baxter_limit_finding() -> None:
     assert report.joint_limit_worst_joint == "left_e1"
     assert report.joint_limit_worst > 1.5
     assert report.as_dict()["joint_limit_violations"] == report.joint_limit_violations > 100
+
+
+def every_pair(traj: qpmp.Trajectory, task: qpmp.Task) -> tuple[np.ndarray, np.ndarray]:
+    """The brute-force reference: MuJoCo's ``mj_geomDistance`` of every robot geom (and the
+    carried product) to every obstacle, (rows, geoms, obstacles), and of every own pair within its
+    bounding spheres' reach of ``OWN_DIST_MAX``, (rows, pairs); the far values as ``measure``
+    reports them."""
+    model, obstacle_ids = scene_model(task.robot, task.obstacles, task.product)
+    data = mujoco.MjData(model)
+    names = [g.name for g in task.robot.collision_geoms] + ([PRODUCT_GEOM] if task.product else [])
+    geoms = [model.geom(name).id for name in names]
+    own_a, own_b, _ = own_pairs(model, geoms)
+    carrying = carried_rows(traj, task)
+    obstacles = np.full((len(traj.q), len(geoms), len(obstacle_ids)), DIST_MAX)
+    own = np.full((len(traj.q), len(own_a)), OWN_DIST_MAX)
+    for i, q in enumerate(traj.q):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        for a, g in enumerate(geoms):
+            if names[a] != PRODUCT_GEOM or carrying[i]:
+                for b, o in enumerate(obstacle_ids):
+                    obstacles[i, a, b] = mujoco.mj_geomDistance(model, data, g, o, DIST_MAX, None)
+        for k, (ga, gb) in enumerate(zip(own_a, own_b, strict=True)):
+            near = np.linalg.norm(data.geom_xpos[ga] - data.geom_xpos[gb]) - (
+                model.geom_rbound[ga] + model.geom_rbound[gb]
+            )
+            product = PRODUCT_GEOM in (model.geom(ga).name, model.geom(gb).name)
+            if near < OWN_DIST_MAX and (carrying[i] or not product):
+                own[i, k] = mujoco.mj_geomDistance(model, data, ga, gb, OWN_DIST_MAX, None)
+    return obstacles, own
+
+
+@pytest.mark.parametrize("name, method", [("report_baxter", "bmatrix"), ("report_elbow_direct", "qp")])
+def test_the_measurements_are_the_nearest_of_every_pair(name: str, method: str) -> None:
+    """``measure`` queries only the pairs its lower bounds cannot rule out, and geoms welded to the
+    world once: its nearest obstacle per geom and row, and nearest self and own-body pair per row,
+    are bit for bit the minima (the first of equals) of the brute-force query of every pair,
+    through penetration (the report's Baxter plan runs the arm through the workbench) and with the
+    product held or not."""
+    task = qpmp.Task.load(name)
+    traj = qpmp.plan(task, method=method)
+    m = measure(traj, task)
+    obstacles, own = every_pair(traj, task)
+    np.testing.assert_array_equal(m.clearance, obstacles.min(axis=2))
+    np.testing.assert_array_equal(m.obstacle, obstacles.argmin(axis=2))
+    for nearest, pair, kind in (
+        (m.self_clearance, m.self_pair, ~m.own_static),
+        (m.body_clearance, m.body_pair, m.own_static),
+    ):
+        members = np.flatnonzero(kind)
+        np.testing.assert_array_equal(nearest, own[:, members].min(axis=1))
+        np.testing.assert_array_equal(pair, members[own[:, members].argmin(axis=1)])
+    assert m.clearance.min() < 0.0 if method == "bmatrix" else m.clearance.min() > 0.0
+    assert m.carrying.any() and not m.carrying.all()
+
+
+@pytest.mark.parametrize("robot_name", ["elbow6", "baxter_left"])
+def test_the_lower_bounds_hold_through_penetration(robot_name: str) -> None:
+    """The bounds ``measure`` skips pairs by are never above MuJoCo's distance: the bounding sphere
+    against a box (tilted boxes, and boxes holding the sphere's centre deep inside) and against
+    another sphere, at random configurations."""
+    robot = qpmp.Robot.load(robot_name)
+    rng = np.random.default_rng(8)
+    reach = float(np.linalg.norm(robot.fk(np.zeros(robot.n))[:3, 3]))
+    centres = rng.uniform(-reach, reach, (12, 3)) * [0.6, 0.6, 0.4] + [0.0, 0.0, 0.4]
+    boxes = [qpmp.Box(c, rng.uniform(0.05, 1.0, 3), name=f"b{k}") for k, c in enumerate(centres)]
+    model, obstacle_ids = scene_model(robot, boxes, None)
+    tilted = obstacle_ids[:4]  # turned about a random axis (a MuJoCo box may have any orientation)
+    for o in tilted:
+        mujoco.mju_axisAngle2Quat(quat := np.zeros(4), rng.normal(size=3) / 2.0, 0.7)
+        model.geom_quat[o] = quat
+    data = mujoco.MjData(model)  # (after the turns: MuJoCo places world geoms when it makes the data)
+    geoms = np.array([model.geom(g.name).id for g in robot.collision_geoms], dtype=np.intp)
+    own_a, own_b, _ = own_pairs(model, geoms.tolist())
+    a, b = np.array(own_a, dtype=np.intp), np.array(own_b, dtype=np.intp)
+    boxes_ = np.array(obstacle_ids, dtype=np.intp)
+    inside = 0
+    assert not np.allclose(data.geom_xmat[tilted[0]], np.eye(3).ravel())
+    for _ in range(60):
+        data.qpos[: robot.n] = rng.uniform(robot.lower, robot.upper)
+        mujoco.mj_kinematics(model, data)
+        bound = _box_bounds(data, model.geom_rbound, geoms, boxes_, model.geom_size[boxes_])
+        for i, g in enumerate(geoms.tolist()):
+            for j, o in enumerate(obstacle_ids):
+                d = mujoco.mj_geomDistance(model, data, g, o, DIST_MAX, None)
+                assert min(bound[i, j], DIST_MAX) <= d + 1e-9  # (MuJoCo reports farther as DIST_MAX)
+                inside += bound[i, j] < -model.geom_rbound[g] - 0.05
+        spheres = _sphere_bounds(data, a, b, model.geom_rbound[a] + model.geom_rbound[b])
+        for k, (ga, gb) in enumerate(zip(own_a, own_b, strict=True)):
+            d = mujoco.mj_geomDistance(model, data, ga, gb, OWN_DIST_MAX, None)
+            assert min(spheres[k], OWN_DIST_MAX) <= d + 1e-9
+    assert inside > 0  # centres 5 cm and more inside a box occur
+
+
+def test_the_box_bound_is_a_balls_distance_to_the_box() -> None:
+    """For a ball the bound against a box is exact: MuJoCo's own ball–box distance, outside the
+    box, inside it (the depth below the nearest face) and against turned boxes."""
+    model = mujoco.MjModel.from_xml_string(
+        """<mujoco><worldbody>
+          <body><joint type="slide" axis="1 0 0"/><joint type="slide" axis="0 1 0"/>
+            <joint type="slide" axis="0 0 1"/><geom name="ball" type="sphere" size="0.04"/></body>
+          <geom name="upright" type="box" size="0.2 0.1 0.3" pos="0.3 0 0"/>
+          <geom name="turned" type="box" size="0.15 0.25 0.1" pos="-0.2 0.3 0.1" euler="0.3 0.5 0.7"/>
+        </worldbody></mujoco>"""
+    )
+    data = mujoco.MjData(model)
+    ball = np.array([model.geom("ball").id], dtype=np.intp)
+    boxes = np.array([model.geom("upright").id, model.geom("turned").id], dtype=np.intp)
+    rng = np.random.default_rng(2)
+    inside = outside = 0
+    for _ in range(400):
+        data.qpos[:] = rng.uniform(-0.5, 0.6, 3)
+        mujoco.mj_kinematics(model, data)
+        bound = _box_bounds(data, model.geom_rbound, ball, boxes, model.geom_size[boxes])
+        for j, o in enumerate(boxes.tolist()):
+            d = mujoco.mj_geomDistance(model, data, int(ball[0]), o, DIST_MAX, None)
+            assert bound[0, j] == pytest.approx(d, abs=1e-9)
+            inside += d < -0.06
+            outside += d > 0.0
+    assert inside > 10 and outside > 100
