@@ -42,6 +42,7 @@ from qpmp.planners.escape import StateValidity, path_exists
 from qpmp.random_tasks import random_task
 from qpmp.robot import Robot
 from qpmp.scene import Box
+from qpmp.self_collision import SelfCollisionChecker
 from qpmp.task import Task
 
 FAMILIES = ("open", "shelf", "window", "table", "clutter")
@@ -71,7 +72,8 @@ class _Builder:
         self.robot = robot
         self.rng = rng
         self.lower, self.upper = robot.lower + 0.1, robot.upper - 0.1
-        self.free = StateValidity(robot, [], None, D_SAFE + MARGIN, D_SELF + MARGIN, LIMIT_MARGIN)
+        self.own = SelfCollisionChecker(robot)  # (every state test of the task shares it)
+        self.free = self.validity([], D_SAFE + MARGIN, D_SELF + MARGIN)
         statics = [g for g in robot.collision_geoms if g.static]
         robot.forward(np.zeros(robot.n))
         bottoms = [robot.data.geom_xpos[g.geom_id][2] - g.bounding_radius for g in statics]
@@ -83,9 +85,13 @@ class _Builder:
         static = [k for k, g in enumerate(self.robot.collision_geoms) if g.static]
         return bool(np.all(d.distance[static] >= clearance))
 
+    def validity(self, boxes: Sequence[Box], d_safe: float, d_self: float) -> StateValidity:
+        """The state test among ``boxes`` at these safety distances (the limit margin's)."""
+        return StateValidity(self.robot, boxes, None, d_safe, d_self, LIMIT_MARGIN, own=self.own)
+
     def config(self, boxes: Sequence[Box] = ()) -> Array:
         """A random configuration valid among ``boxes`` (and against the robot itself)."""
-        check = StateValidity(self.robot, boxes, None, D_SAFE + MARGIN, D_SELF + MARGIN, LIMIT_MARGIN)
+        check = self.validity(boxes, D_SAFE + MARGIN, D_SELF + MARGIN)
         for _ in range(TRIES):
             q = self.rng.uniform(self.lower, self.upper)
             if check.valid(q, False):
@@ -94,9 +100,7 @@ class _Builder:
 
     def valid(self, q: Array, boxes: Sequence[Box]) -> bool:
         """Whether ``q`` is a valid witness among ``boxes``."""
-        return StateValidity(self.robot, boxes, None, D_SAFE + MARGIN, D_SELF + MARGIN, LIMIT_MARGIN).valid(
-            q, False
-        )
+        return self.validity(boxes, D_SAFE + MARGIN, D_SELF + MARGIN).valid(q, False)
 
     def target(self) -> tuple[Array, Array, Array]:
         """A witness configuration whose approach axis is near a horizontal world axis: (q, pose, e)."""
@@ -260,11 +264,11 @@ def family_task(
             continue
         if any(box.contains(W[:3, 3], margin=0.01) for box in boxes for W in poses):
             continue
-        if witnesses is not None and not _witnessed_path(robot, boxes, [start, *witnesses], rng):
+        if witnesses is not None and not _witnessed_path(builder, boxes, [start, *witnesses], rng):
             continue
         feasible = True
         if infeasible:
-            blocked = _blocker(robot, rng, start, poses, witnesses, boxes)
+            blocked = _blocker(builder, rng, start, poses, witnesses, boxes)
             if blocked is None:
                 continue
             boxes, feasible = blocked, False
@@ -276,11 +280,11 @@ def family_task(
 
 
 def _witnessed_path(
-    robot: Robot, boxes: Sequence[Box], witnesses: Sequence[Array], rng: np.random.Generator
+    builder: _Builder, boxes: Sequence[Box], witnesses: Sequence[Array], rng: np.random.Generator
 ) -> bool:
     """Whether RRT-Connect joins each witness to the next through configurations valid at the
     planners' safety distances and limit margin (within WITNESS_CHECKS state tests each)."""
-    validity = StateValidity(robot, boxes, None, D_SAFE, D_SELF, LIMIT_MARGIN)
+    validity = builder.validity(boxes, D_SAFE, D_SELF)
     return all(
         path_exists(validity, a, b, int(rng.integers(2**31)), WITNESS_CHECKS)
         for a, b in itertools.pairwise(witnesses)
@@ -288,7 +292,7 @@ def _witnessed_path(
 
 
 def _blocker(
-    robot: Robot,
+    builder: _Builder,
     rng: np.random.Generator,
     start: Array,
     poses: Sequence[Array],
@@ -297,6 +301,7 @@ def _blocker(
 ) -> list[Box] | None:
     """``boxes`` plus a 2 cm box on the centre of a collision geom rigid with the tool at one
     waypoint (so every IK solution of that pose penetrates it); None if it would touch the start."""
+    robot = builder.robot
     rigid = [g for g in robot.collision_geoms if robot.rigid_with_tool(g.body_id)]
     k = int(rng.integers(0, len(poses)))
     q = witnesses[k] if witnesses is not None else None
@@ -308,7 +313,7 @@ def _blocker(
     blocker = Box(centre, (0.02, 0.02, 0.02), name="blocker")
     if blocker.contains(poses[k][:3, 3], margin=0.005):
         return None
-    check = StateValidity(robot, [blocker], None, D_SAFE + MARGIN, -np.inf, LIMIT_MARGIN)
+    check = builder.validity([blocker], D_SAFE + MARGIN, -np.inf)
     if not check.valid(start, False):
         return None
     return [*boxes, blocker]

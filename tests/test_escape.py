@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import qpmp
+from qpmp.errors import InputError
 from qpmp.planners.escape import RETRACE_BAND, RETRACEABLE, STATE_MEMO, VALID, StateValidity, path_exists
 from qpmp.planners.qp import QpOptions
 from qpmp.self_collision import SelfCollisionChecker
@@ -314,3 +315,23 @@ def test_the_state_test_remembers_what_it_measured() -> None:
         assert dropped() is None
     finally:
         gc.enable()
+
+
+def test_state_tests_share_an_own_body_checker_of_their_robot_only() -> None:
+    """Among different boxes, state tests of one robot may share its own-body checker and grade as
+    with their own; one of another robot or product is refused by name."""
+    task = qpmp.Task.load("report_baxter")
+    robot = task.robot
+    own = SelfCollisionChecker(robot, task.product)
+    rng = np.random.default_rng(3)
+    states = rng.uniform(robot.lower, robot.upper, (30, robot.n))
+    for boxes in (task.obstacles, task.obstacles[:1], []):
+        shared = StateValidity(robot, boxes, task.product, 0.02, 0.01, 0.0, own=own)
+        alone = StateValidity(robot, boxes, task.product, 0.02, 0.01, 0.0)
+        assert shared.own is own
+        for q in states:
+            assert shared.retrace_grade(q, True) == alone.retrace_grade(q, True)
+    with pytest.raises(InputError, match="own"):
+        StateValidity(robot, [], None, 0.02, 0.01, 0.0, own=own)  # a checker with the product
+    with pytest.raises(InputError, match="own"):
+        StateValidity(qpmp.Robot.load("elbow6"), [], task.product, 0.02, 0.01, 0.0, own=own)

@@ -55,6 +55,7 @@ from ompl import util as ou
 from qpmp import dualquat as dq
 from qpmp._typing import Array
 from qpmp.collision import CollisionChecker, Distances
+from qpmp.errors import InputError
 from qpmp.planners.analytic_ik import ANALYTIC_IK
 from qpmp.planners.blocks import RowBlock
 from qpmp.planners.ik import IkSolver
@@ -108,7 +109,9 @@ class EscapeSettings:
 class StateValidity:
     """Whether a configuration is valid for the escape: within the limits less the margin, clear of
     obstacles by ``d_safe`` and of the robot's own body and itself by ``d_self`` (the carried
-    product included), and accepted by every user block that offers ``valid(q)``."""
+    product included), and accepted by every user block that offers ``valid(q)``. ``own``: the
+    own-body checker of the robot and product to use (it does not depend on the obstacles, so
+    state tests of one robot among different boxes can share one; a new one if None)."""
 
     def __init__(
         self,
@@ -119,12 +122,15 @@ class StateValidity:
         d_self: float,
         limit_margin: float,
         blocks: Sequence[RowBlock] = (),
+        own: SelfCollisionChecker | None = None,
     ) -> None:
+        if own is not None and (own.robot is not robot or own.product != product):
+            raise InputError("own", type(own).__name__, "must be a checker of the same robot and product")
         self.robot = robot
         self.d_safe, self.d_self = d_safe, d_self
         self.lower, self.upper = robot.lower + limit_margin, robot.upper - limit_margin
         self.obstacles = CollisionChecker(robot, obstacles, product, moving_only=True)
-        self.own = SelfCollisionChecker(robot, product)
+        self.own = own if own is not None else SelfCollisionChecker(robot, product)
         self.blocks = [b for b in blocks if callable(getattr(b, "valid", None))]
         self.obstacle_names = obstacle_names(obstacles)
         self.up = np.array([0.0, 0.0, 1.0])  # the product's up axis in the tool frame (set per task)
