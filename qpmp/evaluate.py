@@ -254,7 +254,7 @@ def measure(traj: Trajectory, task: Task) -> Measurements:
                 nearest_own[c, i], nearest_pair[c, i] = _nearest(
                     model, data, own, listed, order, int(members[0]), OWN_DIST_MAX
                 )
-    if len(boxes):
+    if len(boxes) and rows:
         clearance[1:, ~moving], obstacle[1:, ~moving] = clearance[0, ~moving], obstacle[0, ~moving]
     names = [(model.geom(a).name, model.geom(b).name) for a, b in own]
     return Measurements(
