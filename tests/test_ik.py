@@ -8,7 +8,7 @@ import numpy as np
 import qpmp
 from qpmp import dualquat as dq
 from qpmp.planners.ik import IkSolver, _cheapest_chain, posture_targets
-from qpmp.planners.limits import FclCollisionLimit
+from qpmp.planners.limits import FclCollisionLimit, JointPositionLimit
 from qpmp.self_collision import SelfCollisionChecker
 
 
@@ -51,7 +51,12 @@ def test_an_ik_step_is_mink_solve_ik_with_daqp(robot: qpmp.Robot) -> None:
             step = ik._step(jacobian, error, mu)
             try:
                 reference = mink.solve_ik(
-                    ik._config, [ik._task], dt=1.0, solver="daqp", damping=1e-9, limits=ik._limits
+                    ik._config,
+                    [ik._task],
+                    dt=1.0,
+                    solver="daqp",
+                    damping=1e-9,
+                    limits=[JointPositionLimit(robot, 0.02), *limits],  # (mink's rows for IkSolver's)
                 )
             except mink.NoSolutionFound:
                 assert step is None

@@ -17,7 +17,7 @@ import mink
 import numpy as np
 
 from qpmp._typing import Array
-from qpmp.planners.limits import JointPositionLimit, box_rows, box_sides
+from qpmp.planners.limits import JointRows, box_rows, box_sides
 from qpmp.robot import Robot
 
 _C_INT = np.dtype(ctypes.c_int)  # DAQP's row kinds (numpy's conversion of the ctypes type costs 2 µs a call)
@@ -42,9 +42,7 @@ class IkSolver:
         self.damping = 1e-9  # mink's global Levenberg-Marquardt damping λ
         self._config = mink.Configuration(robot.model)
         self._task = mink.FrameTask("tool", "site", position_cost=1.0, orientation_cost=1.0, lm_damping=1e-6)
-        joint_limit = JointPositionLimit(robot, margin)
-        self._limits = [joint_limit, *limits]  # (as mink.build_ik is handed them)
-        self._joints, self._further = joint_limit.joints, list(limits)
+        self._joints, self._further = JointRows(robot, margin), list(limits)
         self._box = np.array(box_rows(robot.n))  # the joint rows' G, writable as DAQP takes it (unchanged)
 
     def solve(self, target: Array, seed: Array) -> Array | None:
