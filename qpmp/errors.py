@@ -6,6 +6,7 @@ also derive from :class:`ValueError` and carry the offending ``field`` and ``val
 
 from __future__ import annotations
 
+from pathlib import PurePath
 from typing import Any
 
 
@@ -56,5 +57,18 @@ class ConstraintError(InputError):
 
 
 def _short(value: Any, limit: int = 120) -> str:
-    text = repr(value)
+    """``repr`` of ``value``, numpy arrays and scalars as plain lists and numbers, cut to ``limit``."""
+    text = repr(_plain(value))
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _plain(value: Any) -> Any:
+    """numpy arrays and scalars as Python lists and numbers, paths as strings, inside tuples and
+    lists too."""
+    if isinstance(value, PurePath):
+        return str(value)
+    if hasattr(value, "tolist") and type(value).__module__ == "numpy":
+        return value.tolist()
+    if isinstance(value, (tuple, list)):
+        return type(value)(_plain(v) for v in value)
+    return value

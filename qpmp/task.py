@@ -175,10 +175,10 @@ class Task:
 
         if ("start" in data) == ("start_deg" in data):
             raise TaskFileError("start", data.get("start"), "give exactly one of start or start_deg")
-        start = _numbers(data.get("start", data.get("start_deg")), "start")
         if "start_deg" in data:
-            start = np.radians(start)
-        start = robot.check_joints(start, "start")
+            start = np.radians(_start_degrees(robot, _numbers(data["start_deg"], "start_deg")))
+        else:
+            start = robot.check_joints(_numbers(data["start"], "start"), "start")
         start_rotation = robot.fk(start)[:3, :3]
 
         obstacles: list[Box] = []
@@ -300,6 +300,21 @@ def _tables(value: Any, field: str) -> list[Mapping[str, Any]]:
     if not isinstance(value, list) or not all(isinstance(v, Mapping) for v in value):
         raise TaskFileError(field, value, "expected an array of tables ([[...]])")
     return value
+
+
+def _start_degrees(robot: Robot, degrees: Array) -> Array:
+    """A task file's ``start_deg``, checked as written: its errors name ``start_deg`` and give
+    degrees (the limits too), not the radians it becomes."""
+    degrees = robot.check_joints(degrees, "start_deg")
+    lower, upper = np.degrees(robot.lower), np.degrees(robot.upper)
+    for i, (v, lo, hi) in enumerate(zip(degrees, lower, upper, strict=True)):
+        if not lo <= v <= hi:
+            raise JointError(
+                f"start_deg[{i}]",
+                float(v),
+                f"outside the limits [{lo:.6g}, {hi:.6g}] degrees of joint {robot.joint_names[i]!r}",
+            )
+    return degrees
 
 
 def _numbers(value: Any, field: str, length: int | None = None) -> Array:

@@ -275,6 +275,27 @@ def test_incomplete_or_wrong_file_names_the_key(tmp_path: Path, text: str, field
         qpmp.Task.load(write(tmp_path, text))
 
 
+def test_start_deg_errors_name_the_key_and_speak_degrees(tmp_path: Path) -> None:
+    """A start written in degrees is reported in degrees: the limits are the model's, converted."""
+    robot = qpmp.Robot.load("elbow6")
+    upper = np.degrees(robot.upper[2])
+    text = GOOD.replace("[3, 3, 3, 3, 3, 3]", f"[3, 3, {upper + 1.0}, 3, 3, 3]")
+    with pytest.raises(qpmp.JointError, match=rf"start_deg\[2\].*\b{upper:.6g}\] degrees.*'j3'") as info:
+        qpmp.Task.load(write(tmp_path, text))
+    assert info.value.field == "start_deg[2]" and info.value.value == pytest.approx(upper + 1.0)
+    with pytest.raises(qpmp.JointError, match=r"^start_deg: expected 6 .*\(got \[3\.0, 3\.0, 3\.0\]\)$"):
+        qpmp.Task.load(write(tmp_path, GOOD.replace("[3, 3, 3, 3, 3, 3]", "[3, 3, 3]")))
+    at_limit = GOOD.replace("[3, 3, 3, 3, 3, 3]", f"[3, 3, {upper}, 3, 3, 3]")
+    assert qpmp.Task.load(write(tmp_path, at_limit)).start[2] == pytest.approx(robot.upper[2], abs=1e-12)
+
+
+def test_error_values_read_as_plain_python() -> None:
+    """numpy values in a message read as the lists and numbers a user typed, not numpy reprs."""
+    error = qpmp.JointError("q", (np.float64(-1.0), np.array([1.5, 2.0]), Path("a/b.xml")), "bad")
+    assert str(error) == "q: bad (got (-1.0, [1.5, 2.0], 'a/b.xml'))"
+    assert error.value[0] == -1.0  # the value itself is kept as given
+
+
 def test_waypoint_tolerances_load_save_and_are_checked(tmp_path: Path) -> None:
     task = qpmp.Task.load(
         write(tmp_path, GOOD.replace('rotation = "start"', 'rotation = "start"\ntolerance = 0.003'))
