@@ -3,7 +3,21 @@
 from __future__ import annotations
 
 import dataclasses
+import numbers
+from collections.abc import Callable
 from typing import Any
+
+import numpy as np
+
+from qpmp.errors import OptionError
+
+# An option's declared type, as the annotation's text, and what its value must be.
+_KINDS: dict[str, tuple[str, Callable[[Any], bool]]] = {
+    "float": ("a number", lambda v: isinstance(v, numbers.Real) and not isinstance(v, bool)),
+    "bool": ("true or false", lambda v: isinstance(v, (bool, np.bool_))),
+    "str": ("a string", lambda v: isinstance(v, str)),
+    "str | None": ("a string or None", lambda v: v is None or isinstance(v, str)),
+}
 
 
 def option(default: Any, help: str) -> Any:
@@ -23,3 +37,16 @@ def option_help(cls: type) -> list[tuple[str, Any, str]]:
             continue
         out.append((f.name, default, str(f.metadata.get("help", ""))))
     return out
+
+
+def check_kinds(options: Any) -> None:
+    """An :class:`OptionError` for the first field of the option dataclass ``options`` whose value is
+    not of the kind its annotation declares (a number for ``float``, not a bool; a bool for
+    ``bool``; ...), before any range check compares it: ``tau="abc"`` is named, not a numpy
+    ``TypeError``, and ``fast_path="no"`` is refused, not read as true. Fields of other types
+    (integers, whose checks name their range) are left to the class."""
+    for f in dataclasses.fields(options):
+        kind = _KINDS.get(str(f.type))
+        value = getattr(options, f.name)
+        if kind is not None and not kind[1](value):
+            raise OptionError(f.name, value, f"must be {kind[0]}")

@@ -395,17 +395,28 @@ def _read_spec(path: Path) -> dict[str, Any]:
 
 
 def _options(pairs: Sequence[str]) -> dict[str, Any]:
-    """``key=value`` words as planner options (numbers, booleans and None parsed, else strings)."""
+    """``key=value`` words as planner options (numbers, ``nan`` and ``inf``, booleans, also
+    ``true``/``false``, and None parsed, else strings)."""
     options: dict[str, Any] = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
         if not sep or not key:
             raise OptionError("option", pair, "expected key=value, e.g. tau=0.02")
-        try:
-            options[key] = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            options[key] = value
+        options[key] = _option_value(value)
     return options
+
+
+def _option_value(text: str) -> Any:
+    if text.lower() in ("true", "false"):
+        return text.lower() == "true"
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        pass
+    try:
+        return float(text)  # nan, inf: for the option's check to name
+    except ValueError:
+        return text
 
 
 def options_help() -> str:

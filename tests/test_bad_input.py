@@ -112,6 +112,31 @@ CASES: dict[str, tuple[Callable[[Path], object], type[Exception], str]] = {
     "negative step budget": (lambda _: qpmp.plan(task(), max_steps=-5), qpmp.OptionError, "max_steps"),
     "negative dt": (lambda _: qpmp.plan(task(), dt=-0.01), qpmp.OptionError, "dt"),
     "unknown option": (lambda _: qpmp.plan(task(), colour="red"), qpmp.OptionError, "colour"),
+    "text for a number (loop)": (
+        lambda _: qpmp.plan(task(), tau="abc"),
+        qpmp.OptionError,
+        r"^tau: must be a number \(got 'abc'\)$",
+    ),
+    "text for a number (QP)": (
+        lambda _: qpmp.plan(task(), method="qp", d_safe="0.02"),
+        qpmp.OptionError,
+        "d_safe: must be a number",
+    ),
+    "a list for a number (B-matrix)": (
+        lambda _: qpmp.plan(task(), damping=[0.1]),
+        qpmp.OptionError,
+        "damping: must be a number",
+    ),
+    "text for a switch": (
+        lambda _: qpmp.plan(task(), method="qp", fast_path="no"),
+        qpmp.OptionError,
+        "fast_path: must be true or false",
+    ),
+    "a number for a name": (
+        lambda _: qpmp.plan(task(), method="qp", escape_planner=3),
+        qpmp.OptionError,
+        "escape_planner: must be a string",
+    ),
     "malformed TOML": (
         lambda d: qpmp.Task.load(_write(d, "robot = [\n")),
         qpmp.TaskFileError,
@@ -193,6 +218,25 @@ def test_the_cli_reports_bad_input_without_a_traceback(tmp_path: Path) -> None:
     result = subprocess.run([sys.executable, "-m", "qpmp", "plan", str(bad)], capture_output=True, text=True)
     assert result.returncode == 2
     assert "waypoints[0].rotation" in result.stderr and "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("word", "message"),
+    [
+        ("d_safe=nan", "d_safe: must be >= 0 (got nan)"),
+        ("tau=abc", "tau: must be a number (got 'abc')"),
+        ("self_collision=yes", "self_collision: must be true or false (got 'yes')"),
+    ],
+)
+def test_the_cli_names_a_bad_option_value(word: str, message: str) -> None:
+    """``nan`` and ``inf`` are read as numbers, other words as text, and the option's check names them."""
+    result = subprocess.run(
+        [sys.executable, "-m", "qpmp", "plan", "report_elbow", "--method", "qp", word],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 2
+    assert result.stderr.strip() == f"qpmp: error: {message}"
 
 
 @pytest.mark.parametrize("robot_name", ["elbow6", "baxter_left"])

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from qpmp import dualquat as dq
-from qpmp._options import option
+from qpmp._options import check_kinds, option
 from qpmp._typing import Array
 from qpmp.errors import OptionError
 from qpmp.planners.loop import Status, StepFailed, StepRequest
@@ -56,6 +56,7 @@ class BMatrixOptions:
     damping: float = option(0.0, "λ: weight of |Δθ|² (added to the normal equations); 0 is the report's")
 
     def __post_init__(self) -> None:
+        check_kinds(self)
         if not (np.isfinite(self.singular_cond) and self.singular_cond > 1.0):
             raise OptionError("singular_cond", self.singular_cond, "must be a number > 1")
         if not (np.isfinite(self.damping) and self.damping >= 0.0):

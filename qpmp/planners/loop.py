@@ -27,7 +27,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from qpmp._options import option
+from qpmp._options import check_kinds, option
 from qpmp._typing import Array
 from qpmp.errors import OptionError, QpmpError
 from qpmp.planners.target import ScrewTarget
@@ -147,6 +147,7 @@ class Schedule:
     near_beta: float = option(0.9, "β near the waypoint")
 
     def __post_init__(self) -> None:
+        check_kinds(self)
         for name in ("tau", "near_tau"):
             value = getattr(self, name)
             if not (np.isfinite(value) and 0.0 < value <= 1.0):
@@ -188,6 +189,7 @@ class LoopOptions:
     via_growth: float = option(1.2, "per-step growth cap of the step size after a via point")
 
     def __post_init__(self) -> None:
+        check_kinds(self)
         for name in ("tol_d", "tol_phi", "dt", "stall_rtol", "stall_time", "stall_motion"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0.0):

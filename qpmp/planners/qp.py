@@ -51,7 +51,7 @@ import qpsolvers
 from numpy.typing import NDArray
 
 from qpmp import dualquat as dq
-from qpmp._options import option
+from qpmp._options import check_kinds, option
 from qpmp._typing import Array
 from qpmp.errors import OptionError
 from qpmp.planners.backends import Fallback, OsqpWorkspace, QpBackend, QpsolversBackend, SolverError
@@ -124,6 +124,7 @@ class QpOptions:
     constraints: Sequence[RowBlock] = option((), "extra constraint blocks (qpmp.RowBlock instances)")
 
     def __post_init__(self) -> None:
+        check_kinds(self)
         for name in ("w_pos", "w_rot", "eps", "residual_tol"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0.0):
