@@ -22,7 +22,7 @@ from qpmp import dualquat as dq
 from qpmp._typing import Array
 from qpmp.scene import PRODUCT_GEOM, scene_model
 from qpmp.task import Task
-from qpmp.trajectory import Trajectory
+from qpmp.trajectory import Trajectory, check_pair
 
 DIST_MAX = 10.0  # metres: clearances beyond this are reported as this
 OWN_DIST_MAX = 1.0  # metres: own-body and self clearances beyond this are reported as this
@@ -193,6 +193,7 @@ def _nearest(
 def measure(traj: Trajectory, task: Task) -> Measurements:
     """Tool poses, each geom's nearest obstacle and the nearest own pairs of every row of
     ``traj``, from a fresh MuJoCo model of the scene."""
+    check_pair(traj, task)
     robot = task.robot
     model, obstacle_ids = scene_model(robot, task.obstacles, task.product)
     data = mujoco.MjData(model)
@@ -306,6 +307,7 @@ def own_pairs(model: mujoco.MjModel, geoms: list[int]) -> tuple[list[int], list[
 
 def evaluate(traj: Trajectory, task: Task) -> Report:
     """Measure ``traj`` on ``task``: waypoint errors, orientation, clearance, limits, speeds, jumps."""
+    check_pair(traj, task)
     robot = task.robot
     model = robot.model
     q = np.asarray(traj.q, dtype=float)

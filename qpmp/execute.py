@@ -30,10 +30,9 @@ from qpmp import dualquat as dq
 from qpmp._typing import Array
 from qpmp.errors import ModelError, OptionError
 from qpmp.planners.loop import Status
-from qpmp.retime import check_pair
 from qpmp.scene import obstacle_names, scene_spec
 from qpmp.task import Task
-from qpmp.trajectory import Trajectory
+from qpmp.trajectory import Trajectory, check_pair
 
 PRODUCT_MASS = 0.2  # kg
 FRICTION = 1.2  # sliding friction of the product and the lines (above tan 45°)

@@ -43,7 +43,7 @@ from toppra.interpolator import AbstractGeometricPath
 from qpmp._typing import Array
 from qpmp.errors import OptionError, QpmpError
 from qpmp.task import Task
-from qpmp.trajectory import Trajectory
+from qpmp.trajectory import Trajectory, check_pair
 
 toppra.setup_logging("WARNING")
 
@@ -171,18 +171,6 @@ def _limit(value: ArrayLike | None, default: Array | None, n: int, name: str) ->
     if limit.shape != (n,) or not np.all(np.isfinite(limit)) or np.any(limit <= 0.0):
         raise OptionError(name, value, f"expected {n} positive finite limits (one per joint)")
     return np.array(limit, dtype=float)
-
-
-def check_pair(traj: Trajectory, task: Task) -> None:
-    """Refuse anything but a trajectory and a task of the same robot (:class:`OptionError`)."""
-    if not isinstance(traj, Trajectory):
-        raise OptionError("traj", traj, "expected a qpmp.Trajectory")
-    if not isinstance(task, Task):
-        raise OptionError("task", task, "expected a qpmp.Task")
-    if traj.robot != task.robot.name:
-        raise OptionError(
-            "traj", traj.robot, f"a trajectory of robot {traj.robot!r}, the task is for {task.robot.name!r}"
-        )
 
 
 def stop_rows(traj: Trajectory, task: Task) -> list[int]:

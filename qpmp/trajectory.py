@@ -16,10 +16,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from qpmp._typing import Array
-from qpmp.errors import JointError, TaskFileError
+from qpmp.errors import JointError, OptionError, TaskFileError
 from qpmp.planners.bmatrix import DAMPING_CONVENTION
 from qpmp.planners.loop import LoopResult, Status
 from qpmp.robot import Robot
+from qpmp.task import Task
 
 
 @dataclass(eq=False)
@@ -323,3 +324,24 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, (str, int, bool)) or value is None:
         return value
     return repr(value)
+
+
+def check_pair(traj: Trajectory, task: Task) -> None:
+    """Refuse anything but a trajectory and a task of the same robot whose waypoints the
+    trajectory's segments can refer to (:class:`OptionError`). The task may differ otherwise (a
+    plan measured against a scene with one more box)."""
+    if not isinstance(traj, Trajectory):
+        raise OptionError("traj", traj, "expected a qpmp.Trajectory")
+    if not isinstance(task, Task):
+        raise OptionError("task", task, "expected a qpmp.Task")
+    if traj.robot != task.robot.name:
+        raise OptionError(
+            "traj", traj.robot, f"a trajectory of robot {traj.robot!r}, the task is for {task.robot.name!r}"
+        )
+    segments = int(traj.segment.max()) + 1
+    if segments > len(task.waypoints):
+        raise OptionError(
+            "traj",
+            traj.task,
+            f"a trajectory of {segments} segments; task {task.name!r} has {len(task.waypoints)} waypoints",
+        )

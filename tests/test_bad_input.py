@@ -38,6 +38,12 @@ def with_entry(i: int, j: int, value: float) -> np.ndarray:
     return T
 
 
+def two_segments() -> qpmp.Trajectory:
+    """A joint path of two segments (for a task of one waypoint: a mismatch)."""
+    robot = qpmp.Robot.load("elbow6")
+    return qpmp.Trajectory.from_joint_path(robot, np.repeat(START6[None], 3, axis=0), segment=[0, 1, 1])
+
+
 GOOD_TOML = """
 robot = "elbow6"
 start_deg = [3, 3, 3, 3, 3, 3]
@@ -136,6 +142,21 @@ CASES: dict[str, tuple[Callable[[Path], object], type[Exception], str]] = {
         lambda _: qpmp.plan(task(), method="qp", escape_planner=3),
         qpmp.OptionError,
         "escape_planner: must be a string",
+    ),
+    "evaluate with the arguments swapped": (
+        lambda _: qpmp.evaluate(task(), qpmp.plan(task(), max_steps=5)),  # type: ignore[arg-type]
+        qpmp.OptionError,
+        "traj: expected a qpmp.Trajectory",
+    ),
+    "evaluate a plan of more segments than the task's waypoints": (
+        lambda _: qpmp.evaluate(two_segments(), task()),
+        qpmp.OptionError,
+        "2 segments; task 'task' has 1 waypoints",
+    ),
+    "retime a plan of more segments than the task's waypoints": (
+        lambda _: qpmp.retime(two_segments(), task()),
+        qpmp.OptionError,
+        "2 segments",
     ),
     "malformed TOML": (
         lambda d: qpmp.Task.load(_write(d, "robot = [\n")),
