@@ -201,10 +201,27 @@ def measure(
     return {name: np.array(values) * 1e6 for name, values in samples.items()}
 
 
+def _count(least: int) -> Callable[[str], int]:
+    """An argparse type: an integer of at least ``least``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer (got {text!r})") from None
+        if value < least:
+            raise argparse.ArgumentTypeError(f"must be at least {least} (got {value})")
+        return value
+
+    return parse
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The benchmark's command-line options (shared by ``qpmp bench``)."""
-    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds (default 5)")
-    parser.add_argument("--states", type=int, default=200, help="consecutive states (0: the whole plan)")
+    parser.add_argument("--rounds", type=_count(1), default=5, help="interleaved rounds (default 5)")
+    parser.add_argument(
+        "--states", type=_count(0), default=200, help="consecutive states (0: the whole plan)"
+    )
     parser.add_argument("--out", type=Path, default=None, help="also write the tables as Markdown here")
     parser.add_argument(
         "--plans", action="store_true", help="whole plans instead: every shipped task, method and mink"

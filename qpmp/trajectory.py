@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -214,6 +215,8 @@ class Trajectory:
         p = Path(path)
         if not p.is_file():
             raise TaskFileError("path", str(path), "no such trajectory file")
+        if not zipfile.is_zipfile(p):
+            raise TaskFileError("path", str(p), "not a qpmp trajectory file (an .npz that save writes)")
         try:
             with np.load(p, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in cls._ARRAYS}

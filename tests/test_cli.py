@@ -121,9 +121,14 @@ def test_malformed_task_file_exits_2_naming_the_field(tmp_path: Path) -> None:
         (["plan", "report_elbow", "colour=red"], "colour"),
         (["render", "missing.npz"], "no such trajectory file"),
         (["compare", "--size", "huge"], "--size"),
+        (["bench", "--rounds", "0"], "argument --rounds: must be at least 1 (got 0)"),
+        (["bench", "--plans", "--rounds", "-2"], "argument --rounds: must be at least 1 (got -2)"),
+        (["bench", "--states", "few"], "argument --states: expected an integer (got 'few')"),
+        (["execute", "not_a_plan.npz"], "not a qpmp trajectory file (an .npz that save writes)"),
     ],
 )
 def test_bad_input_exits_2(args: list[str], message: str, tmp_path: Path) -> None:
+    (tmp_path / "not_a_plan.npz").write_text("hello\n")
     result = qpmp(*args, cwd=tmp_path)
     assert result.returncode == 2
     assert message in result.stderr and "Traceback" not in result.stderr
