@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
+from numpy.typing import NDArray
 from scipy.interpolate import CubicHermiteSpline
 
 from qpmp import dualquat as dq
@@ -241,7 +242,6 @@ def execute(traj: Trajectory, task: Task, gain: float = GAIN) -> Execution:
     n = robot.n
     effort = np.asarray(robot.effort_limit)
     reference = CubicHermiteSpline(traj.t - traj.t[0], traj.q, traj.qd)
-    velocity, acceleration = reference.derivative(1), reference.derivative(2)
     ends = traj.segment_ends()
     t_pick, t_place = traj.t[ends[product.pick]] - traj.t[0], traj.t[ends[product.place]] - traj.t[0]
     duration = traj.t[-1] - traj.t[0]
@@ -249,9 +249,7 @@ def execute(traj: Trajectory, task: Task, gain: float = GAIN) -> Execution:
     hand = int(model.site_bodyid[tool])
     product_body = model.body("product").id
     weld = 0
-    arm_geoms = {g for g in range(model.ngeom) if model.geom_contype[g] == ARM_BITS}
-    names = {g: model.geom(g).name or f"geom{g}" for g in range(model.ngeom)}
-    lines = {model.geom("pick_line").id, model.geom("place_line").id}
+    watched, contact_name = _contact_table(model)
     product_geom = model.geom("product").id
     data.qpos[:n] = traj.q[0]
     mujoco.mj_forward(model, data)
@@ -265,12 +263,19 @@ def execute(traj: Trajectory, task: Task, gain: float = GAIN) -> Execution:
     run.line_incline = incline
     picked = released = False
     at_rest_since, rest_start = None, None
-    t = 0.0
     steps = int(np.ceil((duration + SETTLE_TIME + HOLD_TIME) / TIMESTEP))
-    for _ in range(steps):
-        s = min(t, duration)
-        q_ref, qd_ref = reference(s), velocity(s) if t < duration else np.zeros(n)
-        qdd_ref = acceleration(s) if t < duration else np.zeros(n)
+    # the clock as the loop advances it (t += TIMESTEP, summed in order) and the reference on it,
+    # evaluated at once for the times before the trajectory's end (and once at the end itself)
+    clock = np.add.accumulate(np.append(0.0, np.full(steps, TIMESTEP)))
+    moving = int(np.searchsorted(clock, duration))  # clock[:moving] < duration
+    q_ref_at = reference(np.append(clock[:moving], duration))
+    qd_ref_at, qdd_ref_at = reference.derivative(1)(clock[:moving]), reference.derivative(2)(clock[:moving])
+    at_rest = np.zeros(n)
+    times = clock.tolist()
+    for k in range(steps):
+        t = times[k]
+        q_ref = q_ref_at[min(k, moving)]
+        qd_ref, qdd_ref = (qd_ref_at[k], qdd_ref_at[k]) if k < moving else (at_rest, at_rest)
         mujoco.mj_fullM(model, data, M)
         e, ed = q_ref - data.qpos[:n], qd_ref - data.qvel[:n]
         torque = (
@@ -278,8 +283,9 @@ def execute(traj: Trajectory, task: Task, gain: float = GAIN) -> Execution:
             + data.qfrc_bias[:n]
             + model.dof_damping[:n] * data.qvel[:n]
         )
-        ratio = max(ratio, float(np.max(np.abs(torque) / effort)))
-        clipped += int(np.any(np.abs(torque) > effort))
+        magnitude = np.abs(torque)
+        ratio = max(ratio, float(np.max(magnitude / effort)))
+        clipped += int(np.any(magnitude > effort))
         data.ctrl[:n] = np.clip(torque, -effort, effort)
         if not picked and t >= t_pick:
             picked = True
@@ -291,25 +297,18 @@ def execute(traj: Trajectory, task: Task, gain: float = GAIN) -> Execution:
             released = True
             data.eq_active[weld] = 0
         mujoco.mj_step(model, data)
-        t += TIMESTEP
+        t = times[k + 1]
         if len(frame_t) * FRAME_STEP <= t:
             frame_t.append(t)
             frame_qpos.append(data.qpos.copy())
-        for c in data.contact[: data.ncon]:
-            pair = {int(c.geom1), int(c.geom2)}
-            arm = pair & arm_geoms
-            other = pair - arm_geoms
-            if arm and other and not other <= {product_geom}:
-                key = f"{names[next(iter(arm))]} / {names[next(iter(other))]}"
-            elif product_geom in pair and not (pair - {product_geom}) <= lines and not (pair & arm_geoms):
-                key = f"product / {names[next(iter(pair - {product_geom}))]}"
-            else:
-                continue
-            run.contacts.setdefault(key, round(t, 4))
+        if data.ncon:
+            pairs = data.contact.geom
+            for g1, g2 in pairs[watched[pairs[:, 0], pairs[:, 1]]].tolist():
+                run.contacts.setdefault(contact_name[g1, g2], round(t, 4))
         if t <= duration + TIMESTEP / 2:
             ts.append(t)
             qs.append(data.qpos[:n].copy())
-            refs.append(reference(min(t, duration)))
+            refs.append(q_ref_at[min(k + 1, moving)])
             errors.append(float(np.linalg.norm(data.site_xpos[tool] - robot.fk(refs[-1])[:3, 3])))
         elif released or not run.picked:
             speed = np.linalg.norm(data.qvel[n : n + 3]) + 0.1 * np.linalg.norm(data.qvel[n + 3 : n + 6])
@@ -349,6 +348,32 @@ def execute(traj: Trajectory, task: Task, gain: float = GAIN) -> Execution:
     )
     run.message = _message(run)
     return run
+
+
+def _contact_table(model: mujoco.MjModel) -> tuple[NDArray[np.bool_], dict[tuple[int, int], str]]:
+    """Which geom pairs' contacts an execution reports, as a (ngeom, ngeom) table, and their names:
+    an arm geom touching anything but another arm geom or the product ("left_hand / table"), and
+    the product touching anything but the arm and the two lines ("product / table")."""
+    arm = {g for g in range(model.ngeom) if model.geom_contype[g] == ARM_BITS}
+    names = [model.geom(g).name or f"geom{g}" for g in range(model.ngeom)]
+    product = model.geom("product").id
+    lines = {model.geom("pick_line").id, model.geom("place_line").id}
+    watched = np.zeros((model.ngeom, model.ngeom), dtype=bool)
+    named: dict[tuple[int, int], str] = {}
+    for a in range(model.ngeom):
+        for b in range(model.ngeom):
+            if a == b:
+                continue
+            pair = {a, b}
+            on_arm, other = pair & arm, pair - arm
+            if on_arm and other and not other <= {product}:
+                named[a, b] = f"{names[next(iter(on_arm))]} / {names[next(iter(other))]}"
+            elif product in pair and not (pair - {product}) <= lines and not on_arm:
+                named[a, b] = f"product / {names[next(iter(pair - {product}))]}"
+            else:
+                continue
+            watched[a, b] = True
+    return watched, named
 
 
 def _grip_error(
