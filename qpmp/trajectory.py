@@ -224,6 +224,9 @@ class Trajectory:
                 meta = json.loads(str(data["meta"]))
         except (OSError, ValueError, KeyError) as exc:
             raise TaskFileError("path", str(p), f"not a qpmp trajectory file: {exc}") from exc
+        problem = _rows_problem(arrays, qd, qdd)
+        if problem is not None:
+            raise TaskFileError("path", str(p), f"a damaged trajectory file: {problem}")
         return cls(
             status=Status(meta["status"]),
             message=meta["message"],
@@ -329,10 +332,25 @@ def _jsonable(value: Any) -> Any:
     return repr(value)
 
 
+def _rows_problem(arrays: dict[str, Array], qd: Array | None, qdd: Array | None) -> str | None:
+    """What is wrong with a trajectory's per-row arrays, or None: ``q`` (rows, n) with rows >= 1 and
+    finite values, every other array one entry (or row) per row of ``q``."""
+    q = arrays["q"]
+    if q.ndim != 2 or len(q) < 1:
+        return f"q has shape {q.shape}, not (rows, joints)"
+    if not np.isfinite(q).all():
+        return f"q is not finite in row {int(np.flatnonzero(~np.isfinite(q).all(axis=1))[0])}"
+    for name, a in (*arrays.items(), ("qd", qd), ("qdd", qdd)):
+        if a is not None and len(a) != len(q):
+            return f"{name} has {len(a)} rows, q has {len(q)}"
+    return None
+
+
 def check_pair(traj: Trajectory, task: Task) -> None:
     """Refuse anything but a trajectory and a task of the same robot whose waypoints the
-    trajectory's segments can refer to (:class:`OptionError`). The task may differ otherwise (a
-    plan measured against a scene with one more box)."""
+    trajectory's segments can refer to (:class:`OptionError`), and joint angles that are not
+    finite (:class:`JointError`). The task may differ otherwise (a plan measured against a scene
+    with one more box)."""
     if not isinstance(traj, Trajectory):
         raise OptionError("traj", traj, "expected a qpmp.Trajectory")
     if not isinstance(task, Task):
@@ -341,6 +359,13 @@ def check_pair(traj: Trajectory, task: Task) -> None:
         raise OptionError(
             "traj", traj.robot, f"a trajectory of robot {traj.robot!r}, the task is for {task.robot.name!r}"
         )
+    q = np.asarray(traj.q)
+    if q.ndim != 2 or len(q) < 1 or q.shape[1] != task.robot.n:
+        raise OptionError("traj.q", q.shape, f"expected (rows, {task.robot.n}) joint angles")
+    finite = np.isfinite(q).all(axis=1)
+    if not finite.all():
+        row = int(np.flatnonzero(~finite)[0])
+        raise JointError(f"traj.q[{row}]", q[row], "joint values must be finite")
     segments = int(traj.segment.max()) + 1
     if segments > len(task.waypoints):
         raise OptionError(

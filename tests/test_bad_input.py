@@ -44,6 +44,11 @@ def two_segments() -> qpmp.Trajectory:
     return qpmp.Trajectory.from_joint_path(robot, np.repeat(START6[None], 3, axis=0), segment=[0, 1, 1])
 
 
+def with_nan(traj: qpmp.Trajectory) -> qpmp.Trajectory:
+    traj.q[1, 2] = np.nan
+    return traj
+
+
 GOOD_TOML = """
 robot = "elbow6"
 start_deg = [3, 3, 3, 3, 3, 3]
@@ -157,6 +162,16 @@ CASES: dict[str, tuple[Callable[[Path], object], type[Exception], str]] = {
         lambda _: qpmp.retime(two_segments(), task()),
         qpmp.OptionError,
         "2 segments",
+    ),
+    "evaluate a trajectory with a NaN joint": (
+        lambda _: qpmp.evaluate(with_nan(two_segments()), task(waypoints=[pose(), pose((0.5, 0.8, 0.6))])),
+        qpmp.JointError,
+        r"traj\.q\[1\]: joint values must be finite",
+    ),
+    "a trajectory file with a NaN joint": (
+        lambda d: qpmp.Trajectory.load(with_nan(two_segments()).save(d / "nan.npz")),
+        qpmp.TaskFileError,
+        "a damaged trajectory file: q is not finite in row 1",
     ),
     "malformed TOML": (
         lambda d: qpmp.Task.load(_write(d, "robot = [\n")),
