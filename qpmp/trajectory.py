@@ -325,8 +325,10 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, (np.floating, float)):
         f = float(value)
         return f if np.isfinite(f) else None
-    if isinstance(value, (np.integer,)):
+    if isinstance(value, np.integer):
         return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
     if isinstance(value, (str, int, bool)) or value is None:
         return value
     return repr(value)

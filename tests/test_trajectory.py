@@ -32,6 +32,15 @@ def test_npz_round_trip(traj: qpmp.Trajectory, tmp_path: Path) -> None:
     assert again.options["tol_d"] == 0.01 and again.options["schedule"]["near_tau"] == 0.05
 
 
+def test_numpy_option_values_are_saved_as_plain_values(tmp_path: Path) -> None:
+    """Options given as numpy scalars come back as the numbers and switches they were, not reprs."""
+    task = qpmp.Task.load("report_elbow")
+    traj = qpmp.plan(task, method="qp", max_steps=np.int64(40), fast_path=np.True_, d_safe=np.float64(0.03))
+    options = qpmp.Trajectory.load(traj.save(tmp_path / "t.npz")).options
+    assert options["max_steps"] == 40 and type(options["max_steps"]) is int
+    assert options["fast_path"] is True and options["d_safe"] == 0.03
+
+
 def test_csv_export(traj: qpmp.Trajectory, tmp_path: Path) -> None:
     path = traj.to_csv(tmp_path / "t.csv", joint_names=list(qpmp.Robot.load("baxter_left").joint_names))
     with path.open() as fh:
