@@ -307,12 +307,11 @@ def own_pairs(model: mujoco.MjModel, geoms: list[int]) -> tuple[list[int], list[
 
 def evaluate(traj: Trajectory, task: Task) -> Report:
     """Measure ``traj`` on ``task``: waypoint errors, orientation, clearance, limits, speeds, jumps."""
-    check_pair(traj, task)
+    m = measure(traj, task)  # (first: it refuses a trajectory that does not belong to the task)
     robot = task.robot
     model = robot.model
     q = np.asarray(traj.q, dtype=float)
     rows = len(q)
-    m = measure(traj, task)
     positions, rotations, clearance, geom_names = m.positions, m.rotations, m.clearance, m.geom_names
 
     tol_d = float(traj.options.get("tol_d", 0.01))

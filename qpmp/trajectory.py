@@ -334,14 +334,21 @@ def _jsonable(value: Any) -> Any:
     return repr(value)
 
 
+def _non_finite_row(q: Array) -> int | None:
+    """The first row of the joint path ``q`` (rows, n) with a value that is not finite, or None."""
+    bad = np.flatnonzero(~np.isfinite(q).all(axis=1))
+    return int(bad[0]) if bad.size else None
+
+
 def _rows_problem(arrays: dict[str, Array], qd: Array | None, qdd: Array | None) -> str | None:
     """What is wrong with a trajectory's per-row arrays, or None: ``q`` (rows, n) with rows >= 1 and
     finite values, every other array one entry (or row) per row of ``q``."""
     q = arrays["q"]
     if q.ndim != 2 or len(q) < 1:
         return f"q has shape {q.shape}, not (rows, joints)"
-    if not np.isfinite(q).all():
-        return f"q is not finite in row {int(np.flatnonzero(~np.isfinite(q).all(axis=1))[0])}"
+    row = _non_finite_row(q)
+    if row is not None:
+        return f"q is not finite in row {row}"
     for name, a in (*arrays.items(), ("qd", qd), ("qdd", qdd)):
         if a is not None and len(a) != len(q):
             return f"{name} has {len(a)} rows, q has {len(q)}"
@@ -364,9 +371,8 @@ def check_pair(traj: Trajectory, task: Task) -> None:
     q = np.asarray(traj.q)
     if q.ndim != 2 or len(q) < 1 or q.shape[1] != task.robot.n:
         raise OptionError("traj.q", q.shape, f"expected (rows, {task.robot.n}) joint angles")
-    finite = np.isfinite(q).all(axis=1)
-    if not finite.all():
-        row = int(np.flatnonzero(~finite)[0])
+    row = _non_finite_row(q)
+    if row is not None:
         raise JointError(f"traj.q[{row}]", q[row], "joint values must be finite")
     segments = int(traj.segment.max()) + 1
     if segments > len(task.waypoints):
