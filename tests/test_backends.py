@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
+import sys
+
 import numpy as np
 import osqp
 import pytest
@@ -10,7 +14,7 @@ import scipy.sparse as sp
 from scipy.optimize import minimize
 
 import qpmp
-from qpmp.planners import LoopOptions
+from qpmp.planners import LoopOptions, backends
 from qpmp.planners.backends import Fallback, OsqpWorkspace, QpsolversBackend, SolverError
 from qpmp.planners.limits import CollisionBlock
 from qpmp.planners.qp import QpOptions, QpStep, default_blocks
@@ -276,3 +280,40 @@ def test_an_inaccurate_osqp_solution_goes_to_the_fallback() -> None:
         Ay = A @ y
         assert np.all(Ay >= lower - 1e-6) and np.all(Ay <= upper + 1e-6)
     assert backend.fallbacks == 1
+
+
+def _no_active_set_qp() -> tuple[np.ndarray, ...]:
+    """A QP whose minimiser (-1, -1) is inside every row: polishing it finds no active set."""
+    return np.eye(2), np.ones(2), np.eye(2), np.full(2, -10.0), np.full(2, 10.0)
+
+
+def test_osqp_announces_a_polish_with_no_active_set() -> None:
+    """The notice the workspace drops is what this OSQP writes (to sys.stdout, verbose off)."""
+    H, c, A, lower, upper = _no_active_set_qp()
+    solver = osqp.OSQP()
+    solver.setup(P=sp.csc_matrix(H), q=c, A=sp.csc_matrix(A), l=lower, u=upper, verbose=False, polishing=True)
+    written = io.StringIO()
+    with contextlib.redirect_stdout(written):
+        solver.solve()
+    if not written.getvalue():
+        pytest.skip("this OSQP no longer writes the polish notice (osqp/osqp#785 fixed)")
+    assert written.getvalue() == backends.POLISH_NOTICE
+
+
+def test_the_workspace_drops_only_osqps_polish_notice(capsys: pytest.CaptureFixture[str]) -> None:
+    """A polished solve with no active row prints nothing (OSQP's notice is dropped, at both stages),
+    while other writes to sys.stdout during the solve pass, and sys.stdout is put back."""
+    stdout = sys.stdout
+    workspace = OsqpWorkspace()
+    H, c, A, lower, upper = _no_active_set_qp()
+    x = workspace.solve(H, c, A, lower, upper, violation=1.0)  # a row "binds": polish asked for
+    np.testing.assert_allclose(x, [-1.0, -1.0], atol=1e-9)
+    assert workspace.continued == 1  # the first polish found no active set: ADMM went on to eps
+    assert sys.stdout is stdout
+    with backends._WITHOUT_POLISH_NOTICE:
+        print("kept", flush=True)
+        sys.stdout.write(backends.POLISH_NOTICE)
+        with backends._WITHOUT_POLISH_NOTICE:  # nested: one wrapper
+            print("also kept")
+    assert sys.stdout is stdout
+    assert capsys.readouterr().out == "kept\nalso kept\n"

@@ -15,6 +15,8 @@ INFEASIBLE ending that names the rows.
 
 from __future__ import annotations
 
+import sys
+import threading
 from typing import Any, Protocol
 
 import numpy as np
@@ -71,8 +73,11 @@ class OsqpWorkspace:
     is ADMM continued, warm-started, to ``eps``. Where the unconstrained minimiser breaks the rows
     by less than POLISH_MARGIN times ``coarse_eps`` (``violation``), the first stage stops at that
     violation over POLISH_MARGIN instead (not below ``eps``): at ``coarse_eps`` ADMM may stop with
-    no row active, and OSQP then skips the polish and prints "Polishing not needed" (its C library
-    writes to stdout). On the shipped tasks 14 of about 1200 binding QPs are that close.
+    no row active, and OSQP then skips the polish. On the shipped tasks 14 of about 1200 binding
+    QPs are that close. ADMM can still stop with no row active (random tasks: about one plan in
+    eight); the polish then fails and ADMM goes on to ``eps``. OSQP's C library says so on stdout
+    whatever ``verbose`` is (:data:`POLISH_NOTICE`), so the solves run with that one line dropped
+    from ``sys.stdout``.
     ``violation`` 0 (no row binds) runs to ``eps`` unpolished; ``coarse_eps=None`` runs to ``eps``
     at once and polishes where a row binds.
     ``experiments/binding_qps.py`` times a plan's solves.
@@ -172,11 +177,13 @@ class OsqpWorkspace:
                 self._polishing = polish
             self._tolerance(first)
         solver = self._solver._solver
-        solver.solve()
+        with _WITHOUT_POLISH_NOTICE:
+            solver.solve()
         info = solver.info
         if first != self.eps and (not _solved(info) or info.status_polish != 1):
             self._tolerance(self.eps)  # the polish failed: ADMM on to eps, from where it stopped
-            solver.solve()
+            with _WITHOUT_POLISH_NOTICE:
+                solver.solve()
             info = solver.info
             self.continued += 1
         if not _solved(info):
@@ -186,6 +193,56 @@ class OsqpWorkspace:
         self.solves += 1
         return np.asarray(solver.solution.x, dtype=float)  # (a new array each solve)
 
+
+POLISH_NOTICE = "Polishing not needed - no active set detected at optimal point\n"
+"""What OSQP's C library writes to ``sys.stdout`` whenever it is asked to polish a solution with no
+active row, whatever ``verbose`` says (osqp/osqp#785; osqp-python's ``c_print`` is
+``PySys_WriteStdout``)."""
+
+
+class _StdoutWithoutNotice:
+    """``sys.stdout`` less :data:`POLISH_NOTICE`: every other write goes to the stream it wraps."""
+
+    def __init__(self, stream: Any) -> None:
+        self.stream = stream
+
+    def write(self, text: str) -> int:
+        if text == POLISH_NOTICE:
+            return len(text)
+        return int(self.stream.write(text))
+
+    def __getattr__(self, name: str) -> Any:  # flush, encoding, isatty, ...
+        return getattr(self.stream, name)
+
+
+class _WithoutPolishNotice:
+    """A context in which :data:`POLISH_NOTICE` is dropped from ``sys.stdout`` and everything else
+    written there passes (other threads' output included). Nested and concurrent uses share one
+    wrapper: the first to enter installs it, the last to leave puts the stream back, unless someone
+    else replaced ``sys.stdout`` meanwhile."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._depth = 0
+        self._wrapper: _StdoutWithoutNotice | None = None
+
+    def __enter__(self) -> None:
+        with self._lock:
+            if self._depth == 0 and sys.stdout is not None:
+                self._wrapper = _StdoutWithoutNotice(sys.stdout)
+                sys.stdout = self._wrapper
+            self._depth += 1
+
+    def __exit__(self, *exc: object) -> None:
+        with self._lock:
+            self._depth -= 1
+            if self._depth == 0 and self._wrapper is not None:
+                if sys.stdout is self._wrapper:
+                    sys.stdout = self._wrapper.stream
+                self._wrapper = None
+
+
+_WITHOUT_POLISH_NOTICE = _WithoutPolishNotice()
 
 _OPEN = (0.0, -OSQP_INFTY, OSQP_INFTY)  # an open row: no coefficients, no bound
 
