@@ -294,7 +294,7 @@ def test_osqp_announces_a_polish_with_no_active_set() -> None:
     solver.setup(P=sp.csc_matrix(H), q=c, A=sp.csc_matrix(A), l=lower, u=upper, verbose=False, polishing=True)
     written = io.StringIO()
     with contextlib.redirect_stdout(written):
-        solver.solve()
+        solver.solve(raise_error=False)
     if not written.getvalue():
         pytest.skip("this OSQP no longer writes the polish notice (osqp/osqp#785 fixed)")
     assert written.getvalue() == backends.POLISH_NOTICE
