@@ -26,11 +26,31 @@ def choose_backend() -> str | None:
     return None
 
 
+_INSTALL = {"egl": "libegl1 and libgl1-mesa-dri", "osmesa": "libosmesa6"}
+_LIBRARY = {"egl": "EGL", "osmesa": "OSMesa"}
+
+
+def render_problem() -> str | None:
+    """Why MuJoCo cannot open an OpenGL context here, naming the backend in force and what to
+    install; None when it can (a display, or the EGL / OSMesa library of ``MUJOCO_GL``)."""
+    backend = os.environ.get("MUJOCO_GL")
+    if backend in _LIBRARY:
+        if ctypes.util.find_library(_LIBRARY[backend]) is not None:
+            return None
+        return (
+            f"MUJOCO_GL={backend}, but there is no {_LIBRARY[backend]} library "
+            f"(Debian: apt-get install {_INSTALL[backend]})"
+        )
+    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return None
+    if backend:
+        return f"MUJOCO_GL={backend} needs a display, and there is none (egl or osmesa render offscreen)"
+    return (
+        "no display, and neither EGL nor OSMesa is installed "
+        f"(Debian: apt-get install {_INSTALL['egl']}, or {_INSTALL['osmesa']})"
+    )
+
+
 def can_render() -> bool:
     """Whether MuJoCo can open an OpenGL context here (a display, or EGL / OSMesa offscreen)."""
-    backend = os.environ.get("MUJOCO_GL")
-    if backend == "egl":
-        return ctypes.util.find_library("EGL") is not None
-    if backend == "osmesa":
-        return ctypes.util.find_library("OSMesa") is not None
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return render_problem() is None

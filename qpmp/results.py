@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import datetime
+import functools
 import json
 import os
 import platform
@@ -22,7 +23,7 @@ from tqdm import tqdm
 
 import qpmp
 from qpmp import stress, summary, viz
-from qpmp._gl import can_render
+from qpmp._gl import can_render, render_problem
 from qpmp.errors import TaskFileError
 from qpmp.evaluate import Report, evaluate
 from qpmp.execute import Execution, execute
@@ -150,6 +151,12 @@ def motion_rows(data: dict[str, Any]) -> list[list[str]]:
     return rows
 
 
+@functools.cache
+def _say_once(message: str) -> None:
+    """``message`` on stderr, the first time this process asks."""
+    print(message, file=sys.stderr)
+
+
 def trajectory_figures(
     traj: Trajectory, task: Task, out: Path, stem: str, render: bool, frames: int, width: int, height: int
 ) -> list[Path]:
@@ -159,12 +166,9 @@ def trajectory_figures(
         viz.plot_joints(traj, task, out / f"{stem}_joints.png"),
         viz.plot_clearance(traj, task, out / f"{stem}_clearance.png", d_safe=traj.options.get("d_safe")),
     ]
-    if render and not can_render():
-        print(
-            "qpmp: no OpenGL for MuJoCo here (no display, no EGL or OSMesa library): skipping the "
-            "renders. Install libegl1 and libgl1-mesa-dri (or libosmesa6) to get them.",
-            file=sys.stderr,
-        )
+    problem = render_problem() if render else None
+    if problem is not None:
+        _say_once(f"qpmp: no OpenGL for MuJoCo here, skipping the renders: {problem}")
     elif render:
         paths.append(viz.key_moments(traj, task, out / f"{stem}_key_moments.png", width, height))
         paths.append(viz.animation(traj, task, out / f"{stem}.gif", frames, width, height))
