@@ -22,6 +22,7 @@ from qpmp.errors import (
     OptionError,
     PoseError,
     QpmpError,
+    RenderError,
     RobotNotFoundError,
     TaskFileError,
 )
@@ -58,6 +59,7 @@ __all__ = [
     "PoseError",
     "Product",
     "QpmpError",
+    "RenderError",
     "Report",
     "RetimeError",
     "Robot",

@@ -56,6 +56,11 @@ class ConstraintError(InputError):
     """A constraint block is malformed: its names, or the rows it returned."""
 
 
+class RenderError(QpmpError, RuntimeError):
+    """MuJoCo cannot render on this machine (no OpenGL context): the message says why and what to
+    install or set."""
+
+
 def _short(value: Any, limit: int = 120) -> str:
     """``repr`` of ``value``, numpy arrays and scalars as plain lists and numbers, cut to ``limit``."""
     text = repr(_plain(value))

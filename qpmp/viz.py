@@ -20,7 +20,9 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 from numpy.typing import NDArray
 from PIL import Image
 
+from qpmp._gl import render_problem
 from qpmp._typing import Array
+from qpmp.errors import RenderError
 from qpmp.evaluate import DIST_MAX, carried_rows, measure
 from qpmp.execute import Execution, execution_spec
 from qpmp.scene import PRODUCT_GEOM, Box, scene_spec
@@ -115,7 +117,11 @@ class SceneRenderer:
         self, task: Task, width: int = 320, height: int = 240, spec: mujoco.MjSpec | None = None
     ) -> None:
         """``spec``: another scene of the task to show (the physics execution's), whose ``qpos``
-        :meth:`frame` then sets in full; by default the planning scene with the held product."""
+        :meth:`frame` then sets in full; by default the planning scene with the held product.
+        :class:`qpmp.RenderError` where MuJoCo cannot render here (:func:`qpmp._gl.render_problem`)."""
+        problem = render_problem()
+        if problem is not None:
+            raise RenderError(f"MuJoCo cannot render here: {problem}")
         own = spec is None
         if spec is None:
             spec, _ = scene_spec(task.robot, task.obstacles, task.product)

@@ -6,20 +6,30 @@ import ctypes.util
 import os
 from pathlib import Path
 
+import mujoco
+import numpy as np
 import pytest
 
-from qpmp import _gl, results
+import qpmp
+from qpmp import _gl, results, viz
 from tests.test_viz import tiny
 
 
-def _machine(monkeypatch: pytest.MonkeyPatch, env: dict[str, str], libraries: set[str]) -> None:
-    """Pretend this machine has the environment ``env`` (display and MUJOCO_GL) and ``libraries``."""
+def _machine(
+    monkeypatch: pytest.MonkeyPatch, env: dict[str, str], libraries: set[str], context: str | None = None
+) -> None:
+    """Pretend this machine has the environment ``env`` (display and MUJOCO_GL) and ``libraries``,
+    and that mujoco chose the GL context of module ``context`` at import (by default the one its
+    import picks for ``env``'s MUJOCO_GL: egl, osmesa, else glfw)."""
     for name in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM"):
         monkeypatch.delenv(name, raising=False)
     for name, value in env.items():
         monkeypatch.setenv(name, value)
     found = {name: f"lib{name}.so" for name in libraries}
     monkeypatch.setattr(ctypes.util, "find_library", found.get)
+    asked = env.get("MUJOCO_GL", "")
+    module = context or (f"mujoco.{asked}" if asked in ("egl", "osmesa") else "mujoco.glfw")
+    monkeypatch.setattr(mujoco, "GLContext", type("GLContext", (), {"__module__": module}))
 
 
 @pytest.mark.parametrize(
@@ -84,3 +94,32 @@ def test_skipped_renders_are_announced_once(
     assert problem is not None
     err = capsys.readouterr().err.splitlines()
     assert err == [f"qpmp: no OpenGL for MuJoCo here, skipping the renders: {problem}"]
+
+
+def test_mujoco_imported_before_qpmp_chose_is_named(monkeypatch: pytest.MonkeyPatch) -> None:
+    """mujoco imported first, with MUJOCO_GL unset: it took GLFW; qpmp's choice (egl) came too late.
+    The reason says so, and a renderer raises a typed error instead of MuJoCo's FatalError."""
+    _machine(monkeypatch, {"MUJOCO_GL": "egl"}, {"EGL"}, context="mujoco.glfw")
+    assert _gl.backend_in_force() == "glfw"
+    problem = _gl.render_problem()
+    assert problem is not None and "imported before MUJOCO_GL=egl" in problem
+    assert "import qpmp before mujoco" in problem
+    with pytest.raises(qpmp.RenderError, match="imported before MUJOCO_GL=egl"):
+        viz.SceneRenderer(qpmp.Task.load("report_elbow"))
+
+
+def test_rendering_turned_off_at_import_is_named(monkeypatch: pytest.MonkeyPatch) -> None:
+    _machine(monkeypatch, {"MUJOCO_GL": "disable"}, {"EGL"})
+    monkeypatch.delattr(mujoco, "GLContext")
+    assert _gl.backend_in_force() == "disable"
+    assert "turn rendering off" in (_gl.render_problem() or "")
+
+
+def test_a_renderer_where_mujoco_can_render_draws() -> None:
+    """The check lets a working backend through: the real one of this test run."""
+    if not _gl.can_render():
+        pytest.skip(f"no OpenGL here: {_gl.render_problem()}")
+    task = qpmp.Task.load("report_elbow")
+    with viz.SceneRenderer(task, 64, 48) as scene:
+        image = scene.frame(task.start)
+    assert image.shape == (48, 64, 3) and float(np.std(image)) > 1.0
