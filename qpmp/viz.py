@@ -106,6 +106,9 @@ def plot_tool_path(
 # ------------------------------------------------------------------- MuJoCo renders
 
 
+SHADOW_MAP = 1024  # texels a side of the renders' shadow map
+
+
 class SceneRenderer:
     """Offscreen MuJoCo renders of a task's robot, obstacles and carried product.
 
@@ -136,6 +139,10 @@ class SceneRenderer:
         spec.worldbody.add_light(pos=[0.0, 0.0, 3.0], dir=[0.0, 0.0, -1.0], diffuse=[0.8, 0.8, 0.8])
         spec.visual.global_.offwidth = max(width, 640)
         spec.visual.global_.offheight = max(height, 480)
+        # MuJoCo's 4096² shadow map is most of a frame's cost in software OpenGL (64 ms of a
+        # 320×240 frame here); at SHADOW_MAP the frames look the same (0.05 % of pixels differ by
+        # more than 10 of 255) and take 24 ms
+        spec.visual.quality.shadowsize = SHADOW_MAP
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         self.task = task
