@@ -16,6 +16,7 @@ texts and a ``record()`` method), ``rule`` an object with ``step(request) -> dth
 from __future__ import annotations
 
 import collections
+import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, fields
@@ -117,26 +118,31 @@ class PostureCache:
             collections.OrderedDict()
         )
         self.hits = 0
+        self._lock = threading.Lock()  # plans in several threads share the cache
 
     def get(self, key: tuple[Any, ...]) -> list[Array | None] | None:
         """The cached targets for ``key`` (copies), or None."""
-        found = self._entries.get(key)
-        if found is None:
-            return None
-        self._entries.move_to_end(key)
-        self.hits += 1
+        with self._lock:
+            found = self._entries.get(key)
+            if found is None:
+                return None
+            self._entries.move_to_end(key)
+            self.hits += 1
         return [None if t is None else t.copy() for t in found]
 
     def put(self, key: tuple[Any, ...], targets: list[Array | None]) -> None:
         """Keep (copies of) ``targets`` for ``key``, dropping the least recently used beyond ``size``."""
-        self._entries[key] = [None if t is None else t.copy() for t in targets]
-        self._entries.move_to_end(key)
-        while len(self._entries) > self.size:
-            self._entries.popitem(last=False)
+        kept = [None if t is None else t.copy() for t in targets]
+        with self._lock:
+            self._entries[key] = kept
+            self._entries.move_to_end(key)
+            while len(self._entries) > self.size:
+                self._entries.popitem(last=False)
 
     def clear(self) -> None:
         """Forget every entry."""
-        self._entries.clear()
+        with self._lock:
+            self._entries.clear()
 
 
 POSTURE_CACHE = PostureCache()

@@ -13,10 +13,16 @@ a custom numeric ``velocity_limit`` with one positive entry per joint, and colli
 geom group 3 (spheres, capsules and boxes). An optional custom numeric ``acceleration_limit``
 (rad/s², one per joint) gives the retiming's default limits (:func:`qpmp.retime`), an optional
 ``effort_limit`` (N m) the joint torques of the physics execution (:func:`qpmp.execute`).
+
+MuJoCo's model may be shared between threads, its data may not. A robot keeps one ``MjData`` per
+thread (:attr:`Robot.data`), so that plans, IK and kinematics of one robot in several threads at
+once (tasks share their robot: :func:`qpmp.random_tasks.random_tasks`) each see their own
+configuration.
 """
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -67,12 +73,24 @@ class CollisionGeom:
         return float(np.linalg.norm(self.size))
 
 
+class _Kinematics:
+    """One thread's MuJoCo data of a robot, the configuration it holds and scratch buffers."""
+
+    def __init__(self, model: mujoco.MjModel, tool_site: int) -> None:
+        self.data = mujoco.MjData(model)
+        self.q = b""  # bytes of the configuration ``data`` holds (none yet)
+        self.jacp = np.zeros((3, model.nv))
+        self.jacr = np.zeros((3, model.nv))
+        self.tool_xmat = self.data.site_xmat[tool_site]  # views into data: kept up to date
+        self.tool_xpos = self.data.site_xpos[tool_site]
+
+
 class Robot:
     """A serial arm loaded from MJCF: joint names and limits, tool kinematics, collision geoms."""
 
     def __init__(self, model: mujoco.MjModel, name: str, path: Path | None = None) -> None:
         self.model = model
-        self.data = mujoco.MjData(model)
+        self._threads = threading.local()  # each thread's _Kinematics
         self.name = name
         self.path = path
         self._validate()
@@ -85,16 +103,24 @@ class Robot:
         self.effort_limit = _optional_numeric(model, "effort_limit")
         self.tool_site = model.site(TOOL_SITE).id
         self.collision_geoms = tuple(self._collision_geoms())
-        self._q = b""  # bytes of the configuration ``data`` holds (none yet)
-        self._jacp = np.zeros((3, model.nv))
-        self._jacr = np.zeros((3, model.nv))
         self._identity = np.eye(4)  # copied and filled by site_pose
         self._identity.setflags(write=False)
-        self._tool_xmat = self.data.site_xmat[self.tool_site]  # views into data: kept up to date
-        self._tool_xpos = self.data.site_xpos[self.tool_site]
         for arr in (self.lower, self.upper, self.velocity_limit, self.acceleration_limit, self.effort_limit):
             if arr is not None:
                 arr.setflags(write=False)
+
+    @property
+    def data(self) -> mujoco.MjData:
+        """This thread's ``MjData`` of the model (one per thread, made on first use), at the
+        configuration of the thread's last :meth:`forward`."""
+        return self._kinematics().data
+
+    def _kinematics(self) -> _Kinematics:
+        try:
+            return self._threads.state
+        except AttributeError:
+            state = self._threads.state = _Kinematics(self.model, self.tool_site)
+            return state
 
     # ------------------------------------------------------------------ loading
 
@@ -190,14 +216,16 @@ class Robot:
         except (TypeError, ValueError):
             arr = self.check_joints(q)  # raises: not numeric
         key = arr.tobytes()
-        if key == self._q:
+        state = self._kinematics()
+        if key == state.q:
             return
         if arr.shape != (self.n,):
             self.check_joints(q)  # raises: the wrong length (the finite check is left to callers)
-        self.data.qpos[:] = arr
-        mujoco.mj_kinematics(self.model, self.data)
-        mujoco.mj_comPos(self.model, self.data)
-        self._q = key
+        data = state.data
+        data.qpos[:] = arr
+        mujoco.mj_kinematics(self.model, data)
+        mujoco.mj_comPos(self.model, data)
+        state.q = key
 
     def rigid_with_tool(self, body_id: int) -> bool:
         """Whether body ``body_id`` is welded to the tool's body (it moves rigidly with the tool)."""
@@ -216,8 +244,9 @@ class Robot:
         the pose (:func:`qpmp.dualquat.quat_tuple_from_matrix` of the same matrix): for the loop's
         scalar code (:meth:`qpmp.planners.target.ScrewTarget.see`)."""
         T = self.fk(q)
-        x, y, z = self._tool_xpos.tolist()
-        return T, quat_tuple_from_matrix(self._tool_xmat), (x, y, z)
+        state = self._kinematics()
+        x, y, z = state.tool_xpos.tolist()
+        return T, quat_tuple_from_matrix(state.tool_xmat), (x, y, z)
 
     def site_pose(self, q: ArrayLike, site: str | int) -> Array:
         """4×4 pose of a site (by name or id) at ``q``."""
@@ -242,8 +271,9 @@ class Robot:
         call overwrites; copy them to keep them.
         """
         self.forward(q)
-        jacp, jacr = out if out is not None else (self._jacp, self._jacr)
-        mujoco.mj_jacSite(self.model, self.data, jacp, jacr, self.tool_site)
+        state = self._kinematics()
+        jacp, jacr = out if out is not None else (state.jacp, state.jacr)
+        mujoco.mj_jacSite(self.model, state.data, jacp, jacr, self.tool_site)
         return jacp, jacr
 
     def point_jacobian(self, q: ArrayLike, body: int | str, point: ArrayLike) -> Array:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -30,3 +32,51 @@ def test_a_plan_with_an_escape_does_not_depend_on_what_ran_before() -> None:
     again = qpmp.plan(task, method="qp")
     np.testing.assert_array_equal(first.q, again.q)
     assert first.escapes == again.escapes
+
+
+def test_each_thread_has_its_own_kinematics() -> None:
+    """One robot in two threads: each thread's forward kinematics leaves the other's as it was
+    (one MuJoCo data for both would give the last thread's pose to both)."""
+    import threading
+
+    robot = qpmp.Robot.load("baxter_left")
+    q1, q2 = np.zeros(robot.n), np.full(robot.n, 0.3)
+    expected = {1: robot.fk(q1), 2: robot.fk(q2)}
+    set_up, read = threading.Barrier(2), threading.Barrier(2)
+    seen: dict[int, np.ndarray] = {}
+
+    def worker(k: int, q: np.ndarray) -> None:
+        robot.forward(q)
+        set_up.wait()  # both threads have set their configuration before either reads
+        seen[k] = np.array(robot.data.site_xpos[robot.tool_site])
+        read.wait()
+
+    threads = [threading.Thread(target=worker, args=(k, q)) for k, q in ((1, q1), (2, q2))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for k in (1, 2):
+        np.testing.assert_array_equal(seen[k], expected[k][:3, 3])
+    assert robot.data is robot.data and not np.array_equal(seen[1], seen[2])
+
+
+def test_plans_in_threads_are_the_plans_made_alone() -> None:
+    """Random tasks share their robot; planned two at a time in threads (the QP with its escape,
+    whose OMPL generator is one for the process) they give the plans made one by one, bit for bit.
+    Before each thread had its own MuJoCo data, one plan in four of these differed (one ended
+    INFEASIBLE)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from qpmp.random_tasks import random_tasks
+
+    options: dict[str, Any] = {"dt": 0.02, "max_steps": 200, "near_tau": 0.2, "stall_time": 0.5, "tau": 0.05}
+    tasks = list(random_tasks(("elbow6", "baxter_left"), 6, seed=7, boxes=(1, 5), waypoints=(1, 3)))
+    alone = [qpmp.plan(task, "qp", **options) for task in tasks]
+    assert any(traj.escapes for traj in alone)
+    with ThreadPoolExecutor(2) as pool:
+        together = list(pool.map(lambda task: qpmp.plan(task, "qp", **options), tasks))
+    for a, b in zip(alone, together, strict=True):
+        assert a.status is b.status and a.message == b.message
+        np.testing.assert_array_equal(a.q, b.q)
+        assert a.escapes == b.escapes

@@ -37,12 +37,15 @@ waypoint, and hands it to the loop, which resumes the QP on the same segment:
    second escape on the same segment goes all the way to the goal.
 
 OMPL's RNG is seeded before every escape (``escape_seed`` and the segment), so plans are bitwise
-repeatable.
+repeatable. The generator is one for the process: escapes (and :func:`path_exists`) hold
+OMPL_LOCK from the seed to their path, so that plans made in several threads at once are the ones
+each makes alone.
 """
 
 from __future__ import annotations
 
 import functools
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from itertools import pairwise
@@ -78,6 +81,7 @@ RECHECK_REFINE = 4  # a path failing the dense re-check is planned again this mu
 RETRACE_BAND = 2.5 * GUARD_TOL  # m: the plan's own rows may be retraced down to this below d_s
 RETRACE_LIMIT_TOL = 1e-6  # rad: ... and this far past the limits less the margin
 VALID, RETRACEABLE = 2, 1  # StateValidity.retrace_grade
+OMPL_LOCK = threading.RLock()  # held from seeding OMPL's one generator to the path it gives
 STATE_MEMO = 8192  # configurations whose smallest distances a StateValidity remembers (each test)
 
 
@@ -492,6 +496,18 @@ class OmplEscape:
         bound: float,
         resolution: float,
     ) -> tuple[list[Array], float]:
+        with OMPL_LOCK:  # from the seed to the simplified path, OMPL's generator is this plan's
+            return self._plan_seeded(starts, goals, segment, carrying, bound, resolution)
+
+    def _plan_seeded(
+        self,
+        starts: list[Array],
+        goals: list[Array],
+        segment: int,
+        carrying: bool,
+        bound: float,
+        resolution: float,
+    ) -> tuple[list[Array], float]:
         s = self.settings
         _seed_rng(int(s.seed) * 1000 + segment + 1)
         budget = _Budget(s.max_checks, s.time_limit)
@@ -552,13 +568,14 @@ def path_exists(validity: StateValidity, a: Array, b: Array, seed: int, max_chec
     carrying) within ``max_checks`` state tests: a budget in work, not time, so the answer is the
     same on every machine."""
     budget = _Budget(max_checks)
-    _seed_rng(seed)
-    setup = _setup(validity, budget.counted(lambda q: validity.valid(q, False)), RESOLUTION)
-    space = setup.getStateSpace()
-    setup.setStartAndGoalStates(_state(space, a), _state(space, b))
-    setup.setPlanner(og.RRTConnect(setup.getSpaceInformation()))
-    setup.solve(budget.condition())
-    return bool(setup.haveExactSolutionPath())
+    with OMPL_LOCK:
+        _seed_rng(seed)
+        setup = _setup(validity, budget.counted(lambda q: validity.valid(q, False)), RESOLUTION)
+        space = setup.getStateSpace()
+        setup.setStartAndGoalStates(_state(space, a), _state(space, b))
+        setup.setPlanner(og.RRTConnect(setup.getSpaceInformation()))
+        setup.solve(budget.condition())
+        return bool(setup.haveExactSolutionPath())
 
 
 class _Budget:
