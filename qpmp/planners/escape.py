@@ -497,52 +497,41 @@ class OmplEscape:
         resolution: float,
     ) -> tuple[list[Array], float]:
         with OMPL_LOCK:  # from the seed to the simplified path, OMPL's generator is this plan's
-            return self._plan_seeded(starts, goals, segment, carrying, bound, resolution)
-
-    def _plan_seeded(
-        self,
-        starts: list[Array],
-        goals: list[Array],
-        segment: int,
-        carrying: bool,
-        bound: float,
-        resolution: float,
-    ) -> tuple[list[Array], float]:
-        s = self.settings
-        _seed_rng(int(s.seed) * 1000 + segment + 1)
-        budget = _Budget(s.max_checks, s.time_limit)
-        setup = _setup(
-            self.validity, budget.counted(lambda q: self.validity.valid(q, carrying, bound)), resolution
-        )
-        space, info = setup.getStateSpace(), setup.getSpaceInformation()
-        for start in starts:
-            setup.addStartState(_state(space, start))
-        goal_set = ob.GoalStates(info)
-        for g in goals:
-            goal_set.addState(_state(space, g))
-        setup.setGoal(goal_set)
-        elapsed, tried = 0.0, []
-        for planner in (s.planner, *([s.fallback] if s.fallback and s.fallback != s.planner else [])):
-            setup.clear()
-            setup.setPlanner(getattr(og, planner)(info))
-            status = setup.solve(budget.condition())
-            elapsed += float(setup.getLastPlanComputationTime())
-            tried.append(f"{planner} ({status})")
-            if setup.haveExactSolutionPath():
-                break
-        else:
-            raise StepFailed(
-                Status.ESCAPE_TIMEOUT,
-                f"the escape found no path within {s.max_checks} state tests (or {s.time_limit} s) each "
-                f"with {' and '.join(tried)}",
+            s = self.settings
+            _seed_rng(int(s.seed) * 1000 + segment + 1)
+            budget = _Budget(s.max_checks, s.time_limit)
+            setup = _setup(
+                self.validity, budget.counted(lambda q: self.validity.valid(q, carrying, bound)), resolution
             )
-        path = setup.getSolutionPath()
-        simplifier = og.PathSimplifier(info)  # iteration-bounded steps only: no timing in the result
-        simplifier.reduceVertices(path)
-        simplifier.ropeShortcutPath(path)
-        simplifier.collapseCloseVertices(path)
-        states = path.getStates()
-        return [np.array([st[i] for i in range(self.robot.n)]) for st in states], elapsed
+            space, info = setup.getStateSpace(), setup.getSpaceInformation()
+            for start in starts:
+                setup.addStartState(_state(space, start))
+            goal_set = ob.GoalStates(info)
+            for g in goals:
+                goal_set.addState(_state(space, g))
+            setup.setGoal(goal_set)
+            elapsed, tried = 0.0, []
+            for planner in (s.planner, *([s.fallback] if s.fallback and s.fallback != s.planner else [])):
+                setup.clear()
+                setup.setPlanner(getattr(og, planner)(info))
+                status = setup.solve(budget.condition())
+                elapsed += float(setup.getLastPlanComputationTime())
+                tried.append(f"{planner} ({status})")
+                if setup.haveExactSolutionPath():
+                    break
+            else:
+                raise StepFailed(
+                    Status.ESCAPE_TIMEOUT,
+                    f"the escape found no path within {s.max_checks} state tests (or {s.time_limit} s) each "
+                    f"with {' and '.join(tried)}",
+                )
+            path = setup.getSolutionPath()
+            simplifier = og.PathSimplifier(info)  # iteration-bounded steps only: no timing in the result
+            simplifier.reduceVertices(path)
+            simplifier.ropeShortcutPath(path)
+            simplifier.collapseCloseVertices(path)
+            states = path.getStates()
+            return [np.array([st[i] for i in range(self.robot.n)]) for st in states], elapsed
 
     def _sample(self, path: list[Array], dt: float) -> Array:
         """The path at ``dt``: each edge in equal steps, every joint within its velocity limit."""
