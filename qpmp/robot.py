@@ -25,6 +25,7 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -114,6 +115,16 @@ class Robot:
         """This thread's ``MjData`` of the model (one per thread, made on first use), at the
         configuration of the thread's last :meth:`forward`."""
         return self._kinematics().data
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled without the threads' data (a copy in another process makes its own)."""
+        state = dict(self.__dict__)
+        del state["_threads"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._threads = threading.local()
 
     def _kinematics(self) -> _Kinematics:
         try:

@@ -80,3 +80,16 @@ def test_plans_in_threads_are_the_plans_made_alone() -> None:
         assert a.status is b.status and a.message == b.message
         np.testing.assert_array_equal(a.q, b.q)
         assert a.escapes == b.escapes
+
+
+def test_a_pickled_task_plans_the_same() -> None:
+    """Tasks go to other processes pickled (a process pool's arguments): the copy, robot included,
+    gives the same plan bit for bit, and its robot's kinematics are its own."""
+    import pickle
+
+    task = qpmp.Task.load("report_elbow_direct")
+    copy = pickle.loads(pickle.dumps(task))
+    assert copy.robot is not task.robot and copy.robot.data is not task.robot.data
+    first, again = qpmp.plan(task, "qp"), qpmp.plan(copy, "qp")
+    np.testing.assert_array_equal(first.q, again.q)
+    assert first.escapes == again.escapes and first.status is again.status
