@@ -217,8 +217,10 @@ def product_frame(task: Task) -> Array:
     return np.column_stack([x, np.cross(up, x), up])
 
 
-def _check(traj: Trajectory, task: Task) -> None:
+def _check(traj: Trajectory, task: Task, gain: float) -> None:
     check_pair(traj, task)
+    if isinstance(gain, bool) or not isinstance(gain, (int, float)) or not (0.0 < gain < np.inf):
+        raise OptionError("gain", gain, "expected a positive finite natural frequency (rad/s)")
     if task.product is None:
         raise OptionError("task.product", None, "execution carries a product: the task has none")
     if len(traj.t) < 2 or not np.all(np.diff(traj.t) > 0.0):
@@ -231,8 +233,9 @@ def _check(traj: Trajectory, task: Task) -> None:
 
 
 def execute(traj: Trajectory, task: Task, gain: float = GAIN) -> Execution:
-    """Run the retimed ``traj`` of ``task`` in MuJoCo physics (see the module docstring)."""
-    _check(traj, task)
+    """Run the retimed ``traj`` of ``task`` in MuJoCo physics (see the module docstring); ``gain`` is
+    the computed-torque loop's natural frequency (rad/s, critically damped)."""
+    _check(traj, task, gain)
     assert task.product is not None and traj.qd is not None
     robot, product = task.robot, task.product
     spec, incline = execution_spec(task)

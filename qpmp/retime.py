@@ -45,8 +45,6 @@ from qpmp.errors import OptionError, QpmpError
 from qpmp.task import Task
 from qpmp.trajectory import Trajectory, check_pair
 
-toppra.setup_logging("WARNING")
-
 MAX_PASSES = 25  # local slow-downs before giving up
 SLOWDOWN = 0.9  # extra factor on the local limit scale, beyond the measured excess
 REPEAT_TOL = 1e-9  # rad: a configuration this close to the previous one is a repeat
@@ -119,9 +117,10 @@ class _Piece:
         instance.compute_parameterization(0.0, 0.0)
         x = instance.problem_data.sd_vec
         if x is None or not np.all(np.isfinite(x)):
+            code = instance.problem_data.return_code
             raise RetimeError(
                 f"toppra found no time law for rows {int(self.rows[0])}-{int(self.rows[-1])} "
-                f"(return code {instance.problem_data.return_code})"
+                f"(toppra: {getattr(code, 'value', code)}; its retries are logged to the 'toppra' logger)"
             )
         self.x = np.maximum(np.asarray(x, dtype=float) ** 2, 0.0)
 
@@ -165,11 +164,15 @@ def _limit(value: ArrayLike | None, default: Array | None, n: int, name: str) ->
         raise OptionError(
             name, value, "the robot model has none (custom numeric acceleration_limit): give one"
         )
-    limit = np.asarray(default if value is None else value, dtype=float)
+    expected = f"expected {n} positive finite limits (one per joint) or one for every joint"
+    try:
+        limit = np.asarray(default if value is None else value, dtype=float)
+    except (TypeError, ValueError):
+        raise OptionError(name, value, expected) from None
     if np.ndim(limit) == 0:
         limit = np.full(n, float(limit))
     if limit.shape != (n,) or not np.all(np.isfinite(limit)) or np.any(limit <= 0.0):
-        raise OptionError(name, value, f"expected {n} positive finite limits (one per joint)")
+        raise OptionError(name, value, expected)
     return np.array(limit, dtype=float)
 
 
@@ -187,8 +190,11 @@ def retime(
     acceleration_limit: ArrayLike | None = None,
 ) -> Trajectory:
     """The planned path of ``traj`` at the fastest times within the joint velocity and
-    acceleration limits (the robot model's by default), at rest at its ends and at the task's
-    pick and place waypoints. See the module docstring for the method."""
+    acceleration limits (the robot model's by default; one per joint, or one number for every
+    joint), at rest at its ends and at the task's pick and place waypoints. See the module
+    docstring for the method. toppra's own messages (its numerical retries) go to the ``toppra``
+    logger, shown only where the application configures logging; a failure is a
+    :class:`RetimeError`."""
     check_pair(traj, task)
     robot = task.robot
     if traj.q.ndim != 2 or traj.q.shape[1] != robot.n or len(traj.q) < 2:

@@ -61,6 +61,9 @@ def test_bad_input_is_refused_naming_the_field(elbow: tuple[qpmp.Task, qpmp.Traj
         execute(backwards, task)
     with pytest.raises(qpmp.OptionError, match="retime"):
         execute(qpmp.plan(task, method="qp"), task)
+    for gain in (0.0, -5.0, float("nan"), float("inf"), "60", True):  # NaN ran an unstable simulation
+        with pytest.raises(qpmp.OptionError, match="gain"):
+            execute(timed, task, gain=gain)  # type: ignore[arg-type]
 
 
 def test_a_plan_beyond_the_joint_limits_is_run_and_reported_as_it_happens() -> None:

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import csv
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -135,6 +137,8 @@ def test_bad_input_is_refused_naming_the_field() -> None:
         qpmp.retime(traj, elbow, acceleration_limit=-1.0)
     with pytest.raises(qpmp.OptionError, match="velocity_limit"):
         qpmp.retime(traj, elbow, velocity_limit=[1.0, 2.0])
+    with pytest.raises(qpmp.OptionError, match="velocity_limit"):  # (was numpy's ValueError)
+        qpmp.retime(traj, elbow, velocity_limit="fast")
     still = qpmp.Trajectory.from_joint_path(elbow.robot, np.repeat(elbow.start[None], 5, axis=0))
     with pytest.raises(qpmp.OptionError, match="does not move"):
         qpmp.retime(still, elbow)
@@ -149,3 +153,29 @@ def test_retiming_is_deterministic() -> None:
     a, b = qpmp.retime(traj, task), qpmp.retime(traj, task)
     for name in ("t", "q", "qd", "qdd"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
+def test_one_number_limits_every_joint() -> None:
+    task = qpmp.Task.load("report_elbow")
+    traj = qpmp.plan(task, method="qp")
+    one, each = qpmp.retime(traj, task, velocity_limit=1.0), qpmp.retime(traj, task, velocity_limit=[1.0] * 6)
+    np.testing.assert_array_equal(one.t, each.t)
+
+
+def test_a_failed_time_law_is_an_error_and_prints_nothing() -> None:
+    """An acceleration limit of 1e-9 rad/s² defeats toppra's solver: a RetimeError, and toppra's
+    own warnings (17 lines of numerical retries) go to its logger, not to the terminal (qpmp used to
+    add a stderr handler to it). Run in a fresh interpreter, as a user's script is."""
+    script = (
+        "import qpmp\n"
+        "task = qpmp.Task.load('report_elbow')\n"
+        "traj = qpmp.plan(task, method='qp')\n"
+        "try:\n"
+        "    qpmp.retime(traj, task, acceleration_limit=1e-9)\n"
+        "except qpmp.RetimeError as exc:\n"
+        "    print('RetimeError', exc)\n"
+    )
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.startswith("RetimeError toppra found no time law"), run.stdout
+    assert run.stderr == ""
