@@ -111,15 +111,18 @@ class Trajectory:
 
         ``d``, ``phi``, ``tau`` and ``beta`` are NaN: no waypoints are known here.
         """
-        path = np.array(q, dtype=float)
+        try:
+            path = np.array(q, dtype=float)
+        except (TypeError, ValueError):
+            raise JointError("q", q, f"expected an (m+1, {robot.n}) joint path of numbers") from None
         if path.ndim != 2 or path.shape[1] != robot.n or len(path) < 1:
             raise JointError("q", q, f"expected an (m+1, {robot.n}) joint path")
         if not np.all(np.isfinite(path)):
             raise JointError("q", q, "joint values must be finite")
+        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not (0.0 < dt < np.inf):
+            raise OptionError("dt", dt, "expected a positive finite time step (s)")
         rows = len(path)
-        seg = np.zeros(rows, dtype=np.intp) if segment is None else np.asarray(segment, dtype=np.intp)
-        if seg.shape != (rows,):
-            raise JointError("segment", segment, f"expected {rows} segment indices")
+        seg = np.zeros(rows, dtype=np.intp) if segment is None else _segments(segment, rows)
         nan = np.full(rows, np.nan)
         return cls(
             q=path,
@@ -332,6 +335,19 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, (str, int, bool)) or value is None:
         return value
     return repr(value)
+
+
+def _segments(segment: ArrayLike, rows: int) -> NDArray[np.intp]:
+    """``segment`` as ``rows`` whole, non-negative, non-decreasing segment indices, or a JointError."""
+    try:
+        values = np.asarray(segment, dtype=float)
+    except (TypeError, ValueError):
+        values = np.zeros(0)
+    if values.shape != (rows,) or not np.all(np.isfinite(values)) or np.any(values != np.round(values)):
+        raise JointError("segment", segment, f"expected {rows} whole segment indices")
+    if np.any(values < 0) or np.any(np.diff(values) < 0):
+        raise JointError("segment", segment, "segment indices start at 0 or more and never decrease")
+    return values.astype(np.intp)
 
 
 def _non_finite_row(q: Array) -> int | None:

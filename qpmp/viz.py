@@ -22,7 +22,7 @@ from PIL import Image
 
 from qpmp._gl import render_problem
 from qpmp._typing import Array
-from qpmp.errors import RenderError
+from qpmp.errors import OptionError, RenderError
 from qpmp.evaluate import DIST_MAX, carried_rows, measure
 from qpmp.execute import Execution, execution_spec
 from qpmp.scene import PRODUCT_GEOM, Box, scene_spec
@@ -122,6 +122,9 @@ class SceneRenderer:
         """``spec``: another scene of the task to show (the physics execution's), whose ``qpos``
         :meth:`frame` then sets in full; by default the planning scene with the held product.
         :class:`qpmp.RenderError` where MuJoCo cannot render here (:func:`qpmp._gl.render_problem`)."""
+        for name, pixels in (("width", width), ("height", height)):
+            if isinstance(pixels, bool) or not isinstance(pixels, (int, np.integer)) or pixels < 1:
+                raise OptionError(name, pixels, "expected a whole number of pixels, at least 1")
         problem = render_problem()
         if problem is not None:
             raise RenderError(f"MuJoCo cannot render here: {problem}")

@@ -84,3 +84,33 @@ def test_timing_breakdown_recorded_and_saved(tmp_path: Path) -> None:
     assert (back.setup_time, back.ik_time) == (traj.setup_time, traj.ik_time)
     bm = qpmp.plan(task, method="bmatrix")
     assert bm.ik_time == 0.0 and bm.setup_time < 0.01
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.01, float("nan"), float("inf"), "0.01", True])
+def test_a_joint_path_needs_a_positive_time_step(dt: object) -> None:
+    """dt = 0 or NaN gave a trajectory whose times were all 0 or NaN, silently."""
+    robot = qpmp.Robot.load("elbow6")
+    with pytest.raises(qpmp.OptionError, match="dt"):
+        qpmp.Trajectory.from_joint_path(robot, np.zeros((3, 6)), dt=dt)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("segment", "words"),
+    [
+        ([0, 1], "3 whole"),
+        ([0, 0.5, 1], "3 whole"),
+        (["a", "b", "c"], "3 whole"),
+        ([0, 2, 1], "never decrease"),
+        ([-1, 0, 0], "0 or more"),
+    ],
+)
+def test_a_joint_path_needs_whole_increasing_segments(segment: list[object], words: str) -> None:
+    robot = qpmp.Robot.load("elbow6")
+    with pytest.raises(qpmp.JointError, match=words):
+        qpmp.Trajectory.from_joint_path(robot, np.zeros((3, 6)), segment=segment)  # type: ignore[arg-type]
+
+
+def test_a_joint_path_of_text_is_a_joint_error() -> None:
+    robot = qpmp.Robot.load("elbow6")
+    with pytest.raises(qpmp.JointError, match="joint path of numbers"):
+        qpmp.Trajectory.from_joint_path(robot, "abc")

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 from PIL import Image
 
 import qpmp
@@ -44,3 +45,12 @@ def test_renders_show_the_product_only_while_carried(tmp_path: Path) -> None:
         with_product = scene.frame(task.start, carrying=True)
     assert without.shape == (120, 160, 3)
     assert np.abs(without.astype(int) - with_product.astype(int)).sum() > 0
+
+
+def test_renders_need_whole_positive_sizes(tmp_path: Path) -> None:
+    """A width of 0 failed deep in PIL ("cannot write empty image")."""
+    traj, task = tiny()
+    for size in ((0, 24), (32, -1), (32.5, 24), (True, 24)):
+        with pytest.raises(qpmp.OptionError, match=r"width|height"):
+            width, height = size
+            viz.animation(traj, task, tmp_path / "a.gif", frames=2, width=width, height=height)  # type: ignore[arg-type]
