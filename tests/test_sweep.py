@@ -117,6 +117,15 @@ def test_bad_specs_refused_naming_the_field(spec: Any, field: str, tmp_path: Pat
     assert not (tmp_path / "out").exists()  # refused before any work
 
 
+def test_an_output_that_is_a_file_is_refused(tmp_path: Path) -> None:
+    """(It raised FileExistsError from mkdir.)"""
+    taken = tmp_path / "notes.txt"
+    taken.write_text("mine")
+    with pytest.raises(qpmp.OptionError, match="is a file, not a folder") as info:
+        qpmp.sweep(Part(n=1), workers=1, out=taken, progress=False)
+    assert info.value.field == "out" and taken.read_text() == "mine"
+
+
 def test_cli_refuses_bad_spec_with_exit_2(tmp_path: Path) -> None:
     for args in (
         ["--n", "0"],

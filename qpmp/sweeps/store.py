@@ -36,6 +36,8 @@ class Store:
         """Prepare the folder for ``spec``; the rows already finished, by unit key (empty unless
         resuming). A folder holding another sweep is refused, as is resuming a different spec."""
         spec_file = self.out / SPEC_FILE
+        if self.out.exists() and not self.out.is_dir():
+            raise OptionError("out", str(self.out), "is a file, not a folder")
         if spec_file.exists():
             if not resume:
                 raise OptionError(
