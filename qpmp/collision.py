@@ -39,8 +39,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from qpmp._typing import Array
+from qpmp.errors import OptionError
 from qpmp.robot import CollisionGeom, Robot
-from qpmp.scene import PRODUCT_GEOM, Box, Product
+from qpmp.scene import PRODUCT_GEOM, Box, Product, check_boxes
 
 # Core distances below this count as touching: the normal comes from the deep-penetration path.
 _TOUCH = 1e-9
@@ -254,8 +255,10 @@ class CollisionChecker:
         moving_only: bool = False,
         skip: NDArray[np.bool_] | None = None,
     ) -> None:
+        if not isinstance(robot, Robot):
+            raise OptionError("robot", robot, "expected a qpmp.Robot")
         self.robot = robot
-        self.obstacles = tuple(obstacles)
+        self.obstacles = tuple(check_boxes(obstacles))
         self.product = product
         robot_geoms = [g for g in robot.collision_geoms if not (moving_only and g.static)]
         geoms = [*robot_geoms, *([product_geom(robot, product)] if product is not None else [])]

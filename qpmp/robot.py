@@ -138,6 +138,10 @@ class Robot:
     @classmethod
     def load(cls, robot: str | Path) -> Robot:
         """Load a shipped robot by name (``"elbow6"``, ``"baxter_left"``) or an MJCF file by path."""
+        if not isinstance(robot, (str, Path)):
+            raise RobotNotFoundError(
+                "robot", robot, f"expected one of {SHIPPED_ROBOTS} or a path to an MJCF file"
+            )
         if isinstance(robot, str) and robot in SHIPPED_ROBOTS:
             path = robots_dir() / f"{robot}.xml"
         else:

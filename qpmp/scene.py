@@ -5,7 +5,7 @@ Obstacles are axis-aligned boxes given by their centre and full extents (metres)
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import mujoco
@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from qpmp._typing import Array
-from qpmp.errors import ModelError, ObstacleError
+from qpmp.errors import ModelError, ObstacleError, OptionError
 from qpmp.robot import Robot
 
 # The report's Table 1.2: (width, length, height) of the bottom, middle and top block, metres.
@@ -161,6 +161,17 @@ def scene_model(
     return model, [model.geom(name).id for name in names]
 
 
+def check_boxes(obstacles: object, field: str = "obstacles") -> list[Box]:
+    """``obstacles`` as a list of :class:`Box`, or an :class:`ObstacleError` naming ``field``."""
+    if isinstance(obstacles, (str, bytes, Box)) or not isinstance(obstacles, Iterable):
+        raise ObstacleError(field, obstacles, "expected a sequence of qpmp.Box (empty for none)")
+    boxes = list(obstacles)
+    for k, box in enumerate(boxes):
+        if not isinstance(box, Box):
+            raise ObstacleError(f"{field}[{k}]", box, "expected a qpmp.Box")
+    return boxes
+
+
 def obstacle_names(obstacles: Sequence[Box]) -> list[str]:
     """Each obstacle's name, ``obstacle{k}`` for an unnamed one (the one place these defaults live)."""
     return [box.name or f"obstacle{k}" for k, box in enumerate(obstacles)]
@@ -170,6 +181,9 @@ def scene_spec(
     robot: Robot, obstacles: Sequence[Box], product: Product | None = None
 ) -> tuple[mujoco.MjSpec, list[str]]:
     """The uncompiled :func:`scene_model` (an ``MjSpec``) and the obstacles' geom names."""
+    if not isinstance(robot, Robot):
+        raise OptionError("robot", robot, "expected a qpmp.Robot")
+    obstacles = check_boxes(obstacles)
     if robot.path is None:
         raise ModelError("robot", robot.name, "a scene model needs a robot loaded from an MJCF file")
     spec = mujoco.MjSpec.from_file(str(robot.path))

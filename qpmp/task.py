@@ -45,7 +45,7 @@ from qpmp._typing import Array
 from qpmp.dualquat import quat_to_matrix, rotation
 from qpmp.errors import JointError, ObstacleError, PoseError, TaskFileError
 from qpmp.robot import SHIPPED_ROBOTS, Robot
-from qpmp.scene import Box, Product, obstacle_names, workbench
+from qpmp.scene import Box, Product, check_boxes, obstacle_names, workbench
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -115,11 +115,10 @@ class Task:
                 raise PoseError(
                     f"waypoints[{k}]", self.waypoints[k].tolist(), f"the same pose as waypoints[{k - 1}]"
                 )
-        for k, obstacle in enumerate(obstacles):
-            if not isinstance(obstacle, Box):
-                raise TaskFileError(f"obstacles[{k}]", obstacle, "expected a qpmp.Box")
-        self.obstacles = list(obstacles)
+        self.obstacles = check_boxes(obstacles)
         self.obstacle_names = obstacle_names(self.obstacles)
+        if not isinstance(name, str):
+            raise TaskFileError("name", name, "expected a string")
         self.name = name
         names = list(waypoint_names) if waypoint_names is not None else []
         if waypoint_names is not None and len(names) != len(self.waypoints):

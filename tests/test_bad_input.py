@@ -213,6 +213,32 @@ CASES: dict[str, tuple[Callable[[Path], object], type[Exception], str]] = {
         qpmp.ModelError,
         "no joints",
     ),
+    "obstacles None": (lambda _: task(obstacles=None), qpmp.ObstacleError, "sequence of qpmp.Box"),
+    "an obstacle that is not a box": (
+        lambda _: task(obstacles=[np.zeros(3)]),
+        qpmp.ObstacleError,
+        r"obstacles\[0\]: expected a qpmp.Box",
+    ),
+    "task name not text": (
+        lambda _: qpmp.Task("elbow6", START6, [pose()], name=5),  # type: ignore[arg-type]
+        qpmp.TaskFileError,
+        "name",
+    ),
+    "robot by number": (
+        lambda _: qpmp.Robot.load(5),  # type: ignore[arg-type]
+        qpmp.RobotNotFoundError,
+        "path to an MJCF",
+    ),
+    "scene of text": (
+        lambda _: qpmp.scene_model(qpmp.Robot.load("elbow6"), "boxes"),  # type: ignore[arg-type]
+        qpmp.ObstacleError,
+        "sequence of qpmp.Box",
+    ),
+    "checker of a robot name": (
+        lambda _: qpmp.CollisionChecker("elbow6", []),  # type: ignore[arg-type]
+        qpmp.OptionError,
+        "qpmp.Robot",
+    ),
     "singular start (B-matrix)": (
         lambda _: qpmp.plan(task(start=np.zeros(6))),
         qpmp.SingularityError,

@@ -226,7 +226,7 @@ def test_non_positive_box_size() -> None:
 
 
 def test_non_box_obstacle() -> None:
-    with pytest.raises(qpmp.TaskFileError, match=r"obstacles\[0\]"):
+    with pytest.raises(qpmp.ObstacleError, match=r"obstacles\[0\]"):
         qpmp.Task("elbow6", np.full(6, 0.05), [good_pose()], obstacles=[(0, 0, 0)])  # type: ignore[list-item]
 
 
