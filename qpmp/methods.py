@@ -19,7 +19,7 @@ import collections
 import threading
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from typing import Any
 
 import numpy as np
@@ -79,6 +79,14 @@ METHODS: dict[str, Method] = {}
 
 def register(method: Method) -> Method:
     """Add ``method`` to the registry (its name must be new)."""
+    if not isinstance(method, Method):
+        raise OptionError("method", method, "expected a qpmp.Method")
+    if not isinstance(method.name, str) or not method.name:
+        raise OptionError("method.name", method.name, "expected a non-empty string")
+    if not is_dataclass(method.options) or not callable(method.build):
+        raise OptionError(
+            f"method {method.name!r}", method.options, "needs an options dataclass and a build function"
+        )
     if method.name in METHODS:
         raise OptionError("method", method.name, "a method of that name is registered already")
     METHODS[method.name] = method

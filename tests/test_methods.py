@@ -65,6 +65,25 @@ def test_a_new_method_is_one_registry_entry(tmp_path: Path) -> None:
     assert get("qp").options is QpOptions
 
 
+def test_register_refuses_what_is_not_a_method() -> None:
+    """(A string or None raised AttributeError.)"""
+
+    def build(t: qpmp.Task, o: HalfOptions, loop: object) -> tuple[HalfStep, dict[str, object]]:
+        return HalfStep(t.robot, o.scale), {}
+
+    for bad, field in (
+        ("half", "method"),
+        (None, "method"),
+        (Method("", "no name", HalfOptions, build), "method.name"),
+        (Method("half", "options not a dataclass", dict, build), "method 'half'"),
+        (Method("half", "build not callable", HalfOptions, None), "method 'half'"),  # type: ignore[arg-type]
+    ):
+        with pytest.raises(qpmp.OptionError) as info:
+            register(bad)  # type: ignore[arg-type]
+        assert info.value.field == field
+    assert "half" not in METHODS
+
+
 def test_plan_help_lists_every_option_of_every_method() -> None:
     out = subprocess.run(
         [sys.executable, "-m", "qpmp", "plan", "--help"], capture_output=True, text=True, check=True
