@@ -20,6 +20,7 @@ see that it stays there.
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass, field
 
 import mujoco
@@ -219,7 +220,7 @@ def product_frame(task: Task) -> Array:
 
 def _check(traj: Trajectory, task: Task, gain: float) -> None:
     check_pair(traj, task)
-    if isinstance(gain, bool) or not isinstance(gain, (int, float)) or not (0.0 < gain < np.inf):
+    if isinstance(gain, bool) or not isinstance(gain, numbers.Real) or not (0.0 < gain < np.inf):
         raise OptionError("gain", gain, "expected a positive finite natural frequency (rad/s)")
     if task.product is None:
         raise OptionError("task.product", None, "execution carries a product: the task has none")

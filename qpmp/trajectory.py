@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import json
+import numbers
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -119,8 +120,9 @@ class Trajectory:
             raise JointError("q", q, f"expected an (m+1, {robot.n}) joint path")
         if not np.all(np.isfinite(path)):
             raise JointError("q", q, "joint values must be finite")
-        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not (0.0 < dt < np.inf):
+        if isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not (0.0 < dt < np.inf):
             raise OptionError("dt", dt, "expected a positive finite time step (s)")
+        dt = float(dt)
         rows = len(path)
         seg = np.zeros(rows, dtype=np.intp) if segment is None else _segments(segment, rows)
         nan = np.full(rows, np.nan)
