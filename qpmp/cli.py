@@ -100,6 +100,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except QpmpError as exc:
         print(f"qpmp: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a file or folder that cannot be read or written (no traceback)
+        where = f": {exc.filename!r}" if exc.filename is not None else ""
+        print(f"qpmp: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 1
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -125,7 +129,7 @@ def _parser() -> argparse.ArgumentParser:
         "compare", "Run tasks with both methods; print one table; write figures, results.md, results.json."
     )
     p.add_argument(
-        "--out", type=Path, default=Path("qpmp-results"), help="output folder (default: qpmp-results)"
+        "--out", type=_folder, default=Path("qpmp-results"), help="output folder (default: qpmp-results)"
     )
     p.add_argument("--tasks", nargs="+", default=list(results.COMPARE_TASKS), help="task names or TOML files")
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
@@ -140,7 +144,7 @@ def _parser() -> argparse.ArgumentParser:
     p.epilog = (p.epilog or "") + options_help()
     p.add_argument("task", help="a task file (TOML) or a shipped task name")
     p.add_argument("--method", default="qp", choices=list(METHODS))
-    p.add_argument("--out", type=Path, default=Path("."), help="output folder (default: .)")
+    p.add_argument("--out", type=_folder, default=Path("."), help="output folder (default: .)")
     p.add_argument("--render", action="store_true", help="also write the figures and the animation")
     p.add_argument(
         "options", nargs="*", metavar="option=value", help="planner options, e.g. tau=0.02 d_safe=0.05"
@@ -149,7 +153,7 @@ def _parser() -> argparse.ArgumentParser:
 
     p = command("render", "Pictures and an animation of a saved trajectory.")
     p.add_argument("trajectory", type=Path, help="a .npz file written by qpmp plan")
-    p.add_argument("--out", type=Path, default=None, help="output folder (default: next to the file)")
+    p.add_argument("--out", type=_folder, default=None, help="output folder (default: next to the file)")
     p.add_argument("--frames", type=int, default=40)
     p.add_argument("--size", default="320x240")
     p.set_defaults(run=_render)
@@ -160,7 +164,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("trajectory", type=Path, help="a .npz file written by qpmp plan (or a retimed one)")
     p.add_argument("--task", default=None, help="the task (default: the one saved in the file)")
     p.add_argument(
-        "--out", type=Path, default=None, help="where to write the JSON (default: next to the file)"
+        "--out", type=_folder, default=None, help="where to write the JSON (default: next to the file)"
     )
     p.set_defaults(run=_execute)
 
@@ -194,7 +198,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--resume", action="store_true", help="continue the sweep in --out, skipping finished tasks"
     )
-    p.add_argument("--out", type=Path, default=Path("qpmp-sweep"), help="output folder (default: qpmp-sweep)")
+    p.add_argument(
+        "--out", type=_folder, default=Path("qpmp-sweep"), help="output folder (default: qpmp-sweep)"
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the plots")
     p.add_argument("options", nargs="*", metavar="option=value", help="fixed planner options for every plan")
     p.set_defaults(run=_sweep)
@@ -312,6 +318,14 @@ def _trajectory_task(traj: Trajectory) -> Task:
     if traj.task_data is not None:
         return Task.from_dict(traj.task_data)
     return Task.load(traj.task)
+
+
+def _folder(text: str) -> Path:
+    """An argparse type: an output folder, which may not exist yet but may not be a file."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a file, not a folder")
+    return path
 
 
 def _size(text: str) -> tuple[int, int]:

@@ -125,6 +125,10 @@ def test_malformed_task_file_exits_2_naming_the_field(tmp_path: Path) -> None:
         (["bench", "--plans", "--rounds", "-2"], "argument --rounds: must be at least 1 (got -2)"),
         (["bench", "--states", "few"], "argument --states: expected an integer (got 'few')"),
         (["execute", "not_a_plan.npz"], "not a qpmp trajectory file (an .npz that save writes)"),
+        # an output folder that is a file: refused before any work (plan raised FileExistsError)
+        (["plan", "report_elbow", "--out", "not_a_plan.npz"], "'not_a_plan.npz' is a file, not a folder"),
+        (["compare", "--out", "not_a_plan.npz"], "argument --out: 'not_a_plan.npz' is a file"),
+        (["sweep", "--out", "not_a_plan.npz"], "argument --out: 'not_a_plan.npz' is a file"),
     ],
 )
 def test_bad_input_exits_2(args: list[str], message: str, tmp_path: Path) -> None:
@@ -132,6 +136,14 @@ def test_bad_input_exits_2(args: list[str], message: str, tmp_path: Path) -> Non
     result = qpmp(*args, cwd=tmp_path)
     assert result.returncode == 2
     assert message in result.stderr and "Traceback" not in result.stderr
+
+
+def test_a_folder_that_cannot_be_written_is_an_error_without_a_traceback(tmp_path: Path) -> None:
+    """An OSError from writing the results (here: a folder under a file) is one line, exit 1."""
+    (tmp_path / "a_file").write_text("mine")
+    result = qpmp("plan", "report_elbow", "--out", str(tmp_path / "a_file" / "sub"), "max_steps=5")
+    assert result.returncode == 1 and "Traceback" not in result.stderr
+    assert result.stderr.startswith("qpmp: error: Not a directory") and "a_file" in result.stderr
 
 
 def test_render_a_saved_trajectory(tmp_path: Path) -> None:
