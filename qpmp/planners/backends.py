@@ -206,10 +206,10 @@ class _StdoutWithoutNotice:
     def __init__(self, stream: Any) -> None:
         self.stream = stream
 
-    def write(self, text: str) -> int:
+    def write(self, text: str) -> Any:
         if text == POLISH_NOTICE:
             return len(text)
-        return int(self.stream.write(text))
+        return self.stream.write(text)  # (what the stream returns: some return None)
 
     def __getattr__(self, name: str) -> Any:  # flush, encoding, isatty, ...
         return getattr(self.stream, name)
