@@ -59,6 +59,34 @@ def test_rows_identical_serial_processes_and_ray(serial_rows: list[dict[str, Any
         ray.shutdown()
 
 
+@pytest.mark.parametrize(
+    ("address", "env", "words"),
+    [
+        ("127.0.0.1:1", None, "no Ray cluster answers there"),
+        ("ray://127.0.0.1:1", None, "no Ray cluster answers there"),
+        ("no-such-host.invalid:6379", None, "no Ray cluster answers there"),
+        ("auto", "127.0.0.1:1", "no Ray cluster answers there"),  # RAY_ADDRESS is where auto looks first
+        ("justahost", None, "host:port"),
+    ],
+)
+def test_a_ray_address_where_nothing_answers_is_refused_at_once(
+    address: str, env: str | None, words: str, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """ray.init retries such an address for minutes (still retrying after 3 min here): the sweep
+    refuses it within a few seconds instead, naming the field."""
+    ray = pytest.importorskip("ray")
+    assert not ray.is_initialized()
+    if env is None:
+        monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    else:
+        monkeypatch.setenv("RAY_ADDRESS", env)
+    t0 = time.perf_counter()
+    with pytest.raises(qpmp.OptionError, match=words) as info:
+        qpmp.sweep(SMALL, ray=address, out=tmp_path / "o", progress=False)
+    assert info.value.field == "ray" and time.perf_counter() - t0 < 30.0
+    assert not ray.is_initialized()
+
+
 def test_rows_do_not_depend_on_what_ran_before() -> None:
     unit = Unit(0, "elbow6", "open", 3, 1)
     alone = run_unit(SMALL, unit)

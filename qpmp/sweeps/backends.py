@@ -14,6 +14,7 @@ from __future__ import annotations
 import collections
 import multiprocessing
 import os
+import socket
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -142,6 +143,9 @@ class Ray:
         self._ray = ray
         self._started = not ray.is_initialized()
         if self._started:
+            target = os.environ.get("RAY_ADDRESS") if address == "auto" else address
+            if target and target not in ("auto", "local"):
+                _check_reachable(target)
             ray.init(
                 address=None if address == "auto" else address,
                 include_dashboard=False,
@@ -174,6 +178,22 @@ class Ray:
     def close(self) -> None:
         if self._started and self._ray.is_initialized():
             self._ray.shutdown()
+
+
+RAY_CONNECT_TIMEOUT = 5.0  # s to open a TCP connection to a cluster's address before ray.init
+
+
+def _check_reachable(address: str) -> None:
+    """An :class:`OptionError` unless a TCP connection opens to ``address`` (``host:port`` or
+    ``ray://host:port``) within RAY_CONNECT_TIMEOUT: ``ray.init`` retries an address where nothing
+    answers for minutes (measured: still retrying after 3 min)."""
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise OptionError("ray", address, "expected 'auto', 'local', host:port or ray://host:port")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_TIMEOUT).close()
+    except OSError as exc:
+        raise OptionError("ray", address, f"no Ray cluster answers there ({exc})") from None
 
 
 def backend(workers: int | None = None, ray: str | None = None) -> Backend:
