@@ -68,12 +68,14 @@ def test_plans_in_threads_are_the_plans_made_alone() -> None:
     INFEASIBLE)."""
     from concurrent.futures import ThreadPoolExecutor
 
+    from qpmp.methods import POSTURE_CACHE
     from qpmp.random_tasks import random_tasks
 
     options: dict[str, Any] = {"dt": 0.02, "max_steps": 200, "near_tau": 0.2, "stall_time": 0.5, "tau": 0.05}
     tasks = list(random_tasks(("elbow6", "baxter_left"), 6, seed=7, boxes=(1, 5), waypoints=(1, 3)))
     alone = [qpmp.plan(task, "qp", **options) for task in tasks]
     assert any(traj.escapes for traj in alone)
+    POSTURE_CACHE.clear()  # the IK posture targets computed in the threads too
     with ThreadPoolExecutor(2) as pool:
         together = list(pool.map(lambda task: qpmp.plan(task, "qp", **options), tasks))
     for a, b in zip(alone, together, strict=True):
