@@ -24,7 +24,7 @@ from tqdm import tqdm
 import qpmp
 from qpmp import stress, summary, viz
 from qpmp._gl import can_render, render_problem
-from qpmp.errors import TaskFileError
+from qpmp.errors import OptionError, TaskFileError
 from qpmp.evaluate import Report, evaluate
 from qpmp.execute import Execution, execute
 from qpmp.methods import POSTURE_CACHE
@@ -185,6 +185,12 @@ def compare(
     repeat: int = 1,
 ) -> list[Run]:
     """Plan, evaluate and write ``out/results.md``, ``out/results.json`` and ``out/figures/``."""
+    names = [task.name for task in tasks]
+    twice = sorted({name for name in names if names.count(name) > 1})
+    if twice:
+        raise OptionError(
+            "tasks", names, f"two tasks named {twice[0]!r}: their figures would overwrite each other"
+        )
     runs = run_all(tasks, methods, repeat)
     figures = out / "figures"
     for task in tqdm(tasks, desc="figures", unit="task", disable=None):
@@ -280,7 +286,7 @@ def headline_rows(data: dict[str, Any]) -> list[list[str]]:
                 "yes" if r.get("valid") else "no",
                 steps,
                 time,
-                f"{r['clearance'] * 1000:+.0f} mm{safe}",
+                summary.clearance_mm(r["clearance"], (r.get("clearance_pair") or ["?"])[0]) + safe,
                 f"{r['body_clearance'] * 1000:+.0f} / {r['self_clearance'] * 1000:+.0f} mm"
                 if "body_clearance" in r
                 else "-",

@@ -24,13 +24,18 @@ COLUMNS = (
 )
 
 
+def clearance_mm(clearance: float, geom: str) -> str:
+    """A clearance in mm, signed; "—" where the scene has no obstacle (no nearest geom)."""
+    return f"{clearance * 1000:+.0f} mm" if geom else "—"
+
+
 def row(report: Report) -> list[str]:
     """The :data:`COLUMNS` of one report, formatted."""
     worst_d = max((w.position_error for w in report.waypoints), default=float("nan"))
     worst_phi = max((w.phi for w in report.waypoints), default=float("nan"))
     drift = "—" if report.orientation_drift is None else f"{np.degrees(report.orientation_drift):.2f}°"
     ee = "—" if report.ee_obstacle_distance is None else f"{report.ee_obstacle_distance:.3f} m"
-    jump = max((j.ratio_to_median for j in report.switch_jumps), default=0.0)
+    jumps = [j.ratio_to_median for j in report.switch_jumps]
     return [
         report.task,
         report.method,
@@ -40,10 +45,11 @@ def row(report: Report) -> list[str]:
         f"{worst_d * 1000:.1f} mm / {worst_phi:.4f}",
         drift,
         ee,
-        f"{report.clearance * 1000:+.0f} mm ({report.clearance_pair[0]})",
+        clearance_mm(report.clearance, report.clearance_pair[0])
+        + (f" ({report.clearance_pair[0]})" if report.clearance_pair[0] else " (no obstacles)"),
         f"{report.joint_limit_violations} / {report.joint_limit_worst:.3f} rad",
         f"{report.speed_ratio:.2f}×",
-        f"{jump:.1f}×",
+        f"{max(jumps):.1f}×" if jumps else "— (no switch)",
     ]
 
 

@@ -148,7 +148,8 @@ class Task:
 
     @classmethod
     def load(cls, path: str | Path) -> Task:
-        """Read a task file; a bare name such as ``"report_elbow"`` finds a shipped task."""
+        """Read a task file; a bare name such as ``"report_elbow"`` finds a shipped task. A file
+        without a ``name`` names its task after itself (``my_task.toml``: ``"my_task"``)."""
         p = Path(path)
         if not p.is_file() and not p.suffix and (tasks_dir() / f"{p.name}.toml").is_file():
             p = tasks_dir() / f"{p.name}.toml"
@@ -158,7 +159,7 @@ class Task:
             data = tomllib.loads(p.read_text())
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise TaskFileError("path", str(p), f"not valid TOML: {exc}") from exc
-        return cls.from_dict(data, base=p.parent)
+        return cls.from_dict({"name": p.stem, **data}, base=p.parent)  # unnamed: the file's name
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], base: Path | None = None) -> Task:

@@ -289,7 +289,7 @@ def plot_clearance(traj: Trajectory, task: Task, path: str | Path, d_safe: float
     fig = Figure(figsize=(9, 4.5), dpi=100)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
-    for a, name in enumerate(m.geom_names):
+    for a, name in enumerate(m.geom_names if per_geom.shape[1] else []):  # (no columns: no obstacles)
         series = np.where(per_geom[:, a] < DIST_MAX, per_geom[:, a], np.nan)
         if np.all(np.isnan(series)) or np.nanmin(series) > 0.5:
             continue
@@ -305,7 +305,8 @@ def plot_clearance(traj: Trajectory, task: Task, path: str | Path, d_safe: float
     ax.set_ylabel("signed distance to the nearest obstacle (m)")
     ax.set_ylim(min(-0.05, float(np.nanmin(per_geom)) - 0.02) if per_geom.size else -0.05, 0.5)
     ax.set_title(f"{task.name} — {traj.method}: whole-arm clearance (links within 0.5 m)", fontsize=10)
-    ax.legend(fontsize=7, ncol=2, loc="upper right")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, ncol=2, loc="upper right")
     ax.grid(alpha=0.3)
     return _save(fig, path)
 
@@ -332,7 +333,8 @@ def plot_switch_steps(trajectories: dict[str, Trajectory], path: str | Path, win
         ax.set_title(f"switch {k + 1}", fontsize=9)
         if k == 0:
             ax.set_ylabel("|Δθ| per step (rad)")
-            ax.legend(fontsize=8)
+            if ax.get_legend_handles_labels()[0]:  # (a task of one waypoint has no switch)
+                ax.legend(fontsize=8)
     fig.suptitle(f"{first.task}: joint step around waypoint switches (micro-flaw)", fontsize=10)
     fig.tight_layout()
     return _save(fig, path)

@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 import qpmp
-from qpmp import results
+from qpmp import results, summary
 from qpmp.errors import TaskFileError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -88,3 +88,26 @@ def test_every_timed_plan_starts_from_scratch_in_rounds(monkeypatch: pytest.Monk
     qp = runs[1]
     assert qp.traj.method == "qp" and qp.traj.ik_time > 0.01
     assert qp.median_time >= qp.traj.ik_time
+
+
+def test_a_scene_without_obstacles_reads_as_such_in_the_tables() -> None:
+    """No obstacle: the clearance is "—", not the 10 m sentinel with no pair; one waypoint: no switch."""
+    task = qpmp.Task.load("report_elbow")
+    bare = qpmp.Task(task.robot, task.start, task.waypoints[:1], [], "bare")
+    report = qpmp.evaluate(qpmp.plan(bare, "qp"), bare)
+    row = dict(zip(summary.COLUMNS, summary.row(report), strict=True))
+    assert row["whole-arm clearance"] == "— (no obstacles)"
+    assert row["switch jump / median"] == "— (no switch)"
+    with_boxes = dict(
+        zip(summary.COLUMNS, summary.row(qpmp.evaluate(qpmp.plan(task, "qp"), task)), strict=True)
+    )
+    assert with_boxes["whole-arm clearance"].endswith("mm (wrist1)") and with_boxes[
+        "switch jump / median"
+    ].endswith("×")
+
+
+def test_compare_refuses_two_tasks_of_one_name(tmp_path: Path) -> None:
+    task = qpmp.Task.load("report_elbow")
+    with pytest.raises(qpmp.OptionError, match="two tasks named 'report_elbow'"):
+        results.compare([task, task], ["qp"], tmp_path, render=False)
+    assert not (tmp_path / "results.json").exists()

@@ -359,3 +359,15 @@ def test_robot_path_is_relative_to_the_task_file(tmp_path: Path) -> None:
     (tmp_path / "arm.xml").write_text(xml.read_text())
     task = qpmp.Task.load(write(tmp_path, GOOD.replace('"elbow6"', '"arm.xml"')))
     assert task.robot.n == 6
+
+
+def test_a_task_file_without_a_name_is_named_after_the_file(tmp_path: Path) -> None:
+    """(Every such task was called "task": two of them in one qpmp compare overwrote each other's figures.)"""
+    text = (
+        'robot = "elbow6"\nstart_deg = [3, 3, 3, 3, 3, 3]\n'
+        '[[waypoints]]\nposition = [0.5, 0.9, 0.6]\nrotation = "start"\n'
+    )
+    (tmp_path / "shelf_pick.toml").write_text(text)
+    (tmp_path / "named.toml").write_text('name = "mine"\n' + text)
+    assert qpmp.Task.load(tmp_path / "shelf_pick.toml").name == "shelf_pick"
+    assert qpmp.Task.load(tmp_path / "named.toml").name == "mine"

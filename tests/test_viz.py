@@ -54,3 +54,20 @@ def test_renders_need_whole_positive_sizes(tmp_path: Path) -> None:
         with pytest.raises(qpmp.OptionError, match=r"width|height"):
             width, height = size
             viz.animation(traj, task, tmp_path / "a.gif", frames=2, width=width, height=height)  # type: ignore[arg-type]
+
+
+def test_figures_of_a_task_without_obstacles(tmp_path: Path) -> None:
+    """A task may have no obstacles: the clearance plot shows the own-body line alone (it raised
+    IndexError on the empty per-geom table), and the switch plot of one waypoint has no legend."""
+    task = qpmp.Task.load("report_elbow")
+    bare = qpmp.Task(task.robot, task.start, task.waypoints[:1], [], "bare")
+    traj = qpmp.plan(bare, "qp")
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # matplotlib's "No artists with labels" among them
+        paths = [
+            viz.plot_clearance(traj, bare, tmp_path / "clearance.png", d_safe=0.02),
+            viz.plot_switch_steps({"qp": traj}, tmp_path / "switch.png"),
+        ]
+    assert all(p.is_file() and variance(p) > 5.0 for p in paths)
