@@ -226,6 +226,10 @@ class Robot:
     def forward(self, q: ArrayLike) -> None:
         """Update ``data`` (frames and the quantities Jacobians need) to configuration ``q``
         (a :class:`JointError` for a ``q`` that is not ``n`` numbers)."""
+        self._at(q)
+
+    def _at(self, q: ArrayLike) -> _Kinematics:
+        """:meth:`forward`, returning this thread's kinematics it updated."""
         try:
             arr = np.asarray(q, dtype=float)
         except (TypeError, ValueError):
@@ -233,7 +237,7 @@ class Robot:
         key = arr.tobytes()
         state = self._kinematics()
         if key == state.q:
-            return
+            return state
         if arr.shape != (self.n,):
             self.check_joints(q)  # raises: the wrong length (the finite check is left to callers)
         data = state.data
@@ -241,6 +245,7 @@ class Robot:
         mujoco.mj_kinematics(self.model, data)
         mujoco.mj_comPos(self.model, data)
         state.q = key
+        return state
 
     def rigid_with_tool(self, body_id: int) -> bool:
         """Whether body ``body_id`` is welded to the tool's body (it moves rigidly with the tool)."""
@@ -249,7 +254,7 @@ class Robot:
 
     def fk(self, q: ArrayLike) -> Array:
         """4×4 pose of the tool frame at ``q``."""
-        return self.site_pose(q, self.tool_site)
+        return self._site_pose(self._at(q).data, self.tool_site)
 
     def tool_frame(
         self, q: ArrayLike
@@ -258,18 +263,20 @@ class Robot:
         ``w >= 0``, and its position as Python floats, read from MuJoCo's frame rather than from
         the pose (:func:`qpmp.dualquat.quat_tuple_from_matrix` of the same matrix): for the loop's
         scalar code (:meth:`qpmp.planners.target.ScrewTarget.see`)."""
-        T = self.fk(q)
-        state = self._kinematics()
+        state = self._at(q)
+        T = self._site_pose(state.data, self.tool_site)
         x, y, z = state.tool_xpos.tolist()
         return T, quat_tuple_from_matrix(state.tool_xmat), (x, y, z)
 
     def site_pose(self, q: ArrayLike, site: str | int) -> Array:
         """4×4 pose of a site (by name or id) at ``q``."""
-        self.forward(q)
-        sid = site if isinstance(site, int) else self.model.site(site).id
+        data = self._at(q).data
+        return self._site_pose(data, site if isinstance(site, int) else self.model.site(site).id)
+
+    def _site_pose(self, data: mujoco.MjData, site: int) -> Array:
         T = self._identity.copy()
-        T[:3, :3] = self.data.site_xmat[sid].reshape(3, 3)
-        T[:3, 3] = self.data.site_xpos[sid]
+        T[:3, :3] = data.site_xmat[site].reshape(3, 3)
+        T[:3, 3] = data.site_xpos[site]
         return T
 
     def spatial_jacobian(self, q: ArrayLike) -> Array:
@@ -285,8 +292,7 @@ class Robot:
         Written into ``out`` (two C-contiguous 3×n arrays) if given, else into buffers that the next
         call overwrites; copy them to keep them.
         """
-        self.forward(q)
-        state = self._kinematics()
+        state = self._at(q)
         jacp, jacr = out if out is not None else (state.jacp, state.jacr)
         mujoco.mj_jacSite(self.model, state.data, jacp, jacr, self.tool_site)
         return jacp, jacr
@@ -297,18 +303,18 @@ class Robot:
 
     def point_jacobians(self, q: ArrayLike, body: int | str, points: Array) -> Array:
         """:meth:`point_jacobian` of each of ``points`` (k, 3), all fixed to ``body``: (k, 3, n)."""
-        self.forward(q)
+        data = self._at(q).data
         bid = body if isinstance(body, int) and 0 <= body < self.model.nbody else self.model.body(body).id
         jacp = np.zeros((len(points), 3, self.model.nv))
         for k, point in enumerate(points):
-            mujoco.mj_jac(self.model, self.data, jacp[k], None, point, bid)
+            mujoco.mj_jac(self.model, data, jacp[k], None, point, bid)
         return jacp
 
     def geom_poses(self, q: ArrayLike) -> tuple[Array, Array]:
         """World positions ``(k, 3)`` and rotation matrices ``(k, 3, 3)`` of the collision geoms."""
-        self.forward(q)
+        data = self._at(q).data
         ids = [g.geom_id for g in self.collision_geoms]
-        return self.data.geom_xpos[ids].copy(), self.data.geom_xmat[ids].reshape(-1, 3, 3).copy()
+        return data.geom_xpos[ids].copy(), data.geom_xmat[ids].reshape(-1, 3, 3).copy()
 
     def __repr__(self) -> str:
         return f"Robot({self.name!r}, n={self.n})"
