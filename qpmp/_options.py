@@ -11,9 +11,15 @@ import numpy as np
 
 from qpmp.errors import OptionError
 
+
+def is_number(value: Any) -> bool:
+    """Whether ``value`` is a real number (numpy's too), not a bool."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
 # An option's declared type, as the annotation's text, and what its value must be.
 _KINDS: dict[str, tuple[str, Callable[[Any], bool]]] = {
-    "float": ("a number", lambda v: isinstance(v, numbers.Real) and not isinstance(v, bool)),
+    "float": ("a number", is_number),
     "bool": ("true or false", lambda v: isinstance(v, (bool, np.bool_))),
     "str": ("a string", lambda v: isinstance(v, str)),
     "str | None": ("a string or None", lambda v: v is None or isinstance(v, str)),

@@ -20,7 +20,6 @@ see that it stays there.
 
 from __future__ import annotations
 
-import numbers
 from dataclasses import dataclass, field
 
 import mujoco
@@ -29,6 +28,7 @@ from numpy.typing import NDArray
 from scipy.interpolate import CubicHermiteSpline
 
 from qpmp import dualquat as dq
+from qpmp._options import is_number
 from qpmp._typing import Array
 from qpmp.errors import ModelError, OptionError
 from qpmp.planners.loop import Status
@@ -220,7 +220,7 @@ def product_frame(task: Task) -> Array:
 
 def _check(traj: Trajectory, task: Task, gain: float) -> None:
     check_pair(traj, task)
-    if isinstance(gain, bool) or not isinstance(gain, numbers.Real) or not (0.0 < gain < np.inf):
+    if not is_number(gain) or not (0.0 < gain < np.inf):
         raise OptionError("gain", gain, "expected a positive finite natural frequency (rad/s)")
     if task.product is None:
         raise OptionError("task.product", None, "execution carries a product: the task has none")

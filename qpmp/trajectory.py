@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import csv
 import json
-import numbers
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,6 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from qpmp._options import is_number
 from qpmp._typing import Array
 from qpmp.errors import JointError, OptionError, TaskFileError
 from qpmp.planners.bmatrix import DAMPING_CONVENTION
@@ -120,7 +120,7 @@ class Trajectory:
             raise JointError("q", q, f"expected an (m+1, {robot.n}) joint path")
         if not np.all(np.isfinite(path)):
             raise JointError("q", q, "joint values must be finite")
-        if isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not (0.0 < dt < np.inf):
+        if not is_number(dt) or not (0.0 < dt < np.inf):
             raise OptionError("dt", dt, "expected a positive finite time step (s)")
         dt = float(dt)
         rows = len(path)
