@@ -135,14 +135,7 @@ class Task:
         self.start.setflags(write=False)
 
     def _check_start_limits(self) -> None:
-        r = self.robot
-        for i, (v, lo, hi) in enumerate(zip(self.start, r.lower, r.upper, strict=True)):
-            if not lo <= v <= hi:
-                raise JointError(
-                    f"start[{i}]",
-                    float(v),
-                    f"outside the limits [{lo:.6g}, {hi:.6g}] of joint {r.joint_names[i]!r}",
-                )
+        _check_within_limits(self.robot, self.start, "start")
 
     # -------------------------------------------------------------------- TOML
 
@@ -306,15 +299,24 @@ def _start_degrees(robot: Robot, degrees: Array) -> Array:
     """A task file's ``start_deg``, checked as written: its errors name ``start_deg`` and give
     degrees (the limits too), not the radians it becomes."""
     degrees = robot.check_joints(degrees, "start_deg")
-    lower, upper = np.degrees(robot.lower), np.degrees(robot.upper)
-    for i, (v, lo, hi) in enumerate(zip(degrees, lower, upper, strict=True)):
+    _check_within_limits(robot, degrees, "start_deg", in_degrees=True)
+    return degrees
+
+
+def _check_within_limits(robot: Robot, values: Array, field: str, in_degrees: bool = False) -> None:
+    """A :class:`JointError` naming ``field[i]`` for the first of ``values`` outside its joint's
+    limits (radians, or degrees with ``in_degrees``, the limits then given in degrees too)."""
+    lower, upper = (
+        (np.degrees(robot.lower), np.degrees(robot.upper)) if in_degrees else (robot.lower, robot.upper)
+    )
+    unit = " degrees" if in_degrees else ""
+    for i, (v, lo, hi) in enumerate(zip(values, lower, upper, strict=True)):
         if not lo <= v <= hi:
             raise JointError(
-                f"start_deg[{i}]",
+                f"{field}[{i}]",
                 float(v),
-                f"outside the limits [{lo:.6g}, {hi:.6g}] degrees of joint {robot.joint_names[i]!r}",
+                f"outside the limits [{lo:.6g}, {hi:.6g}]{unit} of joint {robot.joint_names[i]!r}",
             )
-    return degrees
 
 
 def _numbers(value: Any, field: str, length: int | None = None) -> Array:
