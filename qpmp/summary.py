@@ -36,6 +36,7 @@ def row(report: Report) -> list[str]:
     drift = "—" if report.orientation_drift is None else f"{np.degrees(report.orientation_drift):.2f}°"
     ee = "—" if report.ee_obstacle_distance is None else f"{report.ee_obstacle_distance:.3f} m"
     jumps = [j.ratio_to_median for j in report.switch_jumps]
+    geom = report.clearance_pair[0]  # "" without obstacles
     return [
         report.task,
         report.method,
@@ -45,8 +46,7 @@ def row(report: Report) -> list[str]:
         f"{worst_d * 1000:.1f} mm / {worst_phi:.4f}",
         drift,
         ee,
-        clearance_mm(report.clearance, report.clearance_pair[0])
-        + (f" ({report.clearance_pair[0]})" if report.clearance_pair[0] else " (no obstacles)"),
+        f"{clearance_mm(report.clearance, geom)} ({geom})" if geom else "— (no obstacles)",
         f"{report.joint_limit_violations} / {report.joint_limit_worst:.3f} rad",
         f"{report.speed_ratio:.2f}×",
         f"{max(jumps):.1f}×" if jumps else "— (no switch)",
