@@ -237,10 +237,9 @@ def build_qp(task: Task, options: QpOptions, loop: LoopOptions) -> tuple[QpStep,
                 robot,
                 task.start,
                 task.waypoints,
-                lambda q, carry: validity.slack(q, carry)[0],
+                validity.clear,
                 near,
                 options.limit_margin,
-                0.0,
             )
             if key is not None:
                 POSTURE_CACHE.put(key, targets)

@@ -249,7 +249,7 @@ def test_the_state_test_grades_as_the_full_distance_queries(name: str) -> None:
         *(path + rng.normal(size=path.shape) * 0.03),
         *rng.uniform(robot.lower, robot.upper, (150, robot.n)),
     ]
-    seen = set()
+    seen, seen_clear = set(), set()
     for q in states:
         if not robot.within_limits(q):
             continue
@@ -269,7 +269,12 @@ def test_the_state_test_grades_as_the_full_distance_queries(name: str) -> None:
                         expected = RETRACEABLE
                 assert grade == (expected == VALID if band == 0.0 else expected)
                 seen.add(expected)
+            # the IK targets' test: the thresholds alone, as the slack of the full queries reads them
+            expected_clear = d_obstacles >= 0.02 and d_own >= 0.01
+            assert validity.clear(q, carrying) == expected_clear == (validity.slack(q, carrying)[0] >= 0.0)
+            seen_clear.add(expected_clear)
     assert seen == {0, RETRACEABLE, VALID}
+    assert seen_clear == {False, True}
 
 
 def test_the_state_test_remembers_what_it_measured() -> None:

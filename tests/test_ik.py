@@ -71,10 +71,10 @@ def test_posture_targets_are_valid_solutions_of_the_report_task() -> None:
     carrying = [False] * len(task.waypoints)
     own = SelfCollisionChecker(task.robot)
 
-    def slack(q: np.ndarray, carry: bool) -> float:  # obstacles at 0.02 m, own body at 0.01 m
-        return min(checker.distances(q).min_distance() - 0.02, own.distances(q).min_distance() - 0.01)
+    def clear(q: np.ndarray, carry: bool) -> bool:  # obstacles at 0.02 m, own body at 0.01 m
+        return checker.distances(q).min_distance() >= 0.02 and own.distances(q).min_distance() >= 0.01
 
-    targets = posture_targets(task.robot, task.start, task.waypoints, slack, carrying, 0.02, 0.0)
+    targets = posture_targets(task.robot, task.start, task.waypoints, clear, carrying, 0.02)
     assert len(targets) == len(task.waypoints) and all(t is not None for t in targets)
     for target, W in zip(targets, task.waypoints, strict=True):
         assert target is not None

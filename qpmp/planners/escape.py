@@ -179,6 +179,14 @@ class StateValidity:
             best, name = distance - self.d_self, f"{self.own.kind[k]} {self.own.pair_names[k]}"
         return best, name, distance
 
+    def clear(self, q: Array, carrying: bool) -> bool:
+        """Whether ``q`` keeps ``d_safe`` from the obstacles and ``d_self`` from the robot's own body
+        and itself: ``slack(q, carrying)[0] >= 0``, from the remembered smallest distances (the
+        pairs farther than their threshold are not measured, and no array of every pair is built)."""
+        if self._smallest_obstacle(q, carrying) < self.d_safe:
+            return False
+        return self._smallest_own(q, carrying) >= self.d_self
+
     def valid(self, q: Array, carrying: bool, tilt_bound: float = np.inf) -> bool:
         """The full state test (``tilt_bound`` on the product's tilt while carrying)."""
         return self._grade(q, carrying, tilt_bound, 0.0, 0.0) == VALID

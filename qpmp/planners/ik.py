@@ -99,18 +99,17 @@ def posture_targets(
     robot: Robot,
     start: Array,
     waypoints: Sequence[Array],
-    distance: Callable[[Array, bool], float],
+    clear: Callable[[Array, bool], bool],
     carrying: Sequence[bool],
     margin: float,
-    clearance: float,
     attempts: int = 24,
     rng_seed: int = 0,
 ) -> list[Array | None]:
     """One IK target per waypoint (None where no valid solution was found).
 
     Candidates per waypoint come from IK seeded with the previous waypoint's candidates and random
-    joints; a candidate must respect the limits less ``margin`` and have
-    ``distance(q, carrying) >= clearance`` (its distance over the collision model, or a slack).
+    joints; a candidate must respect the limits less ``margin`` and be ``clear(q, carrying)`` (far
+    enough from the obstacles and the robot's own body).
     Among all chains of candidates, the one with the least total motion time from ``start`` (sum
     over segments of max_i |Δθ_i| / v_max,i) is chosen, by dynamic programming.
     """
@@ -129,7 +128,7 @@ def posture_targets(
                 continue
             if any(np.abs(q - other).max() < 1e-3 for other in found):
                 continue
-            if distance(q, carry) < clearance:
+            if not clear(q, carry):
                 continue
             found.append(q)
         layers.append(found)
