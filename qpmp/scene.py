@@ -5,6 +5,8 @@ Obstacles are axis-aligned boxes given by their centre and full extents (metres)
 
 from __future__ import annotations
 
+import functools
+
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -111,10 +113,12 @@ class Product:
         if not (isinstance(self.pick, int) and isinstance(self.place, int) and 0 <= self.pick < self.place):
             raise ObstacleError("product", (self.pick, self.place), "needs waypoint indices pick < place")
 
-    @property
+    @functools.cached_property
     def offset(self) -> Array:
-        """Centre of the box in the tool frame."""
-        return np.array([0.0, self.size[1] / 2.0, 0.0])
+        """Centre of the box in the tool frame (read-only: the collision checks read it every step)."""
+        offset = np.array([0.0, self.size[1] / 2.0, 0.0])
+        offset.flags.writeable = False
+        return offset
 
     def up_axis(self, waypoints: Sequence[Array]) -> Array:
         """The product's up axis in the tool frame: world z at the pick waypoint, where it rests on
