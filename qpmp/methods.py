@@ -26,6 +26,7 @@ import numpy as np
 
 from qpmp._options import option_help
 from qpmp._typing import Array
+from qpmp.allowed_collisions import adjacent
 from qpmp.collision import CollisionChecker
 from qpmp.errors import JointError, OptionError, PoseError
 from qpmp.planners.bmatrix import DAMPING_CONVENTION, BMatrixOptions, BMatrixStep
@@ -210,11 +211,18 @@ def build_qp(task: Task, options: QpOptions, loop: LoopOptions) -> tuple[QpStep,
     own = own_checker.distances(task.start, max_distance=0.0, carrying=carrying)
     if own.distance.size and own.distance.min() < 0.0:
         k = int(np.argmin(own.distance))
+        a, b = (own_checker.geoms[int(g)].body_id for g in (own_checker.a[k], own_checker.b[k]))
+        hint = (
+            "; the two links are adjacent: does the model list its allowed collisions (MJCF "
+            "<contact><exclude>, written by qpmp.allowed_collisions.with_contact_section)?"
+            if adjacent(robot.model, a, b)
+            else ""
+        )
         raise JointError(
             "start",
             task.start.tolist(),
             f"in collision with the robot itself: {own_checker.kind[k]} pair {own_checker.pair_names[k]} "
-            f"overlaps by {-own.distance[k]:.4f} m",
+            f"overlaps by {-own.distance[k]:.4f} m{hint}",
         )
     for k, W in enumerate(task.waypoints):
         for b, box in enumerate(task.obstacles):

@@ -93,7 +93,8 @@ class Robot:
         self.model = model
         self._threads = threading.local()  # each thread's _Kinematics
         self.name = name
-        self.path = path
+        # absolute: a task saved later refers to the file from wherever the task file is written
+        self.path = Path(path).resolve() if path is not None else None
         self._validate()
         self.n = int(model.nq)
         self.joint_names = tuple(model.joint(j).name for j in range(model.njnt))
@@ -158,6 +159,16 @@ class Robot:
             raise ModelError("robot", str(path), f"MuJoCo could not load the model: {exc}") from exc
         return cls(model, name=path.stem, path=path)
 
+    @property
+    def shipped(self) -> bool:
+        """Whether this is one of the shipped models (:data:`SHIPPED_ROBOTS`) loaded from the
+        package's own file, not a file of the same name elsewhere (a user's modified copy)."""
+        return (
+            self.name in SHIPPED_ROBOTS
+            and self.path is not None
+            and self.path == (robots_dir() / f"{self.name}.xml").resolve()
+        )
+
     def _validate(self) -> None:
         m = self.model
         where = str(self.path) if self.path else self.name
@@ -170,7 +181,12 @@ class Robot:
         if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, TOOL_SITE) < 0:
             raise ModelError("robot", where, f"no site named {TOOL_SITE!r} (the tool frame)")
         if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, "velocity_limit") < 0:
-            raise ModelError("robot", where, "no custom numeric 'velocity_limit'")
+            raise ModelError(
+                "robot",
+                where,
+                "no joint velocity limits: add <custom><numeric name=\"velocity_limit\" "
+                f"data=\"...\"/></custom> with {m.njnt} values in rad/s, one per joint",
+            )
         for name in ("velocity_limit", "acceleration_limit", "effort_limit"):
             if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, name) < 0:
                 continue

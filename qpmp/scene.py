@@ -6,7 +6,6 @@ Obstacles are axis-aligned boxes given by their centre and full extents (metres)
 from __future__ import annotations
 
 import functools
-
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 

@@ -30,6 +30,7 @@ loads back bit for bit.
 
 from __future__ import annotations
 
+import os
 import re
 import sys
 from collections.abc import Mapping, Sequence
@@ -209,12 +210,13 @@ class Task:
             tolerances=tolerances,
         )
 
-    def to_dict(self) -> dict[str, Any]:
-        """The task as task-file contents: radians, explicit rotation matrices, explicit boxes."""
-        robot_ref = self.robot.name if self.robot.name in SHIPPED_ROBOTS else str(self.robot.path)
+    def to_dict(self, base: str | Path | None = None) -> dict[str, Any]:
+        """The task as task-file contents: radians, explicit rotation matrices, explicit boxes. A
+        shipped robot is named; another is its MJCF file's path, relative to ``base`` (the folder
+        of the task file, as :meth:`from_dict` reads it) if given, else absolute."""
         out: dict[str, Any] = {
             "name": self.name,
-            "robot": robot_ref,
+            "robot": self._robot_ref(base),
             "start": self.start.tolist(),
             "obstacles": [
                 {"name": b.name, "center": b.center.tolist(), "size": b.size.tolist()} for b in self.obstacles
@@ -233,10 +235,27 @@ class Task:
             }
         return out
 
+    def _robot_ref(self, base: str | Path | None) -> str:
+        """The task file's ``robot``: the shipped robot's name, or its MJCF path (from ``base``)."""
+        robot = self.robot
+        if robot.shipped:
+            return robot.name
+        if robot.path is None:
+            raise TaskFileError(
+                "robot", robot.name, "a robot built from a model in memory has no MJCF file to refer to"
+            )
+        if base is None:
+            return str(robot.path)
+        try:
+            return os.path.relpath(robot.path, Path(base).resolve())
+        except ValueError:  # no relative path (another drive)
+            return str(robot.path)
+
     def save(self, path: str | Path) -> Path:
-        """Write the task as TOML (round trip: ``Task.load(path)`` gives the same task)."""
+        """Write the task as TOML (round trip: ``Task.load(path)`` gives the same task; a robot's
+        MJCF path is written relative to the file's folder)."""
         p = Path(path)
-        p.write_text(tomli_w.dumps(self.to_dict()))
+        p.write_text(tomli_w.dumps(self.to_dict(base=p.parent)))
         return p
 
     def position_tolerance(self, k: int, default: float) -> float:
@@ -254,6 +273,7 @@ class Task:
             return NotImplemented
         return (
             self.robot.name == other.robot.name
+            and self.robot.path == other.robot.path
             and np.array_equal(self.start, other.start)
             and len(self.waypoints) == len(other.waypoints)
             and all(np.array_equal(a, b) for a, b in zip(self.waypoints, other.waypoints, strict=True))

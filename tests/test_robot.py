@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -317,6 +318,28 @@ def test_unusable_mjcf_is_a_model_error(tmp_path: Path, body: str, problem: str)
     )
     with pytest.raises(qpmp.ModelError, match=problem):
         qpmp.Robot.load(xml)
+
+
+def test_missing_velocity_limits_name_the_mjcf_that_adds_them(tmp_path: Path) -> None:
+    xml = tmp_path / "arm.xml"
+    xml.write_text(
+        '<mujoco><worldbody><body><joint name="a" type="hinge" range="-1 1"/><joint name="b" '
+        'type="hinge" range="-1 1"/><site name="tool"/><geom size="0.1"/></body></worldbody></mujoco>'
+    )
+    with pytest.raises(qpmp.ModelError, match=r'<numeric name="velocity_limit".* 2 values in rad/s'):
+        qpmp.Robot.load(xml)
+
+
+def test_a_start_overlapping_an_adjacent_link_asks_for_the_allowed_collisions(tmp_path: Path) -> None:
+    """A model without its allowed-collision list: the links joined at each joint overlap there,
+    and the error says what the model is missing."""
+    text = (Path(qpmp.robot.robots_dir()) / "elbow6.xml").read_text()
+    xml = tmp_path / "arm.xml"
+    xml.write_text(re.sub(r"<contact>.*?</contact>", "", text, flags=re.S))
+    base = qpmp.Task.load("report_elbow")
+    task = qpmp.Task(robot=xml, start=base.start, waypoints=base.waypoints)
+    with pytest.raises(qpmp.JointError, match=r"robot itself: .* adjacent: .*with_contact_section"):
+        qpmp.plan(task, method="qp")
 
 
 def test_malformed_xml_is_a_model_error(tmp_path: Path) -> None:

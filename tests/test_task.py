@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import mujoco
@@ -12,6 +13,7 @@ from scipy.spatial.transform import Rotation
 
 import qpmp
 from qpmp.collision import CollisionChecker
+from qpmp.planners.analytic_ik import closed_form_ik
 
 REPORT_TASKS = ["report_elbow", "report_baxter", "report_baxter_executable"]
 
@@ -359,6 +361,53 @@ def test_robot_path_is_relative_to_the_task_file(tmp_path: Path) -> None:
     (tmp_path / "arm.xml").write_text(xml.read_text())
     task = qpmp.Task.load(write(tmp_path, GOOD.replace('"elbow6"', '"arm.xml"')))
     assert task.robot.n == 6
+
+
+def test_a_task_with_its_own_robot_file_saves_and_loads_back_from_anywhere(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A robot loaded by a path relative to the working folder is written relative to the task
+    file, which is how the file is read. (It was written as given: a task saved into another
+    folder, or loaded from another working folder, named a file that is not there.)"""
+    (tmp_path / "robots").mkdir()
+    arm = (Path(qpmp.robot.robots_dir()) / "elbow6.xml").read_text()
+    (tmp_path / "robots" / "arm.xml").write_text(arm)
+    monkeypatch.chdir(tmp_path)
+    base = qpmp.Task.load("report_elbow")
+    task = qpmp.Task(robot="robots/arm.xml", start=base.start, waypoints=base.waypoints, name="mine")
+    (tmp_path / "tasks").mkdir()
+    saved = task.save(Path("tasks") / "mine.toml")
+    assert f'robot = "{Path("..") / "robots" / "arm.xml"}"' in saved.read_text()
+    monkeypatch.chdir(tmp_path / "robots")  # anywhere else
+    again = qpmp.Task.load(tmp_path / "tasks" / "mine.toml")
+    assert again == task and again.robot.path == tmp_path / "robots" / "arm.xml"
+    assert qpmp.Task.from_dict(task.to_dict()).robot.path == task.robot.path  # absolute without a base
+
+
+def test_a_copy_of_a_shipped_robot_is_not_taken_for_it(tmp_path: Path) -> None:
+    """A user's modified elbow6.xml is named "elbow6" (its file's stem) but is not the shipped
+    model: a saved task refers to the file (it named the shipped robot, and loaded the wrong
+    model back), and the escape does not take the shipped arm's closed-form IK as complete for it."""
+    shipped = qpmp.Robot.load("elbow6")
+    text = (Path(qpmp.robot.robots_dir()) / "elbow6.xml").read_text()
+    copy_path = tmp_path / "elbow6.xml"
+    copy_path.write_text(re.sub(r'(name="j1"[^>]*range=")[^"]*"', r'\1-1 1"', text, count=1))
+    copy = qpmp.Robot.load(copy_path)
+    assert copy.name == "elbow6" and shipped.shipped and not copy.shipped
+    assert copy.lower[0] == -1.0 != shipped.lower[0]
+    task = qpmp.Task(robot=copy, start=np.zeros(6), waypoints=[copy.fk(np.full(6, 0.1))])
+    assert task.to_dict(base=tmp_path)["robot"] == "elbow6.xml"
+    again = qpmp.Task.load(task.save(tmp_path / "task.toml"))
+    assert again.robot.lower[0] == -1.0 and again == task
+    assert again != qpmp.Task(robot="elbow6", start=np.zeros(6), waypoints=task.waypoints)
+    assert closed_form_ik(copy) is None and closed_form_ik(shipped) is not None
+
+
+def test_a_robot_without_a_file_cannot_be_saved_in_a_task(tmp_path: Path) -> None:
+    robot = qpmp.Robot(qpmp.Robot.load("elbow6").model, name="in_memory")
+    task = qpmp.Task(robot=robot, start=np.zeros(6), waypoints=[robot.fk(np.full(6, 0.1))])
+    with pytest.raises(qpmp.TaskFileError, match="no MJCF file"):
+        task.save(tmp_path / "task.toml")
 
 
 def test_a_task_file_without_a_name_is_named_after_the_file(tmp_path: Path) -> None:

@@ -17,10 +17,14 @@ along +y, with identity orientation at θ = 0. For a goal pose :math:`(R, p)`:
 
 Up to 8 solutions; each is checked against the forward kinematics and the joint limits. The
 dimensions are read from the model (joint and site positions at θ = 0), so a rescaled elbow arm
-works too.
+works too. The escape takes a closed form as the complete solution set, so it uses one only for the
+shipped model it was written for (:func:`closed_form_ik`): a user's file of the same name may have
+another structure, whose solutions the closed form would miss.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 
@@ -90,4 +94,9 @@ def _rx(a: float) -> Array:
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
 
-ANALYTIC_IK = {"elbow6": elbow_ik}  # robot name -> closed-form IK (all solutions)
+ANALYTIC_IK = {"elbow6": elbow_ik}  # shipped robot's name -> closed-form IK (all solutions)
+
+
+def closed_form_ik(robot: Robot) -> Callable[[Robot, Array], list[Array]] | None:
+    """The closed-form IK (every solution) of ``robot`` if it is a shipped model that has one."""
+    return ANALYTIC_IK.get(robot.name) if robot.shipped else None

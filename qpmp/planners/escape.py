@@ -59,7 +59,7 @@ from qpmp import dualquat as dq
 from qpmp._typing import Array
 from qpmp.collision import CollisionChecker, Distances
 from qpmp.errors import InputError
-from qpmp.planners.analytic_ik import ANALYTIC_IK
+from qpmp.planners.analytic_ik import closed_form_ik
 from qpmp.planners.blocks import RowBlock
 from qpmp.planners.ik import IkSolver
 from qpmp.planners.limits import GUARD_TOL
@@ -303,7 +303,7 @@ class OmplEscape:
             if self.validity.valid(q, carrying, tilt_bound):
                 found.append(q)
 
-        closed_form = ANALYTIC_IK.get(robot.name)
+        closed_form = closed_form_ik(robot)
         if closed_form is not None:  # every solution: the goal set is complete
             for q in closed_form(robot, W):
                 consider(q)
@@ -365,7 +365,7 @@ class OmplEscape:
         """Goal sets of the waypoints after ``segment`` (cached; closed-form IK only), so that a
         blocked one ends the plan INFEASIBLE now, not after more stalls; a carried segment's tilt
         bound uses the previous waypoint's tilt for its (not yet known) start."""
-        if self.robot.name not in ANALYTIC_IK:
+        if closed_form_ik(self.robot) is None:
             return
         up = self.validity.up
         for k in range(segment + 1, len(self.waypoints)):
