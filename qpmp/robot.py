@@ -184,8 +184,8 @@ class Robot:
             raise ModelError(
                 "robot",
                 where,
-                "no joint velocity limits: add <custom><numeric name=\"velocity_limit\" "
-                f"data=\"...\"/></custom> with {m.njnt} values in rad/s, one per joint",
+                'no joint velocity limits: add <custom><numeric name="velocity_limit" '
+                f'data="..."/></custom> with {m.njnt} values in rad/s, one per joint',
             )
         for name in ("velocity_limit", "acceleration_limit", "effort_limit"):
             if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, name) < 0:
