@@ -59,6 +59,7 @@ class Run:
     median_time: float
     timed: Trajectory | None = None
     execution: Execution | None = None
+    skipped: str = ""  # why a plan that succeeded was not retimed or not executed (the model's limits)
 
 
 def run_all(tasks: Sequence[Task], methods: Sequence[str], repeat: int = 1) -> list[Run]:
@@ -81,9 +82,14 @@ def run_all(tasks: Sequence[Task], methods: Sequence[str], repeat: int = 1) -> l
         median = statistics.median(t.compute_time for t in repeats)
         run = Run(task, repeats[-1], evaluate(repeats[-1], task), median)
         if run.traj.status is qpmp.Status.SUCCESS:
-            run.timed = retime(run.traj, task)
-            if task.product is not None:
-                run.execution = execute(run.timed, task)
+            if task.robot.acceleration_limit is None:
+                run.skipped = "not retimed: the robot model has no acceleration_limit"
+            else:
+                run.timed = retime(run.traj, task)
+                if task.product is not None and task.robot.effort_limit is None:
+                    run.skipped = "not executed: the robot model has no effort_limit"
+                elif task.product is not None:
+                    run.execution = execute(run.timed, task)
         runs.append(run)
     return runs
 
@@ -103,15 +109,15 @@ MOTION_COLUMNS = (
 
 def motion(run: Run) -> dict[str, Any] | None:
     """The retimed motion and its execution, JSON-ready (None for a plan that did not succeed)."""
-    if run.timed is None:
-        return None
-    robot = run.task.robot
+    out: dict[str, Any] = {"skipped": run.skipped} if run.skipped else {}
+    limit = run.task.robot.acceleration_limit
+    if run.timed is None or limit is None:
+        return out or None
     _, acceleration = finite_difference_rates(run.timed.t, run.timed.q)
-    assert robot.acceleration_limit is not None
-    out: dict[str, Any] = {
+    out |= {
         "planned_duration": run.traj.duration,
         "retimed_duration": run.timed.duration,
-        "peak_acceleration_ratio": float(np.max(np.abs(acceleration) / robot.acceleration_limit)),
+        "peak_acceleration_ratio": float(np.max(np.abs(acceleration) / limit)),
     }
     if run.execution is not None:
         out["execution"] = run.execution.as_dict()
@@ -119,11 +125,15 @@ def motion(run: Run) -> dict[str, Any] | None:
 
 
 def motion_rows(data: dict[str, Any]) -> list[list[str]]:
-    """One :data:`MOTION_COLUMNS` row per run of a ``results.json`` that was retimed."""
+    """One :data:`MOTION_COLUMNS` row per run of a ``results.json`` that succeeded: retimed, or why not."""
     rows = []
     for run in data["runs"]:
         m = run.get("motion")
         if not m:
+            continue
+        skipped = m.get("skipped", "")
+        if "retimed_duration" not in m:
+            rows.append([run["task"], run["method"], skipped, *["-"] * (len(MOTION_COLUMNS) - 3)])
             continue
         e = m.get("execution")
         row = [
@@ -133,7 +143,7 @@ def motion_rows(data: dict[str, Any]) -> list[list[str]]:
             f"{m['peak_acceleration_ratio']:.2f}",
         ]
         if e is None:
-            row += ["-"] * 5
+            row += [skipped or "-", *["-"] * 4]
         else:
             error = e["product_position_error"]
             angle = e["product_angle_error"]

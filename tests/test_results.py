@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -111,3 +112,30 @@ def test_compare_refuses_two_tasks_of_one_name(tmp_path: Path) -> None:
     with pytest.raises(qpmp.OptionError, match="two tasks named 'report_elbow'"):
         results.compare([task, task], ["qp"], tmp_path, render=False)
     assert not (tmp_path / "results.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("removed", "expected"),
+    [
+        ("acceleration_limit", "not retimed: the robot model has no acceleration_limit"),
+        ("effort_limit", "not executed: the robot model has no effort_limit"),
+    ],
+)
+def test_compare_on_a_robot_without_motion_limits_says_what_it_skipped(
+    tmp_path: Path, removed: str, expected: str
+) -> None:
+    """A user's model need not have the limits that retiming (acceleration) and physics (effort)
+    need: the comparison still writes its tables and says in the motion table what it skipped.
+    (It failed after planning, writing nothing.)"""
+    text = (ROOT / "robots" / "elbow6.xml").read_text()
+    xml = tmp_path / "arm.xml"
+    xml.write_text(re.sub(rf'<numeric name="{removed}"[^>]*/>', "", text))
+    base = qpmp.Task.load("report_elbow")
+    task = qpmp.Task(xml, base.start, base.waypoints, base.obstacles, "mine", product=base.product)
+    results.compare([task], ["qp"], tmp_path / "out", render=False)
+    run = json.loads((tmp_path / "out" / "results.json").read_text())["runs"][0]
+    assert run["report"]["valid"] and run["motion"]["skipped"] == expected
+    assert ("retimed_duration" in run["motion"]) == (removed == "effort_limit")
+    assert "execution" not in run["motion"]
+    table = (tmp_path / "out" / "results.md").read_text().splitlines()
+    assert any(line.startswith("| mine | qp |") and expected in line for line in table)
