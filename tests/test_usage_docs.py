@@ -11,7 +11,9 @@ from pathlib import Path
 import pytest
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "usage.md"
-BLOCK = re.compile(r"```(bash|python)\n(.*?)```", re.S)
+BLOCK = re.compile(r"```(bash|python|xml)\n(.*?)```", re.S)
+MODEL = re.compile(r'<mujoco model="(\w+)"')
+PRINTS = re.compile(r"prints `([^`]+)`(?: and `([^`]+)`)?")
 
 
 def blocks(kind: str) -> list[str]:
@@ -38,10 +40,32 @@ def test_command_line_examples(tmp_path: Path) -> None:
         assert (tmp_path / sweep / "rows.parquet").is_file() and (tmp_path / sweep / "summary.md").is_file()
 
 
-def test_python_examples(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_python_examples(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     monkeypatch.chdir(tmp_path)
+    for body in blocks("xml"):  # an MJCF model the page asks the reader to save as MODEL.xml
+        match = MODEL.search(body)
+        assert match, body[:80]
+        (tmp_path / f"{match.group(1)}.xml").write_text(body)
     namespace: dict[str, object] = {}
     for body in blocks("python"):
         exec(compile(body, str(DOC), "exec"), namespace)
-    for name in ("my_task.toml", "my_run.npz", "path.png", "joints.png", "clearance.png", "run.gif"):
+    files = (
+        "my_task.toml",
+        "my_run.npz",
+        "path.png",
+        "joints.png",
+        "clearance.png",
+        "run.gif",
+        "my_arm_task.toml",
+    )
+    for name in files:
         assert (tmp_path / name).is_file(), name
+    assert "<exclude" in (tmp_path / "my_arm.xml").read_text()  # the allowed-collision list written
+    assert 'robot = "my_arm.xml"' in (tmp_path / "my_arm_task.toml").read_text()
+    printed = capsys.readouterr().out.splitlines()
+    said = PRINTS.findall(DOC.read_text().replace("\n", " "))  # what the page says is printed
+    assert said
+    for line in (line for lines in said for line in lines if line):
+        assert line in printed
