@@ -127,7 +127,12 @@ def execution_spec(task: Task) -> tuple[mujoco.MjSpec, float]:
     if product is None:
         raise OptionError("task.product", None, "execution carries a product: the task has none")
     if robot.effort_limit is None:
-        raise ModelError("robot", robot.name, "no custom numeric effort_limit (joint torques) in the model")
+        raise ModelError(
+            "robot",
+            robot.name,
+            'no joint torque limits: add <custom><numeric name="effort_limit" data="..."/></custom> '
+            "to the model, one value per joint in N m",
+        )
     spec, obstacles = scene_spec(robot, task.obstacles)
     for name, label in zip(obstacles, obstacle_names(task.obstacles), strict=True):
         geom = spec.geom(name)  # the workbench, named as in the task, collides with arm and product

@@ -162,7 +162,10 @@ class _Piece:
 def _limit(value: ArrayLike | None, default: Array | None, n: int, name: str) -> Array:
     if value is None and default is None:
         raise OptionError(
-            name, value, "the robot model has none (custom numeric acceleration_limit): give one"
+            name,
+            value,
+            f'the robot model has none: pass {name}=, or add <custom><numeric name="{name}" '
+            'data="..."/></custom> to the model, one value per joint',
         )
     expected = f"expected {n} positive finite limits (one per joint) or one for every joint"
     try:

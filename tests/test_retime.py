@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -179,3 +180,23 @@ def test_a_failed_time_law_is_an_error_and_prints_nothing() -> None:
     assert run.returncode == 0, run.stderr
     assert run.stdout.startswith("RetimeError toppra found no time law"), run.stdout
     assert run.stderr == ""
+
+
+def test_a_model_without_limits_for_the_motion_says_how_to_give_them(tmp_path: Path) -> None:
+    """A model without acceleration limits can be retimed with limits passed in, and says so; one
+    without torque limits cannot be executed, and the error names the MJCF that adds them."""
+    text = (Path(qpmp.robot.robots_dir()) / "elbow6.xml").read_text()
+    xml = tmp_path / "elbow6.xml"  # (a copy: the plan is the shipped arm's)
+    xml.write_text(re.sub(r'<numeric name="(acceleration|effort)_limit"[^>]*/>', "", text))
+    base = qpmp.Task.load("report_elbow")
+    task = qpmp.Task(xml, base.start, base.waypoints, base.obstacles, "mine", product=base.product)
+    traj = qpmp.plan(task, method="qp")
+    with pytest.raises(
+        qpmp.OptionError, match=r'pass acceleration_limit=, or add .*name="acceleration_limit"'
+    ):
+        qpmp.retime(traj, task)
+    shipped = qpmp.Robot.load("elbow6").acceleration_limit
+    timed = qpmp.retime(traj, task, acceleration_limit=shipped)
+    np.testing.assert_array_equal(timed.q, qpmp.retime(traj, base).q)  # as with the model's own limits
+    with pytest.raises(qpmp.ModelError, match=r'<numeric name="effort_limit"'):
+        qpmp.execute(timed, task)
