@@ -270,11 +270,11 @@ class CollisionChecker:
         self._shape_objects = [fcl.CollisionObject(prim, fcl.Transform()) for _, prim, _ in cores]
         self._inflation = np.array([radius for _, _, radius in cores])
         self._axis_sphere = [fcl.CollisionObject(fcl.Sphere(g.size[0]), fcl.Transform()) for g in self.geoms]
+        self._core_half = np.array([g.size[1] if g.shape == "capsule" else 0.0 for g in self.geoms])
         # the axis spheres' offsets from a capsule's centre along its axis, t · half-length (k, 1)
         self._axis_offsets = [
-            np.array([[t * g.size[1]] for t in np.linspace(-1.0, 1.0, AXIS_SAMPLES)]) for g in self.geoms
+            np.array([[t * half] for t in np.linspace(-1.0, 1.0, AXIS_SAMPLES)]) for half in self._core_half
         ]
-        self._core_half = np.array([g.size[1] if g.shape == "capsule" else 0.0 for g in self.geoms])
         self._is_box = np.array([g.shape == "box" for g in self.geoms], dtype=bool)
         self._box_geom_half = np.array(
             [g.size if g.shape == "box" else (0.0, 0.0, 0.0) for g in self.geoms]

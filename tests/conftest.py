@@ -29,9 +29,18 @@ def baxter() -> qpmp.Robot:
     return qpmp.Robot.load("baxter_left")
 
 
-@pytest.fixture(scope="session", params=["elbow6", "baxter_left"])
+SHAPES_ARM = Path(__file__).resolve().parent / "data" / "shapes_arm.xml"  # every collision shape
+ROBOTS = ["elbow6", "baxter_left", "shapes_arm"]  # the shipped robots, and the test arm
+
+
+def load_robot(name: str) -> qpmp.Robot:
+    """A shipped robot, or ``"shapes_arm"``: a test arm with sphere, capsule and box collision geoms."""
+    return qpmp.Robot.load(SHAPES_ARM if name == "shapes_arm" else name)
+
+
+@pytest.fixture(scope="session", params=ROBOTS)
 def robot(request: pytest.FixtureRequest) -> qpmp.Robot:
-    return qpmp.Robot.load(request.param)
+    return load_robot(request.param)
 
 
 def fd_spatial_jacobian(robot: qpmp.Robot, q: np.ndarray, h: float = 1e-6) -> np.ndarray:

@@ -17,14 +17,17 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
 from build_baxter_left import MESHES, STATIC_MESHES, read_stl  # noqa: E402
 
+from tests.conftest import SHAPES_ARM  # noqa: E402
 
-def test_elbow_model_matches_the_tool() -> None:
+
+def test_elbow_and_test_arm_models_match_the_tool() -> None:
     result = subprocess.run(
         [
             sys.executable,
             str(ROOT / "tools" / "allowed_collisions.py"),
             "--check",
             str(ROOT / "robots" / "elbow6.xml"),
+            str(SHAPES_ARM),
         ],
         capture_output=True,
         text=True,

@@ -29,6 +29,7 @@ from qpmp.planners.limits import (
 from qpmp.planners.loop import LoopOptions
 from qpmp.planners.qp import QpStep
 from qpmp.self_collision import SelfCollisionChecker
+from tests.conftest import ROBOTS, load_robot
 
 SAME_PLAN_ATOL = 1e-12  # rad
 
@@ -68,9 +69,9 @@ def geom_points(robot: qpmp.Robot, q: np.ndarray, product: qpmp.Product) -> list
     return out
 
 
-@pytest.mark.parametrize("name", ["elbow6", "baxter_left"])
+@pytest.mark.parametrize("name", ROBOTS)
 def test_no_geom_point_moves_farther_than_the_joint_bound(name: str) -> None:
-    robot = qpmp.Robot.load(name)
+    robot = load_robot(name)
     product = qpmp.Product(0, 1, (0.06, 0.08, 0.05))
     geoms = [*robot.collision_geoms, product_geom(robot, product)]
     reach = joint_reach(robot, geoms, product)
@@ -92,10 +93,10 @@ def test_no_geom_point_moves_farther_than_the_joint_bound(name: str) -> None:
     assert np.all(reach[static] == 0.0)
 
 
-@pytest.mark.parametrize("name", ["elbow6", "baxter_left"])
+@pytest.mark.parametrize("name", ROBOTS)
 def test_a_joint_without_reach_leaves_the_geom_in_place(name: str) -> None:
     """R[g, j] = 0 says joint j does not move geom g: turning that joint alone moves no point."""
-    robot = qpmp.Robot.load(name)
+    robot = load_robot(name)
     product = qpmp.Product(0, 1)
     reach = joint_reach(robot, robot.collision_geoms, product)
     q = np.clip(np.full(robot.n, 0.3), robot.lower, robot.upper)
@@ -107,12 +108,12 @@ def test_a_joint_without_reach_leaves_the_geom_in_place(name: str) -> None:
             np.testing.assert_array_equal(before[g], after[g])
 
 
-@pytest.mark.parametrize("name", ["elbow6", "baxter_left"])
+@pytest.mark.parametrize("name", ROBOTS)
 def test_pair_distances_fall_no_faster_than_the_pair_bound(name: str) -> None:
     """Along random walks (small steps and jumps), every pair's exact distance at the next
     configuration is at least its distance less ``PairMotion.fall``: for own pairs (where joints
     that move both geoms leave out) and for obstacle pairs."""
-    robot = qpmp.Robot.load(name)
+    robot = load_robot(name)
     product = qpmp.Product(0, 1)
     own = SelfCollisionChecker(robot, product)
     boxes = [qpmp.Box((0.2, 0.6, 0.4), (0.3, 0.3, 0.3)), qpmp.Box((-0.3, 0.3, 0.9), (0.2, 0.2, 0.2))]

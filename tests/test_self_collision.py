@@ -9,7 +9,13 @@ import pytest
 import qpmp
 from qpmp.planners.limits import CollisionSettings, SelfCollisionRows
 from qpmp.self_collision import FEW_PAIRS, SelfCollisionChecker, collision_pairs, segment_distances
-from tests.conftest import check_near_pairs, check_pair_subset_queries, check_smallest_distance
+from tests.conftest import (
+    ROBOTS,
+    check_near_pairs,
+    check_pair_subset_queries,
+    check_smallest_distance,
+    load_robot,
+)
 
 
 def _segments(rng: np.random.Generator, count: int) -> tuple[np.ndarray, ...]:
@@ -51,10 +57,10 @@ def test_few_segment_pairs_are_the_arrays_arithmetic() -> None:
         np.testing.assert_allclose(np.concatenate(part), whole, rtol=1e-14, atol=1e-15)
 
 
-@pytest.mark.parametrize("name", ["elbow6", "baxter_left"])
+@pytest.mark.parametrize("name", ROBOTS)
 def test_distances_match_mujoco(name: str) -> None:
     """Exact pairs equal mj_geomDistance where they do not overlap deeply; every bound is below it."""
-    robot = qpmp.Robot.load(name)
+    robot = load_robot(name)
     product = qpmp.Product(0, 1, (0.06, 0.08, 0.05))
     checker = SelfCollisionChecker(robot, product)
     model, _ = qpmp.scene_model(robot, [], product)
@@ -86,10 +92,10 @@ def test_pairs_follow_the_allowed_collision_list(baxter: qpmp.Robot) -> None:
     assert all(not baxter.collision_geoms[a].static for a, _ in pairs)
 
 
-@pytest.mark.parametrize("name", ["elbow6", "baxter_left"])
+@pytest.mark.parametrize("name", ROBOTS)
 def test_rows_are_the_distance_gradient(name: str) -> None:
     """For near pairs, C Δθ predicts the change of the distance to first order (both points move)."""
-    robot = qpmp.Robot.load(name)
+    robot = load_robot(name)
     rows = SelfCollisionRows(robot, CollisionSettings(d_safe=0.01, d_influence=0.3))
     rng = np.random.default_rng(5)
     checked = 0
@@ -106,28 +112,28 @@ def test_rows_are_the_distance_gradient(name: str) -> None:
             checked += 1
 
 
-@pytest.mark.parametrize("name", ["elbow6", "baxter_left"])
+@pytest.mark.parametrize("name", ROBOTS)
 def test_a_query_of_some_pairs_reads_what_the_full_query_reads(name: str) -> None:
     """``pairs=`` (own-body boxes, segments and FCL pairs alike): the chosen pairs read bitwise what
     a full query reads, every other pair ``inf``."""
-    robot = qpmp.Robot.load(name)
+    robot = load_robot(name)
     checker = SelfCollisionChecker(robot, qpmp.Product(0, 1, (0.06, 0.08, 0.05)))
     check_pair_subset_queries(checker, robot, ("point_a", "point_b", "normal"), seed=9)
 
 
-@pytest.mark.parametrize("name", ["elbow6", "baxter_left"])
+@pytest.mark.parametrize("name", ROBOTS)
 def test_the_broad_phase_keeps_every_pair_closer_than_its_threshold(name: str) -> None:
     """``near_pairs`` (bounding spheres, a static box's own extents): every pair closer than the
     threshold is kept and reads what the full query reads; most pairs are left out."""
-    robot = qpmp.Robot.load(name)
+    robot = load_robot(name)
     check_near_pairs(SelfCollisionChecker(robot, qpmp.Product(0, 1, (0.06, 0.08, 0.05))), robot, seed=12)
 
 
-@pytest.mark.parametrize("name", ["elbow6", "baxter_left"])
+@pytest.mark.parametrize("name", ["elbow6", "baxter_left"])  # (arms with pairs enough for both paths)
 def test_the_smallest_distance_is_the_full_querys_below_its_threshold(name: str) -> None:
     """``smallest_distance`` (the broad phase, then the kept pairs in Python floats or arrays): the
     full query's smallest distance, bitwise, wherever that is below the threshold."""
-    robot = qpmp.Robot.load(name)
+    robot = load_robot(name)
     check_smallest_distance(
         SelfCollisionChecker(robot, qpmp.Product(0, 1, (0.06, 0.08, 0.05))), robot, seed=16
     )
