@@ -85,6 +85,7 @@ def test_a_ray_address_where_nothing_answers_is_refused_at_once(
         qpmp.sweep(SMALL, ray=address, out=tmp_path / "o", progress=False)
     assert info.value.field == "ray" and time.perf_counter() - t0 < 30.0
     assert not ray.is_initialized()
+    assert not (tmp_path / "o").exists()  # no sweep left in the folder to refuse the next attempt
 
 
 def test_rows_do_not_depend_on_what_ran_before() -> None:
@@ -143,6 +144,15 @@ def test_bad_specs_refused_naming_the_field(spec: Any, field: str, tmp_path: Pat
         qpmp.sweep(spec, workers=1, out=tmp_path / "out", progress=False)
     assert info.value.field == field
     assert not (tmp_path / "out").exists()  # refused before any work
+
+
+@pytest.mark.parametrize("workers", [0, -1, 1.5, True])
+def test_bad_workers_leave_the_output_folder_unwritten(workers: Any, tmp_path: Path) -> None:
+    """(The folder got the spec and an empty journal before the back-end refused, so the same
+    command with the worker count mended said the folder held a sweep already.)"""
+    with pytest.raises(qpmp.OptionError) as info:
+        qpmp.sweep(Part(n=1), workers=workers, out=tmp_path / "out", progress=False)
+    assert info.value.field == "workers" and not (tmp_path / "out").exists()
 
 
 def test_an_output_that_is_a_file_is_refused(tmp_path: Path) -> None:

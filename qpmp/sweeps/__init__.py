@@ -79,19 +79,24 @@ def sweep(
     if resume and out is None:
         raise OptionError("resume", resume, "needs the output folder of the sweep to resume (out=)")
     store = Store(Path(out)) if out is not None else None
-    done = store.open(checked, resume) if store is not None else {}
-    runner = backend(workers, ray)
-    pending = ((checked.parts[u.part], u) for u in checked.units() if u.key not in done)
-    left = sum(1 for u in checked.units() if u.key not in done)
-    bar = tqdm(total=left, desc=checked.name, unit="task", disable=None if progress is None else not progress)
+    if store is not None:
+        store.check(checked, resume)  # before the back-end starts, which may refuse its own arguments
+    runner = backend(workers, ray)  # before the folder is written: a refusal leaves no sweep there
+    bar = None
     try:
+        done = store.open(checked, resume) if store is not None else {}
+        pending = ((checked.parts[u.part], u) for u in checked.units() if u.key not in done)
+        left = sum(1 for u in checked.units() if u.key not in done)
+        disable = None if progress is None else not progress
+        bar = tqdm(total=left, desc=checked.name, unit="task", disable=disable)
         for unit, rows in runner.run(pending):
             done[unit.key] = rows
             if store is not None:
                 store.append(rows)
             bar.update()
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
         runner.close()
     rows = [row for u in checked.units() for row in done[u.key]]
     if store is not None:

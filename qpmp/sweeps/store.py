@@ -32,9 +32,9 @@ class Store:
         self.out = Path(out)
         self.journal = self.out / JOURNAL_FILE
 
-    def open(self, spec: SweepSpec, resume: bool) -> dict[str, list[dict[str, Any]]]:
-        """Prepare the folder for ``spec``; the rows already finished, by unit key (empty unless
-        resuming). A folder holding another sweep is refused, as is resuming a different spec."""
+    def check(self, spec: SweepSpec, resume: bool) -> None:
+        """Refuse, writing nothing, what :meth:`open` would refuse: a file in the folder's place, a
+        folder holding another sweep (unless resuming), resuming a different spec."""
         spec_file = self.out / SPEC_FILE
         if self.out.exists() and not self.out.is_dir():
             raise OptionError("out", str(self.out), "is a file, not a folder")
@@ -46,7 +46,13 @@ class Store:
             stored = spec_file.read_text()
             if json.loads(stored) != json.loads(spec.to_json()):
                 raise OptionError("resume", str(self.out), "the folder holds a different sweep spec")
-        else:
+
+    def open(self, spec: SweepSpec, resume: bool) -> dict[str, list[dict[str, Any]]]:
+        """Prepare the folder for ``spec`` (:meth:`check` first); the rows already finished, by unit
+        key (empty unless resuming)."""
+        self.check(spec, resume)
+        spec_file = self.out / SPEC_FILE
+        if not spec_file.exists():
             self.out.mkdir(parents=True, exist_ok=True)
             spec_file.write_text(spec.to_json())
         done = self._finished(spec) if resume else {}
