@@ -146,7 +146,7 @@ class Robot:
         if isinstance(robot, str) and robot in SHIPPED_ROBOTS:
             path = robots_dir() / f"{robot}.xml"
         else:
-            path = Path(robot)
+            path = Path(robot).expanduser()
             if path.suffix.lower() != ".xml" or not path.is_file():
                 raise RobotNotFoundError(
                     "robot",

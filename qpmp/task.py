@@ -163,8 +163,10 @@ class Task:
         if not isinstance(robot_spec, str):
             raise TaskFileError("robot", robot_spec, "expected a robot name or an MJCF path")
         robot_path: str | Path = robot_spec
-        if robot_spec not in SHIPPED_ROBOTS and base is not None and not Path(robot_spec).is_absolute():
-            robot_path = base / robot_spec
+        if robot_spec not in SHIPPED_ROBOTS:
+            robot_path = Path(robot_spec).expanduser()  # "~/arms/arm.xml": the user's home
+            if base is not None and not robot_path.is_absolute():
+                robot_path = base / robot_path
         robot = Robot.load(robot_path)
 
         if ("start" in data) == ("start_deg" in data):

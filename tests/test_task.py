@@ -384,6 +384,16 @@ def test_a_task_with_its_own_robot_file_saves_and_loads_back_from_anywhere(
     assert qpmp.Task.from_dict(task.to_dict()).robot.path == task.robot.path  # absolute without a base
 
 
+def test_a_robot_path_may_start_at_the_home_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("HOME", str(tmp_path))
+    (tmp_path / "arms").mkdir()
+    (tmp_path / "arms" / "arm.xml").write_text((Path(qpmp.robot.robots_dir()) / "elbow6.xml").read_text())
+    (tmp_path / "tasks").mkdir()
+    task = qpmp.Task.load(write(tmp_path / "tasks", GOOD.replace('"elbow6"', '"~/arms/arm.xml"')))
+    assert task.robot.path == tmp_path / "arms" / "arm.xml"
+    assert qpmp.Robot.load("~/arms/arm.xml").path == task.robot.path
+
+
 def test_a_copy_of_a_shipped_robot_is_not_taken_for_it(tmp_path: Path) -> None:
     """A user's modified elbow6.xml is named "elbow6" (its file's stem) but is not the shipped
     model: a saved task refers to the file (it named the shipped robot, and loaded the wrong
