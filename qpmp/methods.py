@@ -158,18 +158,15 @@ POSTURE_CACHE = PostureCache()
 
 
 def _posture_key(task: Task, options: QpOptions) -> tuple[Any, ...] | None:
-    """What the posture targets depend on: the robot (its model file or name, limits and collision
-    geoms), start, waypoints, obstacles, product and the distances and margin they keep; None
-    (no caching) with user constraint blocks, which may judge states in ways a key cannot see."""
+    """What the posture targets depend on: the robot's model (:attr:`Robot.fingerprint`: its
+    kinematics, limits, collision geoms and allowed collisions, whatever its file or name), start,
+    waypoints, obstacles, product and the distances and margin they keep; None (no caching) with
+    user constraint blocks, which may judge states in ways a key cannot see."""
     if options.constraints:
         return None
-    robot, product = task.robot, task.product
+    product = task.product
     return (
-        str(robot.path or robot.name),
-        robot.lower.tobytes(),
-        robot.upper.tobytes(),
-        robot.model.geom_size.tobytes(),
-        robot.model.body_pos.tobytes(),
+        task.robot.fingerprint,
         task.start.tobytes(),
         np.asarray(task.waypoints).tobytes(),
         tuple((b.center.tobytes(), b.size.tobytes()) for b in task.obstacles),

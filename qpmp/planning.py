@@ -46,7 +46,7 @@ def plan(
         task.robot.name,
         task.name,
         recorded_options(loop_options, rule_options, extra),
-        task.to_dict(),
+        task.to_dict() if task.robot.path is not None else None,  # (a model in memory: no file)
         setup_time=setup,
         ik_time=float(getattr(rule, "ik_time", 0.0)),
     )

@@ -22,6 +22,7 @@ configuration.
 
 from __future__ import annotations
 
+import hashlib
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -110,6 +111,7 @@ class Robot:
         for arr in (self.lower, self.upper, self.velocity_limit, self.acceleration_limit, self.effort_limit):
             if arr is not None:
                 arr.setflags(write=False)
+        self.fingerprint = _fingerprint(model)
 
     @property
     def data(self) -> mujoco.MjData:
@@ -334,6 +336,24 @@ class Robot:
 
     def __repr__(self) -> str:
         return f"Robot({self.name!r}, n={self.n})"
+
+
+# what a plan reads of a model: the kinematic tree, joints and limits, the tool site, the collision
+# geoms and the allowed-collision list, the custom limits
+_PLANNED_FIELDS = (
+    "body_parentid", "body_pos", "body_quat", "jnt_type", "jnt_bodyid", "jnt_pos", "jnt_axis",
+    "jnt_range", "site_bodyid", "site_pos", "site_quat", "geom_type", "geom_bodyid", "geom_group",
+    "geom_size", "geom_pos", "geom_quat", "exclude_signature", "numeric_adr", "numeric_data",
+)  # fmt: skip
+
+
+def _fingerprint(model: mujoco.MjModel) -> str:
+    """A digest of what a plan reads of ``model`` (:data:`_PLANNED_FIELDS`): two models with the
+    same fingerprint give the same plans, whatever their files or names."""
+    digest = hashlib.blake2b(digest_size=16)
+    for field in _PLANNED_FIELDS:
+        digest.update(np.ascontiguousarray(getattr(model, field)).tobytes())
+    return digest.hexdigest()
 
 
 def _optional_numeric(model: mujoco.MjModel, name: str) -> Array | None:

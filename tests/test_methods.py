@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -173,6 +174,31 @@ def test_posture_targets_are_reused_across_plans_of_one_task() -> None:
         hits = POSTURE_CACHE.hits
         qpmp.plan(other, method="qp", escape="none", max_steps=5, **options)
         assert POSTURE_CACHE.hits == hits
+
+
+def test_the_posture_cache_knows_a_robot_by_its_model() -> None:
+    """The cache knows a robot by what a plan reads of its model (Robot.fingerprint), not by its
+    file or name: the shipped arm by name or by path is one robot; two models that differ only in
+    a velocity limit (which chooses among the IK candidates) or a joint axis are two. (The key read
+    the file or name, the limits, geom sizes and body positions: two such in-memory models of one
+    name shared their targets.)"""
+    from qpmp.methods import POSTURE_CACHE
+
+    task = qpmp.Task.load("report_baxter")  # (a redundant arm: the QP has a posture term)
+    by_path = qpmp.Robot.load(qpmp.robot.robots_dir() / "baxter_left.xml")
+    assert by_path.fingerprint == task.robot.fingerprint
+    slow, tilted = (mujoco.MjModel.from_xml_path(str(by_path.path)) for _ in range(2))
+    slow.numeric("velocity_limit").data[0] = 0.5
+    tilted.jnt_axis[6] = (0.0, 0.6, 0.8)
+    arms = [qpmp.Robot(m, name="arm") for m in (task.robot.model, slow, tilted)]
+    assert len({a.fingerprint for a in arms}) == 3
+    POSTURE_CACHE.clear()
+    for robot in (task.robot, by_path, *arms):
+        hits = POSTURE_CACHE.hits
+        moved = qpmp.Task(robot, task.start, task.waypoints, task.obstacles, product=task.product)
+        qpmp.plan(moved, method="qp", max_steps=5, escape="none")
+        shared = robot is by_path or robot is arms[0]  # the shipped arm's model
+        assert POSTURE_CACHE.hits == hits + shared
 
 
 def test_the_posture_cache_hands_out_copies() -> None:

@@ -418,6 +418,8 @@ def test_a_robot_without_a_file_cannot_be_saved_in_a_task(tmp_path: Path) -> Non
     task = qpmp.Task(robot=robot, start=np.zeros(6), waypoints=[robot.fk(np.full(6, 0.1))])
     with pytest.raises(qpmp.TaskFileError, match="no MJCF file"):
         task.save(tmp_path / "task.toml")
+    traj = qpmp.plan(task, method="qp")  # planning needs no file: the trajectory holds no task
+    assert traj.status is qpmp.Status.SUCCESS and traj.task_data is None
 
 
 def test_a_task_file_without_a_name_is_named_after_the_file(tmp_path: Path) -> None:
