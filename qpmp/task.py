@@ -275,7 +275,7 @@ class Task:
             return NotImplemented
         return (
             self.robot.name == other.robot.name
-            and self.robot.path == other.robot.path
+            and self.robot.fingerprint == other.robot.fingerprint  # the same model, wherever its file
             and np.array_equal(self.start, other.start)
             and len(self.waypoints) == len(other.waypoints)
             and all(np.array_equal(a, b) for a, b in zip(self.waypoints, other.waypoints, strict=True))
