@@ -382,6 +382,12 @@ def test_a_task_with_its_own_robot_file_saves_and_loads_back_from_anywhere(
     again = qpmp.Task.load(tmp_path / "tasks" / "mine.toml")
     assert again == task and again.robot.path == tmp_path / "robots" / "arm.xml"
     assert qpmp.Task.from_dict(task.to_dict()).robot.path == task.robot.path  # absolute without a base
+    (tmp_path / "robots" / "elbow6.xml").write_text(arm)  # an unmodified copy: the same model
+    copy = qpmp.Task(
+        robot=tmp_path / "robots" / "elbow6.xml", start=base.start, waypoints=base.waypoints, name="mine"
+    )
+    shipped = qpmp.Task(robot="elbow6", start=base.start, waypoints=base.waypoints, name="mine")
+    assert copy == shipped and not copy.robot.shipped
 
 
 def test_a_robot_path_may_start_at_the_home_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
