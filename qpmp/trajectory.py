@@ -392,6 +392,7 @@ def check_pair(traj: Trajectory, task: Task) -> None:
     row = _non_finite_row(q)
     if row is not None:
         raise JointError(f"traj.q[{row}]", q[row], "joint values must be finite")
+    _check_same_kinematics(traj, task)
     segments = int(traj.segment.max()) + 1
     if segments > len(task.waypoints):
         raise OptionError(
@@ -399,3 +400,27 @@ def check_pair(traj: Trajectory, task: Task) -> None:
             traj.task,
             f"a trajectory of {segments} segments; task {task.name!r} has {len(task.waypoints)} waypoints",
         )
+
+
+POSE_TOL = 1e-9  # m (and rotation entries): a trajectory's poses against the model's FK of its rows
+
+
+def _check_same_kinematics(traj: Trajectory, task: Task) -> None:
+    """Refuse a trajectory whose first and last poses are not ``task.robot``'s forward kinematics
+    of its joints: it was planned on another model of the robot's name (an edited file, or another
+    file of that name), and every measure of it on this model would be wrong."""
+    poses, q = np.asarray(traj.poses), np.asarray(traj.q)
+    if poses.shape != (len(q), 4, 4):
+        raise OptionError("traj.poses", poses.shape, f"expected ({len(q)}, 4, 4) tool poses, one per row")
+    for row in (0, len(q) - 1):
+        fk = task.robot.fk(q[row])
+        if not np.abs(fk - poses[row]).max() <= POSE_TOL:  # (a NaN pose too)
+            moved = np.linalg.norm(fk[:3, 3] - poses[row][:3, 3])
+            turned = np.arccos(np.clip((np.trace(fk[:3, :3].T @ poses[row][:3, :3]) - 1.0) / 2.0, -1.0, 1.0))
+            raise OptionError(
+                "traj",
+                traj.robot,
+                f"planned on another model of robot {traj.robot!r}: at row {row} its tool pose is "
+                f"{moved * 1e3:.1f} mm and {np.degrees(turned):.2f}° from this model's forward "
+                "kinematics of its joints",
+            )

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import pytest
@@ -216,3 +218,38 @@ def test_the_box_bound_is_a_balls_distance_to_the_box() -> None:
             inside += d < -0.06
             outside += d > 0.0
     assert inside > 10 and outside > 100
+
+
+def test_a_plan_of_another_model_of_the_robot_is_refused(tmp_path: Path) -> None:
+    """A saved plan measured on a model of the same name whose kinematics differ (an edited file,
+    another file of that name) would be measured wrongly, silently: evaluate, retime and execute
+    refuse it, naming the tool-pose gap. An identical copy of the model is the same robot."""
+    task = qpmp.Task.load("report_elbow")
+    traj = qpmp.plan(task, method="qp")
+    text = (Path(qpmp.robot.robots_dir()) / "elbow6.xml").read_text()
+    (tmp_path / "same").mkdir()
+    (tmp_path / "same" / "elbow6.xml").write_text(text)
+    (tmp_path / "longer").mkdir()
+    longer = text.replace('<body name="link3" pos="0 0.8 0">', '<body name="link3" pos="0 0.82 0">')
+    assert longer != text
+    (tmp_path / "longer" / "elbow6.xml").write_text(longer)
+
+    def on(folder: str) -> qpmp.Task:
+        robot = tmp_path / folder / "elbow6.xml"
+        return qpmp.Task(
+            robot,
+            task.start,
+            task.waypoints,
+            task.obstacles,
+            task.name,
+            waypoint_names=task.waypoint_names,
+            product=task.product,
+        )
+
+    assert qpmp.evaluate(traj, on("same")).as_dict() == qpmp.evaluate(traj, task).as_dict()
+    for refuses in (qpmp.evaluate, qpmp.retime, qpmp.execute):
+        with pytest.raises(
+            qpmp.OptionError,
+            match=r"another model of robot 'elbow6': at row 0 its tool pose is 20\.0 mm and 0\.00°",
+        ):
+            refuses(traj, on("longer"))
