@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import itertools
+import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -212,3 +214,22 @@ def test_binding_qps_replays_every_solver() -> None:
     assert sum(int(line.split("|")[1]) for line in polished) == int(
         shipped.split("|")[1]
     )  # the split adds up
+
+
+def test_random_arms_plan_valid_motions_on_models_other_than_the_shipped_two(tmp_path: Path) -> None:
+    """Three random arms (the first of the experiment's hundred: every shape among their links),
+    each with a random task: the QP plans every one valid; the script writes its JSON."""
+    result = run(
+        str(ROOT / "experiments" / "random_arms.py"),
+        "--n",
+        "3",
+        "--out",
+        str(tmp_path / "arms.json"),
+        "--work",
+        str(tmp_path / "arms"),
+    )
+    assert result.returncode == 0, result.stderr
+    data = json.loads((tmp_path / "arms.json").read_text())
+    assert data["with_task"] == 3 and data["statuses"]["qp: SUCCESS, valid"] == 3 and not data["qp_failures"]
+    models = "".join(f.read_text() for f in (tmp_path / "arms").glob("*.xml"))
+    assert set(re.findall(r'name="link\d+_(\w+)"', models)) == {"sphere", "capsule", "box"}
