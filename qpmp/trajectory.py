@@ -18,6 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from qpmp._options import is_number
 from qpmp._typing import Array
+from qpmp.dualquat import rotation_angle
 from qpmp.errors import JointError, OptionError, TaskFileError
 from qpmp.planners.bmatrix import DAMPING_CONVENTION
 from qpmp.planners.loop import LoopResult, Status
@@ -374,10 +375,11 @@ def _rows_problem(arrays: dict[str, Array], qd: Array | None, qdd: Array | None)
 
 
 def check_pair(traj: Trajectory, task: Task) -> None:
-    """Refuse anything but a trajectory and a task of the same robot whose waypoints the
-    trajectory's segments can refer to (:class:`OptionError`), and joint angles that are not
-    finite (:class:`JointError`). The task may differ otherwise (a plan measured against a scene
-    with one more box)."""
+    """Refuse anything but a trajectory and a task of the same robot (its name, and the model's
+    forward kinematics reproducing the first and last poses) whose waypoints the trajectory's
+    segments can refer to (:class:`OptionError`), and joint angles that are not finite
+    (:class:`JointError`). The task may differ otherwise (a plan measured against a scene with
+    one more box)."""
     if not isinstance(traj, Trajectory):
         raise OptionError("traj", traj, "expected a qpmp.Trajectory")
     if not isinstance(task, Task):
@@ -416,7 +418,7 @@ def _check_same_kinematics(traj: Trajectory, task: Task) -> None:
         fk = task.robot.fk(q[row])
         if not np.abs(fk - poses[row]).max() <= POSE_TOL:  # (a NaN pose too)
             moved = np.linalg.norm(fk[:3, 3] - poses[row][:3, 3])
-            turned = np.arccos(np.clip((np.trace(fk[:3, :3].T @ poses[row][:3, :3]) - 1.0) / 2.0, -1.0, 1.0))
+            turned = rotation_angle(fk[:3, :3], poses[row][:3, :3])
             raise OptionError(
                 "traj",
                 traj.robot,
