@@ -3,19 +3,25 @@
 from __future__ import annotations
 
 import gc
+import sys
 import time
 import weakref
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
 import qpmp
+from qpmp.allowed_collisions import with_contact_section
 from qpmp.errors import InputError
 from qpmp.planners.escape import RETRACE_BAND, RETRACEABLE, STATE_MEMO, VALID, StateValidity, path_exists
 from qpmp.planners.qp import QpOptions
+from qpmp.random_tasks import random_task
 from qpmp.self_collision import SelfCollisionChecker
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -340,3 +346,22 @@ def test_state_tests_share_an_own_body_checker_of_their_robot_only() -> None:
         StateValidity(robot, [], None, 0.02, 0.01, 0.0, own=own)  # a checker with the product
     with pytest.raises(InputError, match="own"):
         StateValidity(qpmp.Robot.load("elbow6"), [], task.product, 0.02, 0.01, 0.0, own=own)
+
+
+def test_a_step_that_fails_is_mended_by_the_escape(tmp_path: Path) -> None:
+    """Arm 48 of experiments/random_arms.py: a box link sliding along a box, where the guard cannot
+    keep the pair at its safety distance even after six halvings (one witness row misses the
+    rotation that brings the box's edge closer). The loop hands such a failed step to the escape,
+    as it does a stall: the plan succeeds, valid, where without the escape it ends INFEASIBLE."""
+    sys.path.insert(0, str(ROOT / "experiments"))
+    from random_arms import random_arm_mjcf
+
+    rng = np.random.default_rng(5048)
+    model = tmp_path / "arm48.xml"
+    model.write_text(with_contact_section(random_arm_mjcf(rng, "arm48")))
+    task = random_task(qpmp.Robot.load(model), rng, (1, 3), (1, 2), name="arm48_task")
+    alone = qpmp.plan(task, method="qp", escape="none")
+    assert alone.status is qpmp.Status.INFEASIBLE and "even after 6 halvings" in alone.message
+    mended = qpmp.plan(task, method="qp")
+    assert mended.status is qpmp.Status.SUCCESS and len(mended.escapes) >= 1
+    assert qpmp.evaluate(mended, task).valid

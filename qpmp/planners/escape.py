@@ -1,7 +1,8 @@
 r"""A global escape for the local QP: a collision-free joint-space path with OMPL.
 
 When algorithm M would end a segment STALLED or STEP_BUDGET (the QP caught in a joint-limit or
-obstacle local minimum), :class:`OmplEscape` plans a joint-space path from the last configuration
+obstacle local minimum), or a QP step fails (INFEASIBLE: no step keeps every pair at its safety
+distance), :class:`OmplEscape` plans a joint-space path from the last configuration
 of the segment that is valid at the safety distance to a goal set of IK solutions of the
 waypoint, and hands it to the loop, which resumes the QP on the same segment:
 

@@ -119,9 +119,10 @@ class StepRule(Protocol):
     names them when a segment stalls), and ``escape``: an object with ``check_waypoints()``, called
     before the first step (raises :class:`StepFailed` for a waypoint it cannot reach), and
     ``escape(rows, segment, dt, reason, history) -> path`` (:class:`qpmp.planners.escape.OmplEscape`),
-    which the loop calls instead of ending a segment STALLED or STEP_BUDGET with the segment's rows
-    and the rows before them; it returns how many of the segment's rows to keep and the
-    configurations to append (``path.keep``, ``path.q``), or raises :class:`StepFailed`.
+    which the loop calls instead of ending a segment STALLED or STEP_BUDGET, or with the failure of
+    a step, with the segment's rows and the rows before them; it returns how many of the segment's
+    rows to keep and the configurations to append (``path.keep``, ``path.q``), or raises
+    :class:`StepFailed`.
     """
 
     def step(self, request: StepRequest) -> Array:
@@ -324,10 +325,13 @@ def run(
         first = len(rows_q) - 1  # this segment's first row
         steps = 0
         tol_d = tolerances[seg] if tolerances else options.tol_d
+        failed: StepFailed | None = None  # the last step's failure, for the escape
         while not (d < tol_d and phi < tol_phi):
             failure: StepFailed | None = None
             error = d + phi
-            if steps >= max_steps:
+            if failed is not None:  # no step from here: the escape's to mend, as a stall
+                failure, failed = failed, None
+            elif steps >= max_steps:
                 failure = StepFailed(
                     Status.STEP_BUDGET,
                     f"step budget of {max_steps} steps used up (d = {d:.4g} m, φ = {phi:.4g})",
@@ -384,8 +388,11 @@ def run(
             try:
                 dtheta = step(request)
             except StepFailed as exc:
-                status, message = exc.status, f"segment {seg}: {exc}"
-                break
+                if escape is None:
+                    status, message = exc.status, f"segment {seg}: {exc}"
+                    break
+                failed = exc
+                continue
             rows_tau.append(tau)
             rows_beta.append(beta)
             q = q + dtheta

@@ -104,7 +104,7 @@ class QpOptions:
         True, "rows for the arm against its own body and itself (the model's allowed-collision list)"
     )
     escape: str = option(
-        "ompl", '"ompl": a global OMPL escape when a segment stalls; "none": the local QP only'
+        "ompl", '"ompl": a global OMPL escape where the local QP stalls or fails; "none": the local QP only'
     )
     escape_planner: str = option("RRTConnect", f"OMPL planner of the escape: one of {', '.join(PLANNERS)}")
     escape_fallback: str | None = option(
