@@ -216,7 +216,9 @@ def measure(traj: Trajectory, task: Task) -> Measurements:
 
     own_a, own_b, static = own_pairs(model, robot_geoms.tolist())
     own = list(zip(own_a, own_b, strict=True))
-    product_pair = np.array([model.geom(g).name == PRODUCT_GEOM for g in own_a], dtype=bool)
+    product_pair = np.array(
+        [PRODUCT_GEOM in (model.geom(a).name, model.geom(b).name) for a, b in own], dtype=bool
+    )  # (the product is either geom of a pair: own_pairs puts a static geom second, not the product)
     own_a_arr, own_b_arr = np.array(own_a, dtype=np.intp), np.array(own_b, dtype=np.intp)
     categories = [np.flatnonzero(~static), np.flatnonzero(static)]  # self pairs, own-body pairs
     rbound = model.geom_rbound

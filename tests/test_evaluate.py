@@ -253,3 +253,39 @@ def test_a_plan_of_another_model_of_the_robot_is_refused(tmp_path: Path) -> None
             match=r"another model of robot 'elbow6': at row 0 its tool pose is 20\.0 mm and 0\.00°",
         ):
             refuses(traj, on("longer"))
+
+
+def test_the_product_counts_against_the_arm_only_while_it_is_held() -> None:
+    """Rows where the product is not held (before the pick, after the place) have no product pairs,
+    whichever geom of a pair the product is. (Its pairs with a moving link, where it is the second
+    geom, were counted on every row: a plan on a random arm was reported invalid for a product that
+    its tool had not picked up yet.) Checked against MuJoCo's distance of every pair."""
+    task = qpmp.Task.load("report_elbow")
+    robot, product = task.robot, qpmp.Product(0, 1, (0.3, 0.5, 0.3))  # large enough to reach the arm
+    big = qpmp.Task(robot, task.start, task.waypoints[:2], [], "big", product=product)
+    model, _ = scene_model(robot, [], product)
+    data = mujoco.MjData(model)
+    names = [g.name for g in robot.collision_geoms] + [PRODUCT_GEOM]
+    own_a, own_b, static = own_pairs(model, [model.geom(n).id for n in names])
+    held = [
+        k
+        for k, (a, b) in enumerate(zip(own_a, own_b, strict=True))
+        if PRODUCT_GEOM in (model.geom(a).name, model.geom(b).name) and not static[k]
+    ]
+    rng = np.random.default_rng(4)
+    overlapping = []
+    for q in rng.uniform(robot.lower, robot.upper, (400, robot.n)):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        if min(mujoco.mj_geomDistance(model, data, own_a[k], own_b[k], 1.0, None) for k in held) < -0.01:
+            overlapping.append(q)
+    assert len(overlapping) >= 2
+    path = np.array(overlapping[:2])
+    for segment, carried in ((0, False), (1, True)):
+        traj = qpmp.Trajectory.from_joint_path(robot, path, segment=[segment, segment], task="big")
+        m = measure(traj, big)
+        assert bool(m.carrying.all()) is carried
+        _, own = every_pair(traj, big)
+        members = np.flatnonzero(~m.own_static)
+        np.testing.assert_array_equal(m.self_clearance, own[:, members].min(axis=1))
+        assert bool(m.self_clearance.max() < -0.01) is carried  # every row overlaps while held
