@@ -323,8 +323,9 @@ def test_unusable_mjcf_is_a_model_error(tmp_path: Path, body: str, problem: str)
 def test_missing_velocity_limits_name_the_mjcf_that_adds_them(tmp_path: Path) -> None:
     xml = tmp_path / "arm.xml"
     xml.write_text(
-        '<mujoco><worldbody><body><joint name="a" type="hinge" range="-1 1"/><joint name="b" '
-        'type="hinge" range="-1 1"/><site name="tool"/><geom size="0.1"/></body></worldbody></mujoco>'
+        '<mujoco><worldbody><body><joint name="a" type="hinge" axis="1 0 0" range="-1 1"/><joint name="b" '
+        'type="hinge" axis="0 1 0" range="-1 1"/><site name="tool"/><geom size="0.1"/></body></worldbody>'
+        "</mujoco>"
     )
     with pytest.raises(qpmp.ModelError, match=r'<numeric name="velocity_limit".* 2 values in rad/s'):
         qpmp.Robot.load(xml)
