@@ -184,9 +184,12 @@ class StateValidity:
         """Whether ``q`` keeps ``d_safe`` from the obstacles and ``d_self`` from the robot's own body
         and itself: ``slack(q, carrying)[0] >= 0``, from the remembered smallest distances (the
         pairs farther than their threshold are not measured, and no array of every pair is built)."""
-        if self._smallest_obstacle(q, carrying) < self.d_safe:
-            return False
-        return self._smallest_own(q, carrying) >= self.d_self
+        return all(smallest(q, carrying) >= threshold for smallest, threshold in self._distance_tests())
+
+    def _distance_tests(self) -> tuple[tuple[Callable[[Array, bool], float], float], ...]:
+        """(smallest distance, its threshold) of the obstacles, then of the own body: the cheapest
+        test first."""
+        return ((self._smallest_obstacle, self.d_safe), (self._smallest_own, self.d_self))
 
     def valid(self, q: Array, carrying: bool, tilt_bound: float = np.inf) -> bool:
         """The full state test (``tilt_bound`` on the product's tilt while carrying)."""
@@ -207,9 +210,7 @@ class StateValidity:
             grade = RETRACEABLE
         if carrying and tilt_bound < np.pi and tilt(self.robot.fk(q)[:3, :3], self.up) > tilt_bound:
             return 0
-        # cheapest test first: the obstacles, then the own body
-        tests = ((self._smallest_obstacle, self.d_safe), (self._smallest_own, self.d_self))
-        for smallest, threshold in tests:
+        for smallest, threshold in self._distance_tests():
             distance = smallest(q, carrying)
             if distance < threshold - band:
                 return 0
