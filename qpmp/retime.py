@@ -50,6 +50,7 @@ SLOWDOWN = 0.9  # extra factor on the local limit scale, beyond the measured exc
 REPEAT_TOL = 1e-9  # rad: a configuration this close to the previous one is a repeat
 CORNER = np.radians(30.0)  # consecutive steps turning by more than this make the robot stop
 LONG_STEP = 0.1  # rad (largest joint): a longer step is run alone, from rest to rest
+PARALLEL_TOL = 1e-6  # acceleration rows this close to parallel to a tighter one are left out
 
 
 class RetimeError(QpmpError):
@@ -81,9 +82,34 @@ class _ScaledAcceleration(LinearConstraint):
         pss = np.asarray(path(gridpoints, order=2)).reshape(-1, self.dof)
         F = np.repeat(np.vstack([np.eye(self.dof), -np.eye(self.dof)])[None], len(gridpoints), axis=0)
         g = np.hstack([self.limit, self.limit])[None, :] * self.scale[:, None]
-        return canlinear_colloc_to_interpolate(
+        params = canlinear_colloc_to_interpolate(
             ps, pss, np.zeros_like(ps), F, g, None, None, gridpoints, identical=False
         )
+        _drop_parallel_rows(*params[:5])
+        return params
+
+
+def _drop_parallel_rows(a: Array, b: Array, c: Array, F: Array, g: Array) -> None:
+    r"""In place: at each grid point, every row of :math:`F(a u + b x + c) \le g` that points the
+    way a tighter row does, to PARALLEL_TOL, becomes :math:`0 \le 1`.
+
+    Joints whose path derivatives :math:`q'_j, q''_j` coincide (they move in step) give rows whose
+    lines in the :math:`(u, x)` plane are parallel but for rounding, and toppra's 2-D LP (seidel)
+    then finds a stage infeasible that :math:`u = x = 0` satisfies: "Instance is not controllable".
+    Written as :math:`r \cdot (u, x) \le 1` with :math:`r = (F a, F b) / (g - F c)`, a row within
+    PARALLEL_TOL of a longer :math:`r` (the tighter limit) is implied by it to that fraction of its
+    limit, and the samples' check (:func:`retime`) holds every limit exactly in the end."""
+    A, B = np.einsum("imk,ik->im", F, a), np.einsum("imk,ik->im", F, b)
+    r = np.stack([A, B], axis=-1) / (g - np.einsum("imk,ik->im", F, c))[..., None]
+    norm = np.linalg.norm(r, axis=-1)
+    near = np.linalg.norm(r[:, :, None] - r[:, None, :], axis=-1) <= PARALLEL_TOL * norm[:, None, :]
+    m = norm.shape[1]
+    longer = (norm[:, None, :] > norm[:, :, None]) | (
+        (norm[:, None, :] == norm[:, :, None]) & (np.arange(m)[None, :] < np.arange(m)[:, None])
+    )  # [i, k, j]: row j is kept over row k
+    implied = (near & longer).any(axis=-1)
+    F[implied] = 0.0
+    g[implied] = 1.0
 
 
 @dataclasses.dataclass

@@ -200,3 +200,38 @@ def test_a_model_without_limits_for_the_motion_says_how_to_give_them(tmp_path: P
     np.testing.assert_array_equal(timed.q, qpmp.retime(traj, base).q)  # as with the model's own limits
     with pytest.raises(qpmp.ModelError, match=r'<numeric name="effort_limit"'):
         qpmp.execute(timed, task)
+
+
+def test_joints_that_move_in_step_do_not_defeat_toppra(tmp_path: Path) -> None:
+    """Arm 8 of a seeded random-arm run (experiments/random_arms.py) carries a product; on one stretch
+    of its QP plan three joints move in step, so their acceleration rows are parallel but for
+    rounding, and toppra's 2-D LP found a stage infeasible that standing still satisfies ("Instance
+    is not controllable"). With those rows left out for the tighter ones, the plan retimes, and the
+    saved samples (differenced here) keep every limit."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    from random_arms import random_arm_mjcf
+
+    from qpmp.allowed_collisions import with_contact_section
+    from qpmp.random_tasks import random_task
+
+    rng = np.random.default_rng(9008)
+    model = tmp_path / "a8.xml"
+    model.write_text(with_contact_section(random_arm_mjcf(rng, "a8")))
+    robot = qpmp.Robot.load(model)
+    drawn = random_task(robot, rng, (1, 3), (2, 2), name="t8")
+    product = qpmp.Product(0, 1, (0.05, 0.05, 0.05))
+    task = qpmp.Task(robot, drawn.start, drawn.waypoints, drawn.obstacles, drawn.name, product=product)
+    traj = qpmp.plan(task, method="qp")
+    assert traj.status is qpmp.Status.SUCCESS
+    steps = np.diff(traj.q, axis=0)
+    apart = np.abs(steps[:, 0] - steps[:, 1]) + np.abs(steps[:, 1] - steps[:, 2])
+    in_step = apart < 1e-9 * np.abs(steps[:, 0])
+    assert in_step.mean() > 0.5  # (the QP shares their motion equally: their axes coincide)
+    timed = qpmp.retime(traj, task)
+    h = np.diff(timed.t)
+    v = np.diff(timed.q, axis=0) / h[:, None]
+    a = np.diff(v, axis=0) / (0.5 * (h[1:] + h[:-1]))[:, None]
+    assert robot.velocity_limit is not None and robot.acceleration_limit is not None
+    assert np.all(np.abs(v) <= robot.velocity_limit * (1 + 1e-9))
+    assert np.all(np.abs(a) <= robot.acceleration_limit * (1 + 1e-9))
+    assert timed.duration < traj.duration
