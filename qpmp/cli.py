@@ -16,11 +16,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
-
 import numpy as np
 from tqdm import tqdm
 
@@ -395,17 +390,14 @@ def _swept(word: str) -> tuple[str, list[Any]]:
     return key, [_options([f"{key}={v}"])[key] for v in values.split(",")]
 
 
-def _read_spec(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise OptionError("--spec", str(path), "no such file")
-    text = path.read_text()
+def _read_spec(path: Path) -> SweepSpec:
+    """The spec file of ``--spec`` (:meth:`SweepSpec.load`), its errors naming the flag."""
     try:
-        data: dict[str, Any] = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
-    except (ValueError, tomllib.TOMLDecodeError) as exc:
-        raise OptionError(
-            "--spec", str(path), f"not valid {'JSON' if path.suffix == '.json' else 'TOML'}: {exc}"
-        ) from exc
-    return data
+        return SweepSpec.load(path)
+    except OptionError as exc:
+        if exc.field != "spec":
+            raise
+        raise OptionError("--spec", exc.value, exc.problem) from None
 
 
 def _options(pairs: Sequence[str]) -> dict[str, Any]:

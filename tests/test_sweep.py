@@ -378,6 +378,40 @@ def test_spec_file_and_stored_spec_round_trip(tmp_path: Path) -> None:
     rows = pq.read_table(out / "rows.parquet").to_pylist()
     assert len(rows) == 2 * 2 * 2  # tasks x variants x tau values
     stored = SweepSpec.from_dict(json.loads((out / "spec.json").read_text()))
-    assert stored == qpmp.sweeps.as_spec(tomllib.loads(spec_file.read_text()))
+    assert stored == SweepSpec.load(spec_file)
+    assert stored.parts == qpmp.sweeps.as_spec(tomllib.loads(spec_file.read_text())).parts
     assert stored.parts[0].variants[1] == Variant("slow", "bmatrix", {"beta": 0.5})
     assert {r["label"] for r in rows} == {"bmatrix", "slow"}
+
+
+def test_a_spec_file_reads_its_robot_files_beside_it(tmp_path: Path) -> None:
+    """A robot file named by a relative path in a spec file is read from the spec's folder, as a
+    task file's is, whatever the working folder; the rows name it as the spec does, a resume from
+    a third folder finds it, and the spec and its robot moved elsewhere give the same rows."""
+    rows = {}
+    for place in ("here", "there"):
+        folder = tmp_path / place
+        (folder / "arms").mkdir(parents=True)
+        shutil.copy(ROOT / "tests" / "data" / "shapes_arm.xml", folder / "arms" / "shapes_arm.xml")
+        (folder / "sweep.toml").write_text(
+            'robots = ["arms/shapes_arm.xml"]\nfamilies = ["open"]\nn = 1\nvariants = ["bmatrix"]\n'
+        )
+        elsewhere = tmp_path / f"cwd_{place}"
+        elsewhere.mkdir()
+        command = [sys.executable, "-m", "qpmp", "sweep", "--workers", "1", "--out", str(folder / "out")]
+        run = subprocess.run(
+            [*command, "--spec", str(folder / "sweep.toml")], cwd=elsewhere, capture_output=True, text=True
+        )
+        assert run.returncode == 0, run.stderr
+        rows[place] = pq.read_table(folder / "out" / "rows.parquet").to_pylist()
+        assert [r["robot"] for r in rows[place]] == ["arms/shapes_arm.xml"]
+        assert rows[place][0]["status"] != "ERROR", rows[place][0]["message"]
+        resumed = subprocess.run([*command, "--resume"], cwd=tmp_path, capture_output=True, text=True)
+        assert resumed.returncode == 0, resumed.stderr
+    assert without_timing(rows["here"]) == without_timing(rows["there"])
+    relative = Part(robots=("arms/shapes_arm.xml",), families=("open",), n=1)
+    with pytest.raises(qpmp.OptionError, match="robots"):
+        qpmp.sweeps.as_spec(relative)  # from Python: relative to the working folder, where it is not
+    loaded = SweepSpec.load(tmp_path / "here" / "sweep.toml")
+    assert loaded.base == str((tmp_path / "here").resolve())
+    assert next(loaded.units()).model == str((tmp_path / "here").resolve() / "arms" / "shapes_arm.xml")

@@ -18,14 +18,16 @@ import dataclasses
 import itertools
 import json
 import zlib
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 from qpmp.errors import InputError, OptionError
 from qpmp.methods import get
-from qpmp.robot import Robot
+from qpmp.robot import SHIPPED_ROBOTS, Robot
 from qpmp.scene_families import FAMILIES
+from qpmp.task import tomllib
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,7 @@ class Unit:
     family: str
     seed: int
     index: int
+    model: str | None = None  # the file to load when ``robot`` is a relative path read elsewhere
 
     @property
     def task_id(self) -> str:
@@ -96,40 +99,79 @@ class SweepSpec:
 
     parts: tuple[Part, ...]
     name: str = "sweep"
+    base: str | None = None  # the folder robot files named by a relative path are in (None: cwd)
 
     def validate(self) -> None:
         """Refuse a spec that cannot run, naming the field (before any work starts)."""
         if not self.parts:
             raise OptionError("parts", self.parts, "a sweep needs at least one part")
+        if self.base is not None and not Path(self.base).is_absolute():
+            raise OptionError("base", self.base, "must be an absolute folder")
         for k, part in enumerate(self.parts):
-            _validate_part(part, f"parts[{k}]")
+            _validate_part(part, f"parts[{k}]", self.model)
+
+    def model(self, robot: str) -> str:
+        """What :meth:`qpmp.Robot.load` reads for ``robot``: a shipped name as it is, a relative
+        path under ``base``. The task's identity and seed keep ``robot`` as the spec gives it, so
+        a spec file and its robots moved together give the same tasks."""
+        if self.base is None or robot in SHIPPED_ROBOTS or Path(robot).expanduser().is_absolute():
+            return robot
+        return str(Path(self.base) / robot)
 
     def units(self) -> Iterator[Unit]:
         """Every unit, in row order (part, robot, family, seed, index)."""
         for k, part in enumerate(self.parts):
             for robot, family, seed in itertools.product(part.robots, part.families, part.seeds):
+                model = self.model(robot)
                 for index in range(part.n):
-                    yield Unit(k, robot, family, seed, index)
+                    yield Unit(k, robot, family, seed, index, None if model == robot else model)
 
     def with_n(self, n: int) -> SweepSpec:
         """The same sweep with ``n`` tasks in every cell."""
-        return SweepSpec(tuple(dataclasses.replace(p, n=n) for p in self.parts), self.name)
+        return SweepSpec(tuple(dataclasses.replace(p, n=n) for p in self.parts), self.name, self.base)
 
     def to_json(self) -> str:
         """The spec as JSON (stored beside a sweep's rows, so that it can be resumed)."""
-        return json.dumps({"name": self.name, "parts": [asdict(p) for p in self.parts]}, sort_keys=True)
+        data: dict[str, Any] = {"name": self.name, "parts": [asdict(p) for p in self.parts]}
+        if self.base is not None:
+            data["base"] = self.base
+        return json.dumps(data, sort_keys=True)
+
+    @classmethod
+    def load(cls, path: str | Path) -> SweepSpec:
+        """A spec file (TOML, or JSON by its ``.json`` suffix; the fields of :meth:`from_dict`).
+        Robot files named by a relative path are read from the file's folder, as a task file's are."""
+        path = Path(path).expanduser()
+        if not path.is_file():
+            raise OptionError("spec", str(path), "no such file")
+        kind = "JSON" if path.suffix.lower() == ".json" else "TOML"
+        text = path.read_text()
+        try:
+            data = json.loads(text) if kind == "JSON" else tomllib.loads(text)
+        except (ValueError, tomllib.TOMLDecodeError) as exc:
+            raise OptionError("spec", str(path), f"not valid {kind}: {exc}") from exc
+        if not isinstance(data, Mapping):
+            raise OptionError("spec", str(path), "expected a mapping of spec fields")
+        base = path.resolve().parent
+        if isinstance(data.get("base"), str):
+            base = base / Path(data["base"]).expanduser()
+        return cls.from_dict({**data, "base": str(base)})
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> SweepSpec:
         """A spec from plain data (JSON, TOML): ``{"name": ..., "parts": [{...}, ...]}``, or one
-        part's fields at the top level; a variant may be a method name or ``{label, method, options}``."""
+        part's fields at the top level; a variant may be a method name or ``{label, method, options}``;
+        ``base``: the folder relative robot paths are read from (:meth:`load` sets the file's)."""
         if not isinstance(data, Mapping):
             raise OptionError("spec", data, "expected a mapping")
-        raw_parts = data.get("parts", [{k: v for k, v in data.items() if k != "name"}])
+        raw_parts = data.get("parts", [{k: v for k, v in data.items() if k not in ("name", "base")}])
         if not isinstance(raw_parts, Sequence) or isinstance(raw_parts, str):
             raise OptionError("parts", raw_parts, "expected a list of parts")
         parts = tuple(_part_from_dict(p, f"parts[{k}]") for k, p in enumerate(raw_parts))
-        return cls(parts, str(data.get("name", "sweep")))
+        base = data.get("base")
+        if base is not None and not isinstance(base, str):
+            raise OptionError("base", base, "expected a folder (a string)")
+        return cls(parts, str(data.get("name", "sweep")), base)
 
 
 PART_FIELDS = frozenset(Part.__dataclass_fields__)
@@ -186,15 +228,17 @@ def _variant(value: Any, where: str) -> Variant:
     raise OptionError(where, value, "expected a method name or {label, method, options}")
 
 
-def _validate_part(part: Part, where: str) -> None:
+def _validate_part(part: Part, where: str, model: Callable[[str], str]) -> None:
     if not isinstance(part.n, int) or isinstance(part.n, bool) or part.n < 1:
         raise OptionError(f"{where}.n", part.n, "tasks per cell must be an integer >= 1")
     for name in ("robots", "families", "seeds", "variants"):
         if not getattr(part, name):
             raise OptionError(f"{where}.{name}", getattr(part, name), "must not be empty")
     for robot in part.robots:
+        if not isinstance(robot, str):
+            raise OptionError(f"{where}.robots", robot, "expected a robot name or an MJCF path (a string)")
         try:
-            Robot.load(robot)
+            Robot.load(model(robot))
         except InputError as exc:
             raise OptionError(f"{where}.robots", robot, exc.problem) from exc
     for family in part.families:

@@ -68,7 +68,7 @@ def generate(part: Part, unit: Unit) -> GeneratedTask:
     rng = np.random.default_rng(unit.entropy())
     infeasible = unit.family != "open" and bool(rng.random() < part.infeasible_share)
     name = unit.task_id.replace("/", "_")
-    return family_task(Robot.load(unit.robot), unit.family, rng, name, infeasible)
+    return family_task(Robot.load(unit.model or unit.robot), unit.family, rng, name, infeasible)
 
 
 def run_unit(part: Part, unit: Unit) -> list[dict[str, Any]]:
