@@ -90,12 +90,15 @@ class _Kinematics:
 class Robot:
     """A serial arm loaded from MJCF: joint names and limits, tool kinematics, collision geoms."""
 
-    def __init__(self, model: mujoco.MjModel, name: str, path: Path | None = None) -> None:
+    def __init__(
+        self, model: mujoco.MjModel, name: str, path: Path | None = None, xml: str | None = None
+    ) -> None:
         self.model = model
         self._threads = threading.local()  # each thread's _Kinematics
         self.name = name
         # absolute: a task saved later refers to the file from wherever the task file is written
         self.path = Path(path).resolve() if path is not None else None
+        self.xml = xml  # the MJCF text of a model built in memory (:meth:`from_xml`), for scene models
         self._validate()
         self.n = int(model.nq)
         self.joint_names = tuple(model.joint(j).name for j in range(model.njnt))
@@ -160,6 +163,20 @@ class Robot:
         except ValueError as exc:
             raise ModelError("robot", str(path), f"MuJoCo could not load the model: {exc}") from exc
         return cls(model, name=path.stem, path=path)
+
+    @classmethod
+    def from_xml(cls, xml: str, name: str | None = None) -> Robot:
+        """A robot from MJCF text (no file; ``name`` defaults to the model's). It plans, and it can
+        be evaluated, rendered and executed (the scene models are built from the text), but a task
+        of it cannot be saved: a task file refers to its robot's file."""
+        if not isinstance(xml, str):
+            raise ModelError("xml", type(xml).__name__, "expected MJCF text (a string)")
+        try:
+            model = mujoco.MjModel.from_xml_string(xml)
+        except ValueError as exc:
+            raise ModelError("robot", name or "xml", f"MuJoCo could not load the model: {exc}") from exc
+        model_name = model.names.split(b"\0", 1)[0].decode()  # (the names start with the model's)
+        return cls(model, name=name or model_name or "robot", xml=xml)
 
     @property
     def shipped(self) -> bool:

@@ -187,9 +187,17 @@ def scene_spec(
     if not isinstance(robot, Robot):
         raise OptionError("robot", robot, "expected a qpmp.Robot")
     obstacles = check_boxes(obstacles)
-    if robot.path is None:
-        raise ModelError("robot", robot.name, "a scene model needs a robot loaded from an MJCF file")
-    spec = mujoco.MjSpec.from_file(str(robot.path))
+    if robot.path is not None:
+        spec = mujoco.MjSpec.from_file(str(robot.path))
+    elif robot.xml is not None:
+        spec = mujoco.MjSpec.from_string(robot.xml)
+    else:
+        raise ModelError(
+            "robot",
+            robot.name,
+            "a scene model needs the robot's MJCF: load it from a file (Robot.load) or from its "
+            "text (Robot.from_xml), not from a compiled model",
+        )
     names = []
     for k, box in enumerate(obstacles):
         name = f"obstacle{k}_{box.name}" if box.name else f"obstacle{k}"

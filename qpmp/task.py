@@ -244,7 +244,10 @@ class Task:
             return robot.name
         if robot.path is None:
             raise TaskFileError(
-                "robot", robot.name, "a robot built from a model in memory has no MJCF file to refer to"
+                "robot",
+                robot.name,
+                "a robot built in memory has no MJCF file to refer to: write its MJCF to a file "
+                "and load that (Robot.load)",
             )
         if base is None:
             return str(robot.path)

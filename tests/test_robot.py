@@ -355,3 +355,35 @@ def test_wrong_joint_vector_is_a_joint_error(elbow: qpmp.Robot) -> None:
         elbow.check_joints([0.0] * 5)
     with pytest.raises(qpmp.JointError, match="finite"):
         elbow.check_joints([0.0] * 5 + [np.nan])
+
+
+def test_a_robot_from_mjcf_text_is_the_robot_of_its_file(tmp_path: Path) -> None:
+    """``Robot.from_xml``: the model of the file (the same fingerprint), the same plan bit for bit,
+    the same evaluation in every field, and the same motion in physics (the scene models are built
+    from its text). A task of it cannot be saved (a task file names its robot's file), and a robot
+    from a compiled model alone says how to give its MJCF when a scene model is asked of it."""
+    text = DATA.joinpath("shapes_arm.xml").read_text()
+    from_file, from_text = qpmp.Robot.load(DATA / "shapes_arm.xml"), qpmp.Robot.from_xml(text)
+    assert from_text.name == "shapes_arm" and from_text.path is None and not from_text.shipped
+    assert from_text.fingerprint == from_file.fingerprint
+    results = []
+    for arm in (from_file, from_text):
+        pick = arm.fk(np.array([0.8, -0.3, 1.0, 0.2, 0.6, 0.1]))
+        place = arm.fk(np.array([-0.7, -0.4, 1.1, -0.2, 0.5, 0.0]))
+        crate = qpmp.Box(center=(0.45, 0.0, 0.1), size=(0.2, 0.2, 0.2), name="crate")
+        start = np.array([0.0, -0.6, 1.2, 0.0, 0.4, 0.0])
+        task = qpmp.Task(arm, start, [pick, place], [crate], "shapes", product=qpmp.Product(0, 1))
+        traj = qpmp.plan(task, method="qp")
+        run = qpmp.execute(qpmp.retime(traj, task), task)
+        report = {k: v for k, v in qpmp.evaluate(traj, task).as_dict().items() if k != "compute_time"}
+        results.append((traj.q, report, run.as_dict()))
+    assert np.array_equal(results[0][0], results[1][0])
+    assert results[0][1] == results[1][1] and results[0][1]["valid"]
+    assert results[0][2] == results[1][2]
+    with pytest.raises(qpmp.TaskFileError, match="robot"):
+        task.save(tmp_path / "shapes.toml")
+    compiled = qpmp.Robot(from_file.model, name="compiled")
+    with pytest.raises(qpmp.ModelError, match=r"Robot\.from_xml"):
+        qpmp.scene_model(compiled, [])
+    with pytest.raises(qpmp.ModelError, match="could not load"):
+        qpmp.Robot.from_xml("<mujoco><worldbody><body/></mujoco>")
