@@ -1,14 +1,17 @@
 """Robots other than the shipped two: random serial arms, random tasks, both methods.
 
-python experiments/random_arms.py [--n 100] [--seed 5000] [--out docs/random_arms.json] [--work DIR]
+python experiments/random_arms.py [--n 100] [--seed 5000] [--product] [--out FILE.json] [--work DIR]
 
 Each arm has 6 or 7 hinge joints (the first about z, the others about a random principal axis),
 random link lengths and joint ranges, a box pedestal and one collision geom per link, a sphere,
 a capsule or a box; its allowed-collision list is computed (`qpmp.allowed_collisions`). Each
 gets one random task (`qpmp.random_tasks.random_task`: 1-3 boxes near the path, 1-2 waypoints)
-planned with the B-matrix rule and the QP (its defaults, the escape on) and evaluated. It prints
-the statuses, how many plans are valid, and every QP plan that did not succeed, with the shapes
-of the pair it names: a check that nothing in the planners is tuned to the shipped models.
+planned with the B-matrix rule and the QP (its defaults, the escape on) and evaluated; every valid
+QP plan is also retimed (`qpmp.retime`, within the arm's velocity and acceleration limits). With
+``--product`` every task has two waypoints and carries a 5 cm cube from the first to the second.
+It prints the statuses, how many plans are valid and retimed, and every QP plan that did not
+succeed or retime, with the shapes of the pair it names: a check that nothing in the planners is
+tuned to the shipped models.
 """
 
 from __future__ import annotations
@@ -68,10 +71,14 @@ def random_arm_mjcf(rng: np.random.Generator, name: str) -> str:
     return "\n".join([*head, *body, "</body>" * n, "  </worldbody>", "</mujoco>"])
 
 
-def run(n: int, seed: int, work: Path) -> dict[str, Any]:
+PRODUCT = qpmp.Product(0, 1, (0.05, 0.05, 0.05))  # (--product) picked at waypoint 0, placed at 1
+
+
+def run(n: int, seed: int, work: Path, product: bool = False) -> dict[str, Any]:
     """Plan and evaluate one random task on each of ``n`` random arms; the tallies and failures."""
     statuses: collections.Counter[str] = collections.Counter()
     failures: list[dict[str, Any]] = []
+    retime_failures: list[dict[str, Any]] = []
     arms = 0
     for k in range(n):
         rng = np.random.default_rng(seed + k)
@@ -79,10 +86,12 @@ def run(n: int, seed: int, work: Path) -> dict[str, Any]:
         path.write_text(with_contact_section(random_arm_mjcf(rng, f"arm{k}")))
         robot = qpmp.Robot.load(path)
         try:
-            task = random_task(robot, rng, (1, 3), (1, 2), name=f"arm{k}_task")
+            task = random_task(robot, rng, (1, 3), (2, 2) if product else (1, 2), name=f"arm{k}_task")
         except qpmp.QpmpError:  # no clear task near this arm within the tries
             statuses["no task"] += 1
             continue
+        if product:
+            task = qpmp.Task(robot, task.start, task.waypoints, task.obstacles, task.name, product=PRODUCT)
         arms += 1
         for method in ("bmatrix", "qp"):
             try:
@@ -92,6 +101,12 @@ def run(n: int, seed: int, work: Path) -> dict[str, Any]:
                 continue
             valid = qpmp.evaluate(traj, task).valid
             statuses[f"{method}: {traj.status.name}{', valid' if valid else ''}"] += 1
+            if method == "qp" and valid:
+                try:
+                    qpmp.retime(traj, task)
+                    statuses["qp: valid, retimed"] += 1
+                except qpmp.RetimeError as exc:
+                    retime_failures.append({"arm": k, "message": str(exc)})
             if method == "qp" and traj.status is not qpmp.Status.SUCCESS:
                 shapes = sorted(set(re.findall(r"_(sphere|capsule|box)\b", traj.message)))
                 failures.append(
@@ -101,8 +116,10 @@ def run(n: int, seed: int, work: Path) -> dict[str, Any]:
         "arms": n,
         "with_task": arms,
         "seed": seed,
+        "product": product,
         "statuses": dict(sorted(statuses.items())),
         "qp_failures": failures,
+        "retime_failures": retime_failures,
     }
 
 
@@ -110,17 +127,21 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=100, help="random arms")
     parser.add_argument("--seed", type=int, default=5000, help="arm k is drawn from seed + k")
+    parser.add_argument("--product", action="store_true", help="every task carries a product")
     parser.add_argument("--out", type=Path, default=None, help="also write the results as JSON here")
     parser.add_argument("--work", type=Path, default=None, help="the arms' MJCF files go here")
     args = parser.parse_args(argv)
     work = args.work or Path(tempfile.mkdtemp(prefix="qpmp-arms-"))
     work.mkdir(parents=True, exist_ok=True)
-    result = run(args.n, args.seed, work)
-    print(f"{result['arms']} random arms ({result['with_task']} with a task), models in {work}")
+    result = run(args.n, args.seed, work, args.product)
+    carried = ", each carrying a product" if args.product else ""
+    print(f"{result['arms']} random arms ({result['with_task']} with a task{carried}), models in {work}")
     for status, count in result["statuses"].items():
         print(f"  {status}: {count}")
     for failure in result["qp_failures"]:
         print(f"  QP on arm {failure['arm']}: {failure['status']}: {failure['message']}")
+    for failure in result["retime_failures"]:
+        print(f"  QP plan of arm {failure['arm']} not retimed: {failure['message']}")
     if args.out is not None:
         args.out.write_text(json.dumps(result, indent=1) + "\n")
     return 0

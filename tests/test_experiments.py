@@ -218,7 +218,8 @@ def test_binding_qps_replays_every_solver() -> None:
 
 def test_random_arms_plan_valid_motions_on_models_other_than_the_shipped_two(tmp_path: Path) -> None:
     """Three random arms (the first of the experiment's hundred: every shape among their links),
-    each with a random task: the QP plans every one valid; the script writes its JSON."""
+    each with a random task: the QP plans every one valid, and each retimes; the script writes its
+    JSON. Two more carry a product."""
     result = run(
         str(ROOT / "experiments" / "random_arms.py"),
         "--n",
@@ -231,5 +232,11 @@ def test_random_arms_plan_valid_motions_on_models_other_than_the_shipped_two(tmp
     assert result.returncode == 0, result.stderr
     data = json.loads((tmp_path / "arms.json").read_text())
     assert data["with_task"] == 3 and data["statuses"]["qp: SUCCESS, valid"] == 3 and not data["qp_failures"]
+    assert data["statuses"]["qp: valid, retimed"] == 3 and not data["retime_failures"]
     models = "".join(f.read_text() for f in (tmp_path / "arms").glob("*.xml"))
     assert set(re.findall(r'name="link\d+_(\w+)"', models)) == {"sphere", "capsule", "box"}
+    script = str(ROOT / "experiments" / "random_arms.py")
+    carried = run(script, "--n", "2", "--product", "--work", str(tmp_path))
+    assert carried.returncode == 0, carried.stderr
+    assert "each carrying a product" in carried.stdout and "qp: SUCCESS, valid: 2" in carried.stdout
+    assert "qp: valid, retimed: 2" in carried.stdout
