@@ -365,3 +365,23 @@ def test_a_step_that_fails_is_mended_by_the_escape(tmp_path: Path) -> None:
     mended = qpmp.plan(task, method="qp")
     assert mended.status is qpmp.Status.SUCCESS and len(mended.escapes) >= 1
     assert qpmp.evaluate(mended, task).valid
+
+
+def test_a_carry_blocked_by_the_tilt_bound_says_so() -> None:
+    """Arm 78 of ``experiments/random_arms.py --product``: the product is level at both ends of its
+    carry, so the escape keeps it within 13° of level, and finds no way round within that band.
+    The message says that a search without the bound finds one, and it is right: with any tilt
+    allowed the plan succeeds, valid."""
+    sys.path.insert(0, str(ROOT / "experiments"))
+    from random_arms import PRODUCT, random_arm_mjcf
+
+    rng = np.random.default_rng(5078)
+    robot = qpmp.Robot.from_xml(with_contact_section(random_arm_mjcf(rng, "arm78")))
+    drawn = random_task(robot, rng, (1, 3), (2, 2), name="arm78_task")
+    task = qpmp.Task(robot, drawn.start, drawn.waypoints, drawn.obstacles, drawn.name, product=PRODUCT)
+    blocked = qpmp.plan(task, method="qp")
+    assert blocked.status is qpmp.Status.ESCAPE_TIMEOUT
+    assert "without its tilt bound (13°" in blocked.message
+    assert "RRTConnect finds one: a larger carry_tilt lets the product through" in blocked.message
+    free = qpmp.plan(task, method="qp", carry_tilt=np.pi)
+    assert free.status is qpmp.Status.SUCCESS and qpmp.evaluate(free, task).valid

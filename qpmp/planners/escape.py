@@ -506,42 +506,77 @@ class OmplEscape:
         bound: float,
         resolution: float,
     ) -> tuple[list[Array], float]:
+        """The simplified path of the first planner (then the fallback) that finds one, and the
+        time they took. When neither does while the product is carried, one more search without
+        the tilt bound tells the message whether that bound is what blocks the way."""
+        s = self.settings
+        planners = (s.planner, *([s.fallback] if s.fallback and s.fallback != s.planner else []))
         with OMPL_LOCK:  # from the seed to the simplified path, OMPL's generator is this plan's
-            s = self.settings
-            _seed_rng(int(s.seed) * 1000 + segment + 1)
-            budget = _Budget(s.max_checks, s.time_limit)
-            setup = _setup(
-                self.validity, budget.counted(lambda q: self.validity.valid(q, carrying, bound)), resolution
-            )
-            space, info = setup.getStateSpace(), setup.getSpaceInformation()
-            for start in starts:
-                setup.addStartState(_state(space, start))
-            goal_set = ob.GoalStates(info)
-            for g in goals:
-                goal_set.addState(_state(space, g))
-            setup.setGoal(goal_set)
-            elapsed, tried = 0.0, []
-            for planner in (s.planner, *([s.fallback] if s.fallback and s.fallback != s.planner else [])):
-                setup.clear()
-                setup.setPlanner(getattr(og, planner)(info))
-                status = setup.solve(budget.condition())
-                elapsed += float(setup.getLastPlanComputationTime())
-                tried.append(f"{planner} ({status})")
-                if setup.haveExactSolutionPath():
-                    break
-            else:
-                raise StepFailed(
-                    Status.ESCAPE_TIMEOUT,
-                    f"the escape found no path within {s.max_checks} state tests (or {s.time_limit} s) each "
-                    f"with {' and '.join(tried)}",
+            path, elapsed, tried = self._search(starts, goals, segment, carrying, bound, resolution, planners)
+            if path is not None:
+                return path, elapsed
+            note = ""
+            if carrying and bound < np.pi:
+                free, _, _ = self._search(starts, goals, segment, carrying, np.inf, resolution, planners[:1])
+                note = (
+                    f"; without its tilt bound ({np.degrees(bound):.0f}°: the larger of the carried "
+                    f"product's tilts at the segment's ends plus carry_tilt = "
+                    f"{np.degrees(s.carry_tilt):.0f}°) "
+                    + (
+                        f"{planners[0]} finds one: a larger carry_tilt lets the product through"
+                        if free is not None
+                        else f"{planners[0]} finds none either"
+                    )
                 )
-            path = setup.getSolutionPath()
-            simplifier = og.PathSimplifier(info)  # iteration-bounded steps only: no timing in the result
-            simplifier.reduceVertices(path)
-            simplifier.ropeShortcutPath(path)
-            simplifier.collapseCloseVertices(path)
-            states = path.getStates()
-            return [np.array([st[i] for i in range(self.robot.n)]) for st in states], elapsed
+            raise StepFailed(
+                Status.ESCAPE_TIMEOUT,
+                f"the escape found no path within {s.max_checks} state tests (or {s.time_limit} s) each "
+                f"with {' and '.join(tried)}{note}",
+            )
+
+    def _search(
+        self,
+        starts: list[Array],
+        goals: list[Array],
+        segment: int,
+        carrying: bool,
+        bound: float,
+        resolution: float,
+        planners: Sequence[str],
+    ) -> tuple[list[Array] | None, float, list[str]]:
+        """One search (under OMPL_LOCK) with ``planners`` in turn, each within the budget: the
+        simplified path (None if none found one), the planning time, and each planner's status."""
+        s = self.settings
+        _seed_rng(int(s.seed) * 1000 + segment + 1)
+        budget = _Budget(s.max_checks, s.time_limit)
+        setup = _setup(
+            self.validity, budget.counted(lambda q: self.validity.valid(q, carrying, bound)), resolution
+        )
+        space, info = setup.getStateSpace(), setup.getSpaceInformation()
+        for start in starts:
+            setup.addStartState(_state(space, start))
+        goal_set = ob.GoalStates(info)
+        for g in goals:
+            goal_set.addState(_state(space, g))
+        setup.setGoal(goal_set)
+        elapsed, tried = 0.0, []
+        for planner in planners:
+            setup.clear()
+            setup.setPlanner(getattr(og, planner)(info))
+            status = setup.solve(budget.condition())
+            elapsed += float(setup.getLastPlanComputationTime())
+            tried.append(f"{planner} ({status})")
+            if setup.haveExactSolutionPath():
+                break
+        else:
+            return None, elapsed, tried
+        path = setup.getSolutionPath()
+        simplifier = og.PathSimplifier(info)  # iteration-bounded steps only: no timing in the result
+        simplifier.reduceVertices(path)
+        simplifier.ropeShortcutPath(path)
+        simplifier.collapseCloseVertices(path)
+        states = path.getStates()
+        return [np.array([st[i] for i in range(self.robot.n)]) for st in states], elapsed, tried
 
     def _sample(self, path: list[Array], dt: float) -> Array:
         """The path at ``dt``: each edge in equal steps, every joint within its velocity limit."""
