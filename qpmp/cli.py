@@ -22,7 +22,7 @@ from tqdm import tqdm
 import qpmp
 from qpmp import bench, bench_plans, results, summary
 from qpmp._options import option_help
-from qpmp.errors import OptionError, QpmpError
+from qpmp.errors import OptionError, QpmpError, TaskFileError
 from qpmp.evaluate import evaluate
 from qpmp.methods import METHODS
 from qpmp.planners.loop import LoopOptions, Schedule
@@ -149,6 +149,7 @@ def _parser() -> argparse.ArgumentParser:
     p = command("render", "Pictures and an animation of a saved trajectory.")
     p.add_argument("trajectory", type=Path, help="a .npz file written by qpmp plan")
     p.add_argument("--out", type=_folder, default=None, help="output folder (default: next to the file)")
+    p.add_argument("--task", default=None, help="the task (default: the one saved in the file)")
     p.add_argument("--frames", type=int, default=40)
     p.add_argument("--size", default="320x240")
     p.set_defaults(run=_render)
@@ -165,6 +166,7 @@ def _parser() -> argparse.ArgumentParser:
 
     p = command("view", "Play a saved trajectory in the MuJoCo viewer (needs a display).")
     p.add_argument("trajectory", type=Path)
+    p.add_argument("--task", default=None, help="the task (default: the one saved in the file)")
     p.set_defaults(run=_view)
 
     p = command(
@@ -251,7 +253,7 @@ def _plan(args: argparse.Namespace) -> int:
 
 def _render(args: argparse.Namespace) -> int:
     traj = Trajectory.load(args.trajectory)
-    task = _trajectory_task(traj)
+    task = _trajectory_task(traj, args.task)
     width, height = _size(args.size)
     out = args.out or args.trajectory.parent / "figures"
     paths = results.trajectory_figures(
@@ -263,7 +265,7 @@ def _render(args: argparse.Namespace) -> int:
 
 def _execute(args: argparse.Namespace) -> int:
     traj = Trajectory.load(args.trajectory)
-    task = Task.load(args.task) if args.task else _trajectory_task(traj)
+    task = _trajectory_task(traj, args.task)
     if not traj.retimed:
         traj = qpmp.retime(traj, task)
         print(f"retimed the plan: {traj.duration:.2f} s")
@@ -279,7 +281,7 @@ def _execute(args: argparse.Namespace) -> int:
 
 def _view(args: argparse.Namespace) -> int:
     traj = Trajectory.load(args.trajectory)
-    task = _trajectory_task(traj)
+    task = _trajectory_task(traj, args.task)
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         print(
             "qpmp view: no display (DISPLAY and WAYLAND_DISPLAY are unset), so the MuJoCo viewer cannot "
@@ -309,10 +311,21 @@ def _view(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------- helpers
 
 
-def _trajectory_task(traj: Trajectory) -> Task:
+def _trajectory_task(traj: Trajectory, given: str | None) -> Task:
+    """The task of ``--task`` if given, else the one saved in the trajectory file."""
+    if given is not None:
+        return Task.load(given)
     if traj.task_data is not None:
         return Task.from_dict(traj.task_data)
-    return Task.load(traj.task)
+    try:
+        return Task.load(traj.task)  # (a file without its task: by the task's name)
+    except TaskFileError:
+        raise TaskFileError(
+            "--task",
+            traj.task,
+            "the trajectory file holds no task (its robot was built in memory, with no MJCF file "
+            "for a task file to name): pass the task file with --task",
+        ) from None
 
 
 def _folder(text: str) -> Path:

@@ -155,6 +155,28 @@ def test_render_a_saved_trajectory(tmp_path: Path) -> None:
     assert not_blank(tmp_path / "figures" / "report_elbow_bmatrix.gif")
 
 
+def test_a_plan_of_a_robot_in_memory_renders_with_its_task_given(tmp_path: Path) -> None:
+    """A plan of a robot built from MJCF text holds no task (a task file names its robot's file):
+    ``qpmp render`` says to pass one with ``--task``, and renders with it."""
+    import qpmp as library
+
+    text = (ROOT / "tests" / "data" / "shapes_arm.xml").read_text()
+    start, pose = np.array([0.0, -0.6, 1.2, 0.0, 0.4, 0.0]), np.array([0.8, -0.3, 1.0, 0.2, 0.6, 0.1])
+    arm = library.Robot.from_xml(text)
+    traj = library.plan(library.Task(arm, start, [arm.fk(pose)], [], "in_memory"), method="qp")
+    assert traj.status is library.Status.SUCCESS and traj.task_data is None
+    traj.save(tmp_path / "in_memory.npz")
+    (tmp_path / "shapes_arm.xml").write_text(text)  # (a robot from a file is named after the file)
+    filed = library.Robot.load(tmp_path / "shapes_arm.xml")
+    library.Task(filed, start, [filed.fk(pose)], [], "in_memory").save(tmp_path / "in_memory.toml")
+    render = ["render", str(tmp_path / "in_memory.npz"), "--frames", "2", "--size", "160x120"]
+    bare = qpmp(*render)
+    assert bare.returncode == 2 and "pass the task file with --task" in bare.stderr, bare.stderr
+    given = qpmp(*render, "--task", str(tmp_path / "in_memory.toml"))
+    assert given.returncode == 0, given.stderr
+    assert not_blank(tmp_path / "figures" / "in_memory_key_moments.png")
+
+
 def test_execute_exits_0_when_placed_1_when_not_2_on_bad_input(tmp_path: Path) -> None:
     assert qpmp("plan", "report_elbow", "--method", "qp", "--out", str(tmp_path)).returncode == 0
     plan = tmp_path / "report_elbow_qp.npz"
