@@ -234,6 +234,17 @@ def _remembered(
 
 
 @dataclass(frozen=True)
+class _Query:
+    """What an escape's search joins: any of ``starts`` to any of ``goals``, on ``segment``."""
+
+    starts: list[Array]
+    goals: list[Array]
+    segment: int
+    carrying: bool
+    resolution: float  # rad between motion checks
+
+
+@dataclass(frozen=True)
 class EscapePath:
     """An escape for the loop: keep the segment's rows up to ``keep`` (exclusive of later ones),
     then append ``q`` (k, n), sampled at ``dt``."""
@@ -511,13 +522,14 @@ class OmplEscape:
         the tilt bound tells the message whether that bound is what blocks the way."""
         s = self.settings
         planners = (s.planner, *([s.fallback] if s.fallback and s.fallback != s.planner else []))
+        query = _Query(starts, goals, segment, carrying, resolution)
         with OMPL_LOCK:  # from the seed to the simplified path, OMPL's generator is this plan's
-            path, elapsed, tried = self._search(starts, goals, segment, carrying, bound, resolution, planners)
+            path, elapsed, tried = self._search(query, bound, planners)
             if path is not None:
                 return path, elapsed
             note = ""
             if carrying and bound < np.pi:
-                free, _, _ = self._search(starts, goals, segment, carrying, np.inf, resolution, planners[:1])
+                free, _, _ = self._search(query, np.inf, planners[:1])
                 note = (
                     f"; without its tilt bound ({np.degrees(bound):.0f}°: the larger of the carried "
                     f"product's tilts at the segment's ends plus carry_tilt = "
@@ -535,28 +547,22 @@ class OmplEscape:
             )
 
     def _search(
-        self,
-        starts: list[Array],
-        goals: list[Array],
-        segment: int,
-        carrying: bool,
-        bound: float,
-        resolution: float,
-        planners: Sequence[str],
+        self, query: _Query, bound: float, planners: Sequence[str]
     ) -> tuple[list[Array] | None, float, list[str]]:
-        """One search (under OMPL_LOCK) with ``planners`` in turn, each within the budget: the
-        simplified path (None if none found one), the planning time, and each planner's status."""
-        s = self.settings
-        _seed_rng(int(s.seed) * 1000 + segment + 1)
+        """One search (under OMPL_LOCK) with ``planners`` in turn, each within the budget, states
+        within the tilt ``bound``: the simplified path (None if none found one), the planning time,
+        and each planner's status."""
+        s, carrying = self.settings, query.carrying
+        _seed_rng(int(s.seed) * 1000 + query.segment + 1)
         budget = _Budget(s.max_checks, s.time_limit)
         setup = _setup(
-            self.validity, budget.counted(lambda q: self.validity.valid(q, carrying, bound)), resolution
+            self.validity, budget.counted(lambda q: self.validity.valid(q, carrying, bound)), query.resolution
         )
         space, info = setup.getStateSpace(), setup.getSpaceInformation()
-        for start in starts:
+        for start in query.starts:
             setup.addStartState(_state(space, start))
         goal_set = ob.GoalStates(info)
-        for g in goals:
+        for g in query.goals:
             goal_set.addState(_state(space, g))
         setup.setGoal(goal_set)
         elapsed, tried = 0.0, []
