@@ -415,3 +415,19 @@ def test_a_spec_file_reads_its_robot_files_beside_it(tmp_path: Path) -> None:
     loaded = SweepSpec.load(tmp_path / "here" / "sweep.toml")
     assert loaded.base == str((tmp_path / "here").resolve())
     assert next(loaded.units()).model == str((tmp_path / "here").resolve() / "arms" / "shapes_arm.xml")
+
+
+def test_a_spec_files_base_is_read_from_its_folder(tmp_path: Path) -> None:
+    """A ``base`` written in a spec file is a folder relative to the file; a missing or broken
+    file is refused naming it."""
+    (tmp_path / "arms").mkdir()
+    shutil.copy(ROOT / "tests" / "data" / "shapes_arm.xml", tmp_path / "arms" / "shapes_arm.xml")
+    (tmp_path / "sweep.toml").write_text('base = "arms"\nrobots = ["shapes_arm.xml", "elbow6"]\nn = 1\n')
+    spec = qpmp.sweeps.as_spec(SweepSpec.load(tmp_path / "sweep.toml"))
+    assert spec.base == str(tmp_path.resolve() / "arms")
+    assert [u.model for u in spec.units()] == [str(tmp_path.resolve() / "arms" / "shapes_arm.xml"), None]
+    with pytest.raises(qpmp.OptionError, match="no such file"):
+        SweepSpec.load(tmp_path / "missing.toml")
+    (tmp_path / "broken.toml").write_text("robots = [\n")
+    with pytest.raises(qpmp.OptionError, match="not valid TOML"):
+        SweepSpec.load(tmp_path / "broken.toml")
