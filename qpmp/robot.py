@@ -355,6 +355,15 @@ class Robot:
         return f"Robot({self.name!r}, n={self.n})"
 
 
+def robot_source(robot: str, base: str | Path | None = None) -> str:
+    """What :meth:`Robot.load` reads for ``robot`` as a file (a task, a sweep spec) names it: a
+    shipped name as it is, an MJCF path relative to ``base`` (that file's folder) unless it is
+    absolute or starts at the user's home (``~``)."""
+    if base is None or robot in SHIPPED_ROBOTS or Path(robot).expanduser().is_absolute():
+        return robot
+    return str(Path(base) / robot)
+
+
 # what a plan reads of a model: the kinematic tree, joints and limits, the tool site, the collision
 # geoms and the allowed-collision list, the custom limits
 _PLANNED_FIELDS = (

@@ -45,7 +45,7 @@ from qpmp._paths import tasks_dir
 from qpmp._typing import Array
 from qpmp.dualquat import quat_to_matrix, rotation
 from qpmp.errors import JointError, ObstacleError, PoseError, TaskFileError
-from qpmp.robot import SHIPPED_ROBOTS, Robot
+from qpmp.robot import Robot, robot_source
 from qpmp.scene import Box, Product, check_boxes, obstacle_names, workbench
 
 if sys.version_info >= (3, 11):
@@ -162,12 +162,7 @@ class Task:
         robot_spec = _require(data, "robot", "task")
         if not isinstance(robot_spec, str):
             raise TaskFileError("robot", robot_spec, "expected a robot name or an MJCF path")
-        robot_path: str | Path = robot_spec
-        if robot_spec not in SHIPPED_ROBOTS:
-            robot_path = Path(robot_spec).expanduser()  # "~/arms/arm.xml": the user's home
-            if base is not None and not robot_path.is_absolute():
-                robot_path = base / robot_path
-        robot = Robot.load(robot_path)
+        robot = Robot.load(robot_source(robot_spec, base))
 
         if ("start" in data) == ("start_deg" in data):
             raise TaskFileError("start", data.get("start"), "give exactly one of start or start_deg")

@@ -25,7 +25,7 @@ from typing import Any
 
 from qpmp.errors import InputError, OptionError
 from qpmp.methods import get
-from qpmp.robot import SHIPPED_ROBOTS, Robot
+from qpmp.robot import Robot, robot_source
 from qpmp.scene_families import FAMILIES
 from qpmp.task import tomllib
 
@@ -114,9 +114,7 @@ class SweepSpec:
         """What :meth:`qpmp.Robot.load` reads for ``robot``: a shipped name as it is, a relative
         path under ``base``. The task's identity and seed keep ``robot`` as the spec gives it, so
         a spec file and its robots moved together give the same tasks."""
-        if self.base is None or robot in SHIPPED_ROBOTS or Path(robot).expanduser().is_absolute():
-            return robot
-        return str(Path(self.base) / robot)
+        return robot_source(robot, self.base)
 
     def units(self) -> Iterator[Unit]:
         """Every unit, in row order (part, robot, family, seed, index)."""
