@@ -74,6 +74,24 @@ def random_arm_mjcf(rng: np.random.Generator, name: str) -> str:
 PRODUCT = qpmp.Product(0, 1, (0.05, 0.05, 0.05))  # (--product) picked at waypoint 0, placed at 1
 
 
+def random_arm(seed: int, name: str, work: Path) -> tuple[qpmp.Robot, np.random.Generator]:
+    """Arm ``name`` drawn from ``seed``, its MJCF (with its allowed-collision list) written to
+    ``work``, and the generator, which draws the arm's task next (:func:`arm_task`)."""
+    rng = np.random.default_rng(seed)
+    path = work / f"{name}.xml"
+    path.write_text(with_contact_section(random_arm_mjcf(rng, name)))
+    return qpmp.Robot.load(path), rng
+
+
+def arm_task(robot: qpmp.Robot, rng: np.random.Generator, product: bool = False) -> qpmp.Task:
+    """The arm's random task: 1-3 boxes, 1-2 waypoints, or two carrying :data:`PRODUCT` (a
+    :class:`qpmp.QpmpError` when no clear task is found near the arm)."""
+    task = random_task(robot, rng, (1, 3), (2, 2) if product else (1, 2), name=f"{robot.name}_task")
+    if product:
+        task = qpmp.Task(robot, task.start, task.waypoints, task.obstacles, task.name, product=PRODUCT)
+    return task
+
+
 def run(n: int, seed: int, work: Path, product: bool = False) -> dict[str, Any]:
     """Plan and evaluate one random task on each of ``n`` random arms; the tallies and failures."""
     statuses: collections.Counter[str] = collections.Counter()
@@ -81,17 +99,12 @@ def run(n: int, seed: int, work: Path, product: bool = False) -> dict[str, Any]:
     retime_failures: list[dict[str, Any]] = []
     arms = 0
     for k in range(n):
-        rng = np.random.default_rng(seed + k)
-        path = work / f"arm{k}.xml"
-        path.write_text(with_contact_section(random_arm_mjcf(rng, f"arm{k}")))
-        robot = qpmp.Robot.load(path)
+        robot, rng = random_arm(seed + k, f"arm{k}", work)
         try:
-            task = random_task(robot, rng, (1, 3), (2, 2) if product else (1, 2), name=f"arm{k}_task")
+            task = arm_task(robot, rng, product)
         except qpmp.QpmpError:  # no clear task near this arm within the tries
             statuses["no task"] += 1
             continue
-        if product:
-            task = qpmp.Task(robot, task.start, task.waypoints, task.obstacles, task.name, product=PRODUCT)
         arms += 1
         for method in ("bmatrix", "qp"):
             try:

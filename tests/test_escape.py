@@ -14,11 +14,9 @@ import numpy as np
 import pytest
 
 import qpmp
-from qpmp.allowed_collisions import with_contact_section
 from qpmp.errors import InputError
 from qpmp.planners.escape import RETRACE_BAND, RETRACEABLE, STATE_MEMO, VALID, StateValidity, path_exists
 from qpmp.planners.qp import QpOptions
-from qpmp.random_tasks import random_task
 from qpmp.self_collision import SelfCollisionChecker
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -354,12 +352,9 @@ def test_a_step_that_fails_is_mended_by_the_escape(tmp_path: Path) -> None:
     rotation that brings the box's edge closer). The loop hands such a failed step to the escape,
     as it does a stall: the plan succeeds, valid, where without the escape it ends INFEASIBLE."""
     sys.path.insert(0, str(ROOT / "experiments"))
-    from random_arms import random_arm_mjcf
+    from random_arms import arm_task, random_arm
 
-    rng = np.random.default_rng(5048)
-    model = tmp_path / "arm48.xml"
-    model.write_text(with_contact_section(random_arm_mjcf(rng, "arm48")))
-    task = random_task(qpmp.Robot.load(model), rng, (1, 3), (1, 2), name="arm48_task")
+    task = arm_task(*random_arm(5048, "arm48", tmp_path))
     alone = qpmp.plan(task, method="qp", escape="none")
     assert alone.status is qpmp.Status.INFEASIBLE and "even after 6 halvings" in alone.message
     mended = qpmp.plan(task, method="qp")
@@ -367,18 +362,15 @@ def test_a_step_that_fails_is_mended_by_the_escape(tmp_path: Path) -> None:
     assert qpmp.evaluate(mended, task).valid
 
 
-def test_a_carry_blocked_by_the_tilt_bound_says_so() -> None:
+def test_a_carry_blocked_by_the_tilt_bound_says_so(tmp_path: Path) -> None:
     """Arm 78 of ``experiments/random_arms.py --product``: the product is level at both ends of its
     carry, so the escape keeps it within 13° of level, and finds no way round within that band.
     The message says that a search without the bound finds one, and it is right: with any tilt
     allowed the plan succeeds, valid."""
     sys.path.insert(0, str(ROOT / "experiments"))
-    from random_arms import PRODUCT, random_arm_mjcf
+    from random_arms import arm_task, random_arm
 
-    rng = np.random.default_rng(5078)
-    robot = qpmp.Robot.from_xml(with_contact_section(random_arm_mjcf(rng, "arm78")))
-    drawn = random_task(robot, rng, (1, 3), (2, 2), name="arm78_task")
-    task = qpmp.Task(robot, drawn.start, drawn.waypoints, drawn.obstacles, drawn.name, product=PRODUCT)
+    task = arm_task(*random_arm(5078, "arm78", tmp_path), product=True)
     blocked = qpmp.plan(task, method="qp")
     assert blocked.status is qpmp.Status.ESCAPE_TIMEOUT
     assert "without its tilt bound (13°" in blocked.message

@@ -209,18 +209,10 @@ def test_joints_that_move_in_step_do_not_defeat_toppra(tmp_path: Path) -> None:
     is not controllable"). With those rows left out for the tighter ones, the plan retimes, and the
     saved samples (differenced here) keep every limit."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-    from random_arms import random_arm_mjcf
+    from random_arms import arm_task, random_arm
 
-    from qpmp.allowed_collisions import with_contact_section
-    from qpmp.random_tasks import random_task
-
-    rng = np.random.default_rng(9008)
-    model = tmp_path / "a8.xml"
-    model.write_text(with_contact_section(random_arm_mjcf(rng, "a8")))
-    robot = qpmp.Robot.load(model)
-    drawn = random_task(robot, rng, (1, 3), (2, 2), name="t8")
-    product = qpmp.Product(0, 1, (0.05, 0.05, 0.05))
-    task = qpmp.Task(robot, drawn.start, drawn.waypoints, drawn.obstacles, drawn.name, product=product)
+    robot, rng = random_arm(9008, "arm8", tmp_path)
+    task = arm_task(robot, rng, product=True)
     traj = qpmp.plan(task, method="qp")
     assert traj.status is qpmp.Status.SUCCESS
     steps = np.diff(traj.q, axis=0)
