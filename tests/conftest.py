@@ -38,6 +38,15 @@ def load_robot(name: str) -> qpmp.Robot:
     return qpmp.Robot.load(SHAPES_ARM if name == "shapes_arm" else name)
 
 
+def shapes_task(arm: qpmp.Robot) -> qpmp.Task:
+    """The test arm (or a copy of it) carrying a product from a pick pose to a place pose past a crate."""
+    pick = arm.fk(np.array([0.8, -0.3, 1.0, 0.2, 0.6, 0.1]))
+    place = arm.fk(np.array([-0.7, -0.4, 1.1, -0.2, 0.5, 0.0]))
+    crate = qpmp.Box(center=(0.45, 0.0, 0.1), size=(0.2, 0.2, 0.2), name="crate")
+    start = np.array([0.0, -0.6, 1.2, 0.0, 0.4, 0.0])
+    return qpmp.Task(arm, start, [pick, place], [crate], "shapes", product=qpmp.Product(0, 1))
+
+
 @pytest.fixture(scope="session", params=ROBOTS)
 def robot(request: pytest.FixtureRequest) -> qpmp.Robot:
     return load_robot(request.param)

@@ -17,7 +17,7 @@ from qpmp.planners import BMatrixStep, StepRequest
 from qpmp.planners.backends import OsqpWorkspace
 from qpmp.planners.limits import CollisionBlock
 from qpmp.planners.qp import QpOptions, QpStep, default_blocks
-from tests.conftest import load_robot
+from tests.conftest import load_robot, shapes_task
 
 D_SAFE = QpOptions().d_safe
 REPORT = ["report_elbow", "report_baxter"]
@@ -347,12 +347,7 @@ def test_an_arm_with_every_collision_shape_plans_valid_motions() -> None:
     obstacle checker's construction): both methods reach both waypoints carrying a product past
     a crate, the QP keeps its safety distance, and the evaluator (MuJoCo's distances) finds no
     penetration of any kind."""
-    arm = load_robot("shapes_arm")
-    pick = arm.fk(np.array([0.8, -0.3, 1.0, 0.2, 0.6, 0.1]))
-    place = arm.fk(np.array([-0.7, -0.4, 1.1, -0.2, 0.5, 0.0]))
-    crate = qpmp.Box(center=(0.45, 0.0, 0.1), size=(0.2, 0.2, 0.2), name="crate")
-    start = np.array([0.0, -0.6, 1.2, 0.0, 0.4, 0.0])
-    task = qpmp.Task(arm, start, [pick, place], [crate], "shapes", product=qpmp.Product(0, 1))
+    task = shapes_task(load_robot("shapes_arm"))
     for method in ("bmatrix", "qp"):
         traj = qpmp.plan(task, method=method)
         report = qpmp.evaluate(traj, task)

@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 
 import qpmp
 from qpmp import dualquat as dq
-from tests.conftest import DATA, fd_spatial_jacobian
+from tests.conftest import DATA, fd_spatial_jacobian, shapes_task
 
 ROOT = Path(__file__).resolve().parents[1]
 L0, L1, L2, TOOL = 0.8, 0.8, 0.5, 0.2
@@ -368,11 +368,7 @@ def test_a_robot_from_mjcf_text_is_the_robot_of_its_file(tmp_path: Path) -> None
     assert from_text.fingerprint == from_file.fingerprint
     results = []
     for arm in (from_file, from_text):
-        pick = arm.fk(np.array([0.8, -0.3, 1.0, 0.2, 0.6, 0.1]))
-        place = arm.fk(np.array([-0.7, -0.4, 1.1, -0.2, 0.5, 0.0]))
-        crate = qpmp.Box(center=(0.45, 0.0, 0.1), size=(0.2, 0.2, 0.2), name="crate")
-        start = np.array([0.0, -0.6, 1.2, 0.0, 0.4, 0.0])
-        task = qpmp.Task(arm, start, [pick, place], [crate], "shapes", product=qpmp.Product(0, 1))
+        task = shapes_task(arm)
         traj = qpmp.plan(task, method="qp")
         run = qpmp.execute(qpmp.retime(traj, task), task)
         report = {k: v for k, v in qpmp.evaluate(traj, task).as_dict().items() if k != "compute_time"}
