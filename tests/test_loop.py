@@ -80,6 +80,37 @@ def test_a_rule_that_fails_ends_the_plan_with_its_status(elbow: qpmp.Robot) -> N
     assert len(result.q) == 1
 
 
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_a_step_that_is_not_finite_ends_the_plan_before_it_is_recorded(elbow: qpmp.Robot, bad: float) -> None:
+    """A rule's step with a NaN or an infinite entry (a singular solve) is a failure of the step,
+    named, and no row of it is kept: the plan ends on the last finite configuration."""
+
+    class GoesBad:
+        def __init__(self) -> None:
+            self.calls = 0
+
+        def step(self, request: StepRequest) -> np.ndarray:
+            self.calls += 1
+            return np.full(6, 1e-3) if self.calls <= 5 else np.array([0.0, bad, 0, 0, 0, 0])
+
+    task = qpmp.Task.load("report_elbow")
+    result = run(elbow, task.start, task.waypoints, GoesBad(), LoopOptions())
+    assert result.status is Status.INFEASIBLE and "not finite" in result.message
+    assert len(result.q) == 6 and np.isfinite(result.q).all() and np.isfinite(result.poses).all()
+    np.testing.assert_allclose(result.q[-1], task.start + 5e-3, atol=1e-15)
+    assert len(result.tau) == len(result.q)
+
+
+def test_a_stall_time_beyond_the_budget_leaves_the_budget_to_end_the_segment(elbow: qpmp.Robot) -> None:
+    """A stall window longer than the step budget never ends a segment first (and 1e308 s is no
+    overflow): the budget does, after max_steps steps."""
+    task = qpmp.Task.load("report_elbow")
+    options = LoopOptions(stall_time=1e308, max_steps=40)
+    assert options.stall_window == 41
+    result = run(elbow, task.start, task.waypoints, Scripted(np.zeros(6)), options)
+    assert result.status is Status.STEP_BUDGET and len(result.q) == 41
+
+
 def test_schedule_switches_near_the_goal() -> None:
     s = Schedule()
     assert s(0.2) == (0.01, 1.0) and s(0.05) == (0.05, 0.9)
@@ -134,6 +165,7 @@ def test_constant_schedule_option() -> None:
         ({"beta": -0.1}, "beta"),
         ({"max_steps": 0}, "max_steps"),
         ({"dt": -0.01}, "dt"),
+        ({"dt": 1.5}, "dt"),  # more than a second a step
         ({"colour": "red"}, "colour"),
     ],
 )

@@ -34,6 +34,8 @@ from qpmp.planners.target import ScrewTarget
 from qpmp.planners.via import ViaPass
 from qpmp.robot import Robot
 
+MAX_DT = 1.0  # s: the longest step (a control period; the velocity rows allow v_max dt a step)
+
 
 class Status(enum.Enum):
     """How a plan ended."""
@@ -195,6 +197,8 @@ class LoopOptions:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0.0):
                 raise OptionError(name, value, "must be a positive number")
+        if self.dt > MAX_DT:
+            raise OptionError("dt", self.dt, f"must be at most {MAX_DT:g} s: the time of one step")
         value = self.max_steps
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise OptionError("max_steps", value, "must be a positive integer")
@@ -210,8 +214,9 @@ class LoopOptions:
 
     @property
     def stall_window(self) -> int:
-        """Steps without progress before STALLED."""
-        return max(1, int(np.ceil(self.stall_time / self.dt - 1e-9)))
+        """Steps without progress before STALLED (at most ``max_steps + 1``: a segment's budget ends
+        it first, however long ``stall_time`` is)."""
+        return max(1, int(np.ceil(min(self.stall_time / self.dt - 1e-9, self.max_steps + 1.0))))
 
     @classmethod
     def from_options(cls, options: dict[str, Any]) -> LoopOptions:
@@ -387,6 +392,14 @@ def run(
             last_request = request
             try:
                 dtheta = step(request)
+                q_next = q + dtheta
+                pose_next, quat, position = tool_frame(q_next)
+                target.see(pose_next, quat, position)
+                d_next, phi_next = target.distance(pose_next)
+                if d_next != d_next or phi_next != phi_next:  # NaN: the step was not finite
+                    raise StepFailed(
+                        Status.INFEASIBLE, f"the step rule returned a step that is not finite: {dtheta}"
+                    )
             except StepFailed as exc:
                 if escape is None:
                     status, message = exc.status, f"segment {seg}: {exc}"
@@ -395,10 +408,7 @@ def run(
                 continue
             rows_tau.append(tau)
             rows_beta.append(beta)
-            q = q + dtheta
-            pose, quat, position = tool_frame(q)
-            target.see(pose, quat, position)
-            d, phi = target.distance(pose)
+            q, pose, d, phi = q_next, pose_next, d_next, phi_next
             record(q, pose, seg, d, phi)
             steps += 1
             if on_step is not None:
