@@ -88,6 +88,28 @@ def test_the_workspace_is_set_up_once() -> None:
     assert workspace.setups == 1
 
 
+def test_a_matrix_osqp_cannot_factor_is_a_solver_error_at_set_up_and_at_update() -> None:
+    """OSQP refuses a KKT matrix it cannot factor (here a P with a NaN), at set-up (an OSQPException)
+    and at an in-place update (an error code; its workspace still holds the older problem): both are
+    a SolverError (so the fallback takes over), and the next solve sets up anew rather than solving
+    the older problem."""
+    rng = np.random.default_rng(5)
+    H, c, A, lower, upper = random_qp(rng)
+    broken = H.copy()
+    broken[0, 0] = np.nan
+    fresh = OsqpWorkspace()
+    with pytest.raises(SolverError, match="set-up failed"):
+        fresh.solve(broken, c, A, lower, upper)
+    workspace = OsqpWorkspace()
+    workspace.solve(H + np.eye(len(c)), c, A, lower, upper)
+    with pytest.raises(SolverError, match="update failed"):
+        workspace.solve(broken, c, A, lower, upper)
+    expected = reference(H, c, A, lower, upper)
+    for backend in (fresh, workspace):
+        np.testing.assert_allclose(backend.solve(H, c, A, lower, upper), expected, atol=1e-5)
+    assert (fresh.setups, workspace.setups) == (1, 2)
+
+
 def test_in_place_solves_are_osqps_own_update_and_solve() -> None:
     """The workspace drives OSQP's compiled solver itself; over a warm-started sequence of QPs (every
     row finite, as many as the slots, one stage at eps: nothing packed or staged), its solutions are

@@ -263,12 +263,15 @@ def test_qp_step_is_the_bmatrix_step_when_no_row_binds(robot_name: str) -> None:
         np.testing.assert_allclose(rule.step(request), bmatrix.step(request), atol=1e-6)
 
 
-def test_unconstrained_step_is_the_stacked_least_squares_solution() -> None:
+@pytest.mark.parametrize("weights", [{}, {"w_pos": 1e10}, {"w_rot": 1e-9}])
+def test_unconstrained_step_is_the_stacked_least_squares_solution(weights: dict[str, Any]) -> None:
     """Away from every row the step is argmin |W E (J_s x - xi)|^2 + lam |x|^2 + mu |x - x_p|^2,
-    solved here by numpy's lstsq on the stacked residual from J_s and J_2 as the report writes them."""
+    solved here by numpy's lstsq on the stacked residual from J_s and J_2 as the report writes them;
+    also with task weights ten orders apart, whose squared ratio the normal equations cannot hold
+    (their Cholesky gave NaN steps with w_pos = 1e10)."""
     task = qpmp.Task.load("report_baxter")
     robot = task.robot
-    opts = QpOptions(posture="ik")
+    opts = QpOptions(posture="ik", **weights)
     rng = np.random.default_rng(1)
     target = task.start + 0.1
     rule = QpStep.for_scene(robot, [], opts, None, [target])
@@ -335,6 +338,9 @@ def test_other_solvers_through_qpsolvers(solver: str) -> None:
         ({"solver": "cplex"}, "solver"),
         ({"limit_margin": 5.0}, "limit_margin"),
         ({"fallback": "gurobi"}, "fallback"),
+        ({"w_pos": 1e13}, "w_pos"),
+        ({"escape_resolution": 1e-5}, "escape_resolution"),  # a motion check would never end
+        ({"escape_resolution": 50.0}, "escape_resolution.*extent"),  # beyond the joint space
     ],
 )
 def test_bad_qp_options(options: dict, field: str) -> None:

@@ -153,25 +153,35 @@ class OsqpWorkspace:
             A_csc = sp.csc_matrix(np.ones_like(A_packed))
             A_csc.data[:] = Ax
             self._solver = osqp.OSQP()
-            self._solver.setup(
-                P=P_csc,
-                q=c,
-                A=A_csc,
-                l=l_packed,
-                u=u_packed,
-                verbose=False,
-                polishing=polish,
-                eps_abs=first,
-                eps_rel=first,
-                max_iter=self.max_iter,
-                warm_starting=True,
-            )
+            try:
+                self._solver.setup(
+                    P=P_csc,
+                    q=c,
+                    A=A_csc,
+                    l=l_packed,
+                    u=u_packed,
+                    verbose=False,
+                    polishing=polish,
+                    eps_abs=first,
+                    eps_rel=first,
+                    max_iter=self.max_iter,
+                    warm_starting=True,
+                )
+            except osqp.OSQPException as exc:  # (a KKT matrix it cannot factor: not convex to it)
+                self._solver = None
+                raise SolverError(f"OSQP: set-up failed (error code {exc})") from exc
             self._polishing, self._eps_now = polish, first
             self.setups += 1
         else:
             solver = self._solver._solver  # the compiled solver (see the class's text)
-            solver.update_data_vec(q=c, l=l_packed, u=u_packed)
-            solver.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+            code = solver.update_data_vec(q=c, l=l_packed, u=u_packed) or solver.update_data_mat(
+                P_x=Px, P_i=None, A_x=Ax, A_i=None
+            )
+            if code:  # the workspace holds an older problem: set up anew next time
+                self._solver = None
+                raise SolverError(
+                    f"OSQP: the update failed (error code {code}; a KKT matrix it cannot factor)"
+                )
             if polish != self._polishing:
                 self._solver.update_settings(polishing=polish)
                 self._polishing = polish

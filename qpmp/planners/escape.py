@@ -59,7 +59,7 @@ from ompl import util as ou
 from qpmp import dualquat as dq
 from qpmp._typing import Array
 from qpmp.collision import CollisionChecker, Distances
-from qpmp.errors import InputError
+from qpmp.errors import InputError, OptionError
 from qpmp.planners.analytic_ik import closed_form_ik
 from qpmp.planners.blocks import RowBlock
 from qpmp.planners.ik import IkSolver
@@ -78,6 +78,8 @@ SPEED_FRACTION = 0.95  # sampled escape steps use at most this share of each vel
 SAMPLE_TRIES = 20  # random configurations tried per IK seed for a valid one
 RETRACE_STARTS = 8  # earlier rows of the plan offered to the planner as start states
 RESOLUTION = 0.02  # rad between motion checks (the escape's default)
+MIN_RESOLUTION = 1e-4  # rad: finer, one motion across a joint space of 10 rad makes 1e5 state tests,
+# five default search budgets, between two of OMPL's looks at its termination condition
 RECHECK_REFINE = 4  # a path failing the dense re-check is planned again this much finer
 RETRACE_BAND = 2.5 * GUARD_TOL  # m: the plan's own rows may be retraced down to this below d_s
 RETRACE_LIMIT_TOL = 1e-6  # rad: ... and this far past the limits less the margin
@@ -268,6 +270,14 @@ class OmplEscape:
         posture: list[Array | None] | None = None,
         blocks_without_test: Sequence[str] = (),
     ) -> None:
+        extent = float(np.linalg.norm(validity.upper - validity.lower))  # OMPL's maximum extent
+        if not settings.resolution < extent:
+            raise OptionError(
+                "escape_resolution",
+                settings.resolution,
+                f"must be below the joint space's extent, {extent:.4g} rad (OMPL checks motions "
+                "at a fraction of it)",
+            )
         self.robot = robot
         self.waypoints = list(waypoints)
         self.validity = validity

@@ -56,7 +56,7 @@ from qpmp._typing import Array
 from qpmp.errors import OptionError
 from qpmp.planners.backends import Fallback, OsqpWorkspace, QpBackend, QpsolversBackend, SolverError
 from qpmp.planners.blocks import BlockStack, RowBlock, check_blocks
-from qpmp.planners.escape import PLANNERS, EscapeSettings, OmplEscape
+from qpmp.planners.escape import MIN_RESOLUTION, PLANNERS, EscapeSettings, OmplEscape
 from qpmp.planners.limits import (
     CollisionBlock,
     CollisionSettings,
@@ -71,7 +71,10 @@ from qpmp.self_collision import SelfCollisionChecker
 
 PERSISTENT = "osqp"
 SCREEN_ROUNDS = 4  # widenings of a screened fill before the QP step fills every row
-CHOLESKY_MIN_DIAGONAL = 1e-8  # λ + μ from which the normal equations are solved directly
+MAX_TASK_WEIGHT = 1e12  # w_pos, w_rot: their squares in H stay far from what OSQP can factor
+# λ + μ, per unit of the larger squared task weight, from which the normal equations are solved
+# directly: H's condition number is then at most 1 + 1e8 ‖E J_s‖² (scale-free, as the minimiser is)
+CHOLESKY_MIN_DIAGONAL = 1e-8
 
 
 @dataclass(frozen=True)
@@ -129,6 +132,16 @@ class QpOptions:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0.0):
                 raise OptionError(name, value, "must be a positive number")
+        for name in ("w_pos", "w_rot"):
+            value = getattr(self, name)
+            if value > MAX_TASK_WEIGHT:
+                raise OptionError(
+                    name,
+                    value,
+                    f"must be at most {MAX_TASK_WEIGHT:g}: only the weights' ratios matter (to each "
+                    "other, their squares to damping and posture_weight), and the QP's Hessian holds "
+                    "their squares",
+                )
         for name in ("damping", "posture_weight", "limit_margin"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0.0):
@@ -160,6 +173,13 @@ class QpOptions:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0.0):
                 raise OptionError(name, value, "must be a positive number")
+        if self.escape_resolution < MIN_RESOLUTION:
+            raise OptionError(
+                "escape_resolution",
+                self.escape_resolution,
+                f"must be at least {MIN_RESOLUTION:g} rad (finer, one motion check costs several "
+                "search budgets of state tests)",
+            )
         if not (np.isfinite(self.carry_tilt) and 0.0 <= self.carry_tilt <= np.pi):
             raise OptionError("carry_tilt", self.carry_tilt, "must be an angle in [0, π] (radians)")
         for name, least in (("escape_checks", 1), ("escape_seed", 0), ("ik_seeds", 0), ("max_escapes", 0)):
@@ -277,6 +297,7 @@ class TaskObjective:
         self._w_col = self._w[:, None]
         self._beta: tuple[float, Array] = (1.0, self._w)
         self._diagonal = options.damping * np.eye(n)
+        self._cholesky_from = CHOLESKY_MIN_DIAGONAL * max(options.w_pos, options.w_rot) ** 2
         self._diagonal_posture = (options.damping + options.posture_weight) * np.eye(n)
         self._pull: Array | None = None  # the posture pull Δθ_p of the current step
 
@@ -311,12 +332,13 @@ class TaskObjective:
 
     def minimiser(self) -> Array:
         """Unconstrained minimiser ``H⁻¹ g`` of the last :meth:`build`: MuJoCo's Cholesky of ``H``, or
-        with ``λ + μ`` below ``CHOLESKY_MIN_DIAGONAL`` (nearly the report's undamped step) least squares
-        on the stacked residual ``[W E J_s; √λ I; √μ I] Δθ ≈ [W E Δξ; 0; √μ Δθ_p]``, which stays well
+        with ``λ + μ`` below ``CHOLESKY_MIN_DIAGONAL · max(w_pos, w_rot)²`` (nearly the report's
+        undamped step, or task weights far apart: ``H`` squares their ratio) least squares on the
+        stacked residual ``[W E J_s; √λ I; √μ I] Δθ ≈ [W E Δξ; 0; √μ Δθ_p]``, which stays well
         conditioned."""
         opts = self.options
         weight = opts.posture_weight if self._pull is not None else 0.0
-        if opts.damping + weight >= CHOLESKY_MIN_DIAGONAL:
+        if opts.damping + weight >= self._cholesky_from:
             self._factor[:] = self.H
             mujoco.mju_cholFactor(self._factor, 0.0)
             mujoco.mju_cholSolve(self._x, self._factor, self.g)
