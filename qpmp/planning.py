@@ -6,10 +6,9 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from qpmp.errors import OptionError
 from qpmp.methods import get, recorded_options
 from qpmp.planners.loop import LoopOptions, LoopResult, StepRule, run
-from qpmp.task import Task
+from qpmp.task import Task, check_task
 from qpmp.trajectory import Trajectory
 
 
@@ -30,8 +29,7 @@ def plan(
     step (for progress bars). The recorded compute time covers the step loop and the rule's set-up
     (the QP's IK posture targets), not model loading.
     """
-    if not isinstance(task, Task):
-        raise OptionError("task", task, "expected a qpmp.Task")
+    check_task(task)
     entry = get(method)
     loop_options, rule_options = entry.parse(options)
     t0 = time.perf_counter()

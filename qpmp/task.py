@@ -44,7 +44,7 @@ from numpy.typing import ArrayLike
 from qpmp._paths import tasks_dir
 from qpmp._typing import Array
 from qpmp.dualquat import quat_to_matrix, rotation
-from qpmp.errors import JointError, ObstacleError, PoseError, TaskFileError
+from qpmp.errors import JointError, ObstacleError, OptionError, PoseError, TaskFileError
 from qpmp.robot import Robot, robot_source
 from qpmp.scene import Box, Product, check_boxes, obstacle_names, workbench
 
@@ -291,6 +291,19 @@ class Task:
             f"Task({self.name!r}, robot={self.robot.name!r}, {len(self.waypoints)} waypoints, "
             f"{len(self.obstacles)} obstacles)"
         )
+
+
+def check_task(task: Any) -> Task:
+    """``task`` if it is a :class:`Task`, else an :class:`OptionError` (for a name or a path, saying
+    that :meth:`Task.load` reads it)."""
+    if isinstance(task, Task):
+        return task
+    hint = (
+        f"; qpmp.Task.load({str(task)!r}) reads a task file or a shipped task"
+        if isinstance(task, (str, os.PathLike))
+        else ""
+    )
+    raise OptionError("task", task, f"expected a qpmp.Task{hint}")
 
 
 def _require(table: Mapping[str, Any], key: str, where: str) -> Any:

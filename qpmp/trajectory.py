@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import json
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,7 @@ from qpmp.errors import JointError, OptionError, TaskFileError
 from qpmp.planners.bmatrix import DAMPING_CONVENTION
 from qpmp.planners.loop import LoopResult, Status
 from qpmp.robot import Robot
-from qpmp.task import Task
+from qpmp.task import Task, check_task
 
 
 @dataclass(eq=False)
@@ -230,7 +231,12 @@ class Trajectory:
                 meta = json.loads(str(data["meta"]))
         except (OSError, ValueError, KeyError) as exc:
             raise TaskFileError("path", str(p), f"not a qpmp trajectory file: {exc}") from exc
-        problem = _rows_problem(arrays, qd, qdd)
+        problem = _rows_problem(arrays, qd, qdd) or _meta_problem(meta)
+        if problem is None:
+            try:
+                arrays["segment"] = _segments(arrays["segment"], len(arrays["q"]))
+            except JointError as exc:
+                problem = f"segment: {exc.problem}"
         if problem is not None:
             raise TaskFileError("path", str(p), f"a damaged trajectory file: {problem}")
         return cls(
@@ -369,8 +375,53 @@ def _rows_problem(arrays: dict[str, Array], qd: Array | None, qdd: Array | None)
     if row is not None:
         return f"q is not finite in row {row}"
     for name, a in (*arrays.items(), ("qd", qd), ("qdd", qdd)):
+        if a is not None and not (a.ndim and np.issubdtype(a.dtype, np.number)):
+            return f"{name} is not an array of numbers"
         if a is not None and len(a) != len(q):
             return f"{name} has {len(a)} rows, q has {len(q)}"
+    return None
+
+
+_META_KINDS: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "status": (lambda v: v in [s.value for s in Status], f"one of {[s.value for s in Status]}"),
+    "message": (lambda v: isinstance(v, str), "a string"),
+    "compute_time": (is_number, "a number"),
+    "method": (lambda v: isinstance(v, str), "a string"),
+    "robot": (lambda v: isinstance(v, str), "a string"),
+    "task": (lambda v: isinstance(v, str), "a string"),
+    "options": (lambda v: isinstance(v, dict), "a mapping"),
+}
+_OPTIONAL_META_KINDS: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "task_data": (lambda v: v is None or isinstance(v, dict), "a mapping or null"),
+    "escapes": (
+        lambda v: (
+            isinstance(v, list)
+            and all(isinstance(e, list) and len(e) == 2 and all(_is_int(i) for i in e) for e in v)
+        ),
+        "a list of [first, last] rows",
+    ),
+    "escape_time": (is_number, "a number"),
+    "setup_time": (is_number, "a number"),
+    "ik_time": (is_number, "a number"),
+}
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _meta_problem(meta: Any) -> str | None:
+    """What is wrong with a trajectory file's metadata (what :meth:`Trajectory.save` writes), or None."""
+    if not isinstance(meta, dict):
+        return "its metadata is not a mapping"
+    for name, (ok, kind) in _META_KINDS.items():
+        if name not in meta:
+            return f"its metadata has no {name!r}"
+        if not ok(meta[name]):
+            return f"its metadata's {name!r} is {meta[name]!r}, not {kind}"
+    for name, (ok, kind) in _OPTIONAL_META_KINDS.items():
+        if name in meta and not ok(meta[name]):
+            return f"its metadata's {name!r} is {meta[name]!r}, not {kind}"
     return None
 
 
@@ -382,8 +433,7 @@ def check_pair(traj: Trajectory, task: Task) -> None:
     one more box)."""
     if not isinstance(traj, Trajectory):
         raise OptionError("traj", traj, "expected a qpmp.Trajectory")
-    if not isinstance(task, Task):
-        raise OptionError("task", task, "expected a qpmp.Task")
+    check_task(task)
     if traj.robot != task.robot.name:
         raise OptionError(
             "traj", traj.robot, f"a trajectory of robot {traj.robot!r}, the task is for {task.robot.name!r}"

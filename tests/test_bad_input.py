@@ -239,6 +239,16 @@ CASES: dict[str, tuple[Callable[[Path], object], type[Exception], str]] = {
         qpmp.OptionError,
         "qpmp.Robot",
     ),
+    "task name to plan": (
+        lambda _: qpmp.plan("report_elbow"),  # type: ignore[arg-type]
+        qpmp.OptionError,
+        r"qpmp.Task.load\('report_elbow'\)",
+    ),
+    "task path to evaluate": (
+        lambda tmp: qpmp.evaluate(two_segments(), tmp / "task.toml"),  # type: ignore[arg-type]
+        qpmp.OptionError,
+        r"qpmp.Task.load\(.*task.toml'\) reads a task file",
+    ),
     "singular start (B-matrix)": (
         lambda _: qpmp.plan(task(start=np.zeros(6))),
         qpmp.SingularityError,

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import csv
 import json
+import re
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -66,6 +68,47 @@ def test_missing_or_foreign_file(tmp_path: Path) -> None:
     np.savez(junk, a=np.zeros(3))
     with pytest.raises(qpmp.TaskFileError, match="not a qpmp trajectory"):
         qpmp.Trajectory.load(junk)
+
+
+def _edited(traj: qpmp.Trajectory, folder: Path, meta: dict | None = None, **arrays: np.ndarray) -> Path:
+    """``traj`` saved, then rewritten with ``meta`` changes (None values delete) and ``arrays``."""
+    path = traj.save(folder / "t.npz")
+    with np.load(path) as data:
+        stored = {k: data[k] for k in data.files}
+    info = json.loads(str(stored.pop("meta")))
+    for key, value in (meta or {}).items():
+        if value is None:
+            info.pop(key)
+        else:
+            info[key] = value
+    np.savez(path, meta=np.array(json.dumps(info)), **{**stored, **arrays})
+    return path
+
+
+@pytest.mark.parametrize(
+    ("meta", "arrays", "words"),
+    [
+        ({"status": "done"}, None, "'status' is 'done', not one of"),
+        ({"message": None}, None, "has no 'message'"),
+        ({"compute_time": "fast"}, None, "'compute_time' is 'fast', not a number"),
+        ({"options": [1]}, None, "'options' is [1], not a mapping"),
+        ({"escapes": [[3]]}, None, "'escapes' is [[3]], not a list of [first, last] rows"),
+        ({}, lambda traj: {"t": np.array("soon")}, "t is not an array of numbers"),
+        ({}, lambda traj: {"segment": traj.segment + 0.5}, "segment: expected"),
+    ],
+)
+def test_a_damaged_file_names_what_is_damaged(
+    traj: qpmp.Trajectory,
+    tmp_path: Path,
+    meta: dict,
+    arrays: Callable[[qpmp.Trajectory], dict[str, np.ndarray]] | None,
+    words: str,
+) -> None:
+    """A hand-edited or damaged file is a TaskFileError naming the field (each was a KeyError,
+    ValueError or TypeError from inside load, or from evaluate later)."""
+    changed = arrays(traj) if arrays is not None else {}
+    with pytest.raises(qpmp.TaskFileError, match=re.escape(words)):
+        qpmp.Trajectory.load(_edited(traj, tmp_path, meta, **changed))
 
 
 def test_from_joint_path_validates(elbow: qpmp.Robot) -> None:
