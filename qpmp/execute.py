@@ -227,6 +227,10 @@ def _check(traj: Trajectory, task: Task, gain: float) -> None:
     check_pair(traj, task)
     if not is_number(gain) or not (0.0 < gain < np.inf):
         raise OptionError("gain", gain, "expected a positive finite natural frequency (rad/s)")
+    if gain * TIMESTEP > 1.0:  # the loop is designed in continuous time: ω_n Δt well below 1
+        raise OptionError(
+            "gain", gain, f"must be at most {1.0 / TIMESTEP:g} rad/s, the rate of the physics steps"
+        )
     if task.product is None:
         raise OptionError("task.product", None, "execution carries a product: the task has none")
     if len(traj.t) < 2 or not np.all(np.diff(traj.t) > 0.0):

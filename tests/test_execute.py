@@ -61,7 +61,16 @@ def test_bad_input_is_refused_naming_the_field(elbow: tuple[qpmp.Task, qpmp.Traj
         execute(backwards, task)
     with pytest.raises(qpmp.OptionError, match="retime"):
         execute(qpmp.plan(task, method="qp"), task)
-    for gain in (0.0, -5.0, float("nan"), float("inf"), "60", True):  # NaN ran an unstable simulation
+    for gain in (
+        0.0,
+        -5.0,
+        float("nan"),
+        float("inf"),
+        1e308,
+        2e3,
+        "60",
+        True,
+    ):  # NaN, 1e308 ran an unstable simulation
         with pytest.raises(qpmp.OptionError, match="gain"):
             execute(timed, task, gain=gain)  # type: ignore[arg-type]
 
