@@ -137,6 +137,9 @@ def test_outputs_written(tmp_path: Path) -> None:
         (Part(families=()), "parts[0].families"),
         (SweepSpec(()), "parts"),
         ({"parts": [{"n": 2, "colour": "red"}]}, "parts[0].colour"),
+        ({"parts": [{"variants": [{"method": "qp", "options": 3}]}]}, "parts[0].variants[0].options"),
+        ({"infeasible_share": "half"}, "parts[0].infeasible_share"),
+        ({"time_limit": [60]}, "parts[0].time_limit"),
     ],
 )
 def test_bad_specs_refused_naming_the_field(spec: Any, field: str, tmp_path: Path) -> None:
