@@ -30,6 +30,7 @@ import mujoco
 import numpy as np
 
 from qpmp._typing import Array
+from qpmp.robot import Robot
 
 COLLISION_GROUP = 3
 SAMPLES = 1000  # configurations sampled for "always in contact"
@@ -147,7 +148,7 @@ def with_contact_section(mjcf: str, samples: int = SAMPLES, seed: int = SEED) ->
     """``mjcf`` (an MJCF document as text) with its ``<contact>`` element replaced by the computed
     allowed-collision list (inserted before ``</mujoco>`` if it had none)."""
     bare = _CONTACT.sub("", mjcf)
-    model = mujoco.MjModel.from_xml_string(bare)
+    model = Robot.from_xml(bare).model  # (a ModelError for text that is not a qpmp robot)
     lines = contact_section(allowed_collisions(model, samples, seed))
     head, tail = bare.rsplit("</mujoco>", 1)
     return head + "\n".join(lines) + "\n</mujoco>" + tail

@@ -158,11 +158,7 @@ class Robot:
                     robot,
                     f"not one of {SHIPPED_ROBOTS} and not an existing .xml MJCF file",
                 )
-        try:
-            model = mujoco.MjModel.from_xml_path(str(path))
-        except ValueError as exc:
-            raise ModelError("robot", str(path), f"MuJoCo could not load the model: {exc}") from exc
-        return cls(model, name=path.stem, path=path)
+        return cls(_compile(path, str(path)), name=path.stem, path=path)
 
     @classmethod
     def from_xml(cls, xml: str, name: str | None = None) -> Robot:
@@ -171,10 +167,7 @@ class Robot:
         of it cannot be saved: a task file refers to its robot's file."""
         if not isinstance(xml, str):
             raise ModelError("xml", type(xml).__name__, "expected MJCF text (a string)")
-        try:
-            model = mujoco.MjModel.from_xml_string(xml)
-        except ValueError as exc:
-            raise ModelError("robot", name or "xml", f"MuJoCo could not load the model: {exc}") from exc
+        model = _compile(xml, name or "xml")
         model_name = model.names.split(b"\0", 1)[0].decode()  # (the names start with the model's)
         return cls(model, name=name or model_name or "robot", xml=xml)
 
@@ -197,6 +190,14 @@ class Robot:
             raise ModelError("robot", where, "every joint must be a hinge (revolute) joint")
         if not np.all(m.jnt_limited):
             raise ModelError("robot", where, "every joint needs a range (position limits)")
+        for j in range(m.njnt):
+            low, high = (float(v) for v in m.jnt_range[j])
+            if not (np.isfinite(low) and np.isfinite(high) and low < high):
+                raise ModelError(
+                    "robot",
+                    where,
+                    f"joint {m.joint(j).name!r}: range [{low}, {high}] needs finite ends, lower < upper",
+                )
         if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, TOOL_SITE) < 0:
             raise ModelError("robot", where, f"no site named {TOOL_SITE!r} (the tool frame)")
         if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, "velocity_limit") < 0:
@@ -210,10 +211,17 @@ class Robot:
             if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, name) < 0:
                 continue
             values = np.asarray(m.numeric(name).data)
-            if values.shape != (m.njnt,) or not np.all(values > 0):
+            if values.shape != (m.njnt,) or not np.all((values > 0) & np.isfinite(values)):
                 raise ModelError(
-                    "robot", where, f"{name} needs {m.njnt} positive values, got {values.tolist()}"
+                    "robot", where, f"{name} needs {m.njnt} positive finite values, got {values.tolist()}"
                 )
+        if not np.any(m.geom_group == COLLISION_GROUP):
+            raise ModelError(
+                "robot",
+                where,
+                f"no collision geoms: qpmp checks the geoms in group {COLLISION_GROUP} "
+                "(spheres, capsules, boxes)",
+            )
 
     def _collision_geoms(self) -> list[CollisionGeom]:
         m = self.model
@@ -371,6 +379,17 @@ _PLANNED_FIELDS = (
     "jnt_range", "site_bodyid", "site_pos", "site_quat", "geom_type", "geom_bodyid", "geom_group",
     "geom_size", "geom_pos", "geom_quat", "exclude_signature", "numeric_adr", "numeric_data",
 )  # fmt: skip
+
+
+def _compile(source: str | Path, where: str) -> mujoco.MjModel:
+    """MuJoCo's model of MJCF text (a string) or of an MJCF file (a path), or a :class:`ModelError`
+    naming ``where`` with MuJoCo's reason."""
+    try:
+        if isinstance(source, Path):
+            return mujoco.MjModel.from_xml_path(str(source))
+        return mujoco.MjModel.from_xml_string(source)
+    except ValueError as exc:
+        raise ModelError("robot", where, f"MuJoCo could not load the model: {exc}") from exc
 
 
 def _fingerprint(model: mujoco.MjModel) -> str:

@@ -5,13 +5,14 @@ from __future__ import annotations
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
 import pytest
 
 import qpmp
-from qpmp.allowed_collisions import adjacent, allowed_collisions, excluded_body_pairs
+from qpmp.allowed_collisions import adjacent, allowed_collisions, excluded_body_pairs, with_contact_section
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
@@ -34,6 +35,22 @@ def test_elbow_and_test_arm_models_match_the_tool() -> None:
         check=False,
     )
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+@pytest.mark.parametrize(
+    ("edit", "problem"),
+    [
+        (lambda x: x.replace('size="0.06"', 'size="0"', 1), "MuJoCo could not load the model: Error: size 0"),
+        (lambda x: x.replace('axis="0 0 1"', 'type="slide" axis="0 0 1"', 1), "every joint must be a hinge"),
+    ],
+)
+def test_the_list_of_a_model_that_is_not_a_robot_is_a_model_error(edit: Any, problem: str) -> None:
+    """with_contact_section reads the model as a qpmp robot: MuJoCo's own errors and a joint it
+    cannot sample are ModelErrors (a ValueError from MuJoCo, or numpy's broadcast error, before)."""
+    text = (ROOT / "robots" / "elbow6.xml").read_text()
+    assert with_contact_section(text) == text  # the shipped model is its own list already
+    with pytest.raises(qpmp.ModelError, match=problem):
+        with_contact_section(edit(text))
 
 
 @pytest.mark.parametrize("name", ["elbow6", "baxter_left"])

@@ -308,12 +308,25 @@ def test_unknown_robot_is_a_typed_error() -> None:
             '<body><joint name="a" type="hinge"/><site name="tool"/><geom size="0.1"/></body>',
             "range",
         ),
+        (  # an open end (it reached numpy's sampling as an OverflowError)
+            '<body><joint name="a" type="hinge" range="-inf 1"/><site name="tool"/><geom size="0.1"/></body>',
+            r"range \[-inf, 1.0\] needs finite ends",
+        ),
+        (  # nothing in group 3 (a CollisionChecker's ValueError from numpy before)
+            '<body><joint name="a" type="hinge" range="-1 1"/><site name="tool"/><geom size="0.1"/></body>',
+            "no collision geoms: qpmp checks the geoms in group 3",
+        ),
+        (
+            '<body><joint name="a" type="hinge" range="-1 1"/><site name="tool"/><geom size="0.1" group="3"/>'
+            '</body></worldbody><custom><numeric name="acceleration_limit" data="inf"/></custom><worldbody>',
+            r"acceleration_limit needs 1 positive finite values, got \[inf\]",
+        ),
     ],
 )
 def test_unusable_mjcf_is_a_model_error(tmp_path: Path, body: str, problem: str) -> None:
     xml = tmp_path / "arm.xml"
     xml.write_text(
-        '<mujoco><custom><numeric name="velocity_limit" data="1"/></custom>'
+        '<mujoco><compiler angle="radian"/><custom><numeric name="velocity_limit" data="1"/></custom>'
         f"<worldbody>{body}</worldbody></mujoco>"
     )
     with pytest.raises(qpmp.ModelError, match=problem):
