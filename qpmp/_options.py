@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import numbers
 from collections.abc import Callable
@@ -56,3 +57,18 @@ def check_kinds(options: Any) -> None:
         value = getattr(options, f.name)
         if kind is not None and not kind[1](value):
             raise OptionError(f.name, value, f"must be {kind[0]}")
+
+
+def at_least(least: int) -> Callable[[str], int]:
+    """An argparse type: an integer of at least ``least`` (a command line's counts)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer (got {text!r})") from None
+        if value < least:
+            raise argparse.ArgumentTypeError(f"must be at least {least} (got {value})")
+        return value
+
+    return parse

@@ -39,6 +39,7 @@ from qpsolvers.warnings import SparseConversionWarning
 
 import qpmp
 from qpmp import summary
+from qpmp._options import at_least
 from qpmp._typing import Array
 from qpmp.errors import OptionError
 from qpmp.methods import METHODS, Method
@@ -201,26 +202,11 @@ def measure(
     return {name: np.array(values) * 1e6 for name, values in samples.items()}
 
 
-def _count(least: int) -> Callable[[str], int]:
-    """An argparse type: an integer of at least ``least``."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer (got {text!r})") from None
-        if value < least:
-            raise argparse.ArgumentTypeError(f"must be at least {least} (got {value})")
-        return value
-
-    return parse
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The benchmark's command-line options (shared by ``qpmp bench``)."""
-    parser.add_argument("--rounds", type=_count(1), default=5, help="interleaved rounds (default 5)")
+    parser.add_argument("--rounds", type=at_least(1), default=5, help="interleaved rounds (default 5)")
     parser.add_argument(
-        "--states", type=_count(0), default=200, help="consecutive states (0: the whole plan)"
+        "--states", type=at_least(0), default=200, help="consecutive states (0: the whole plan)"
     )
     parser.add_argument("--out", type=Path, default=None, help="also write the tables as Markdown here")
     parser.add_argument(

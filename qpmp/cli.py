@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 import qpmp
 from qpmp import bench, bench_plans, results, summary
-from qpmp._options import option_help
+from qpmp._options import at_least, option_help
 from qpmp.errors import OptionError, QpmpError, TaskFileError
 from qpmp.evaluate import evaluate
 from qpmp.methods import METHODS
@@ -128,10 +128,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--tasks", nargs="+", default=list(results.COMPARE_TASKS), help="task names or TOML files")
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
-    p.add_argument("--frames", type=int, default=40, help="frames per animation (default 40)")
+    p.add_argument("--frames", type=at_least(2), default=40, help="frames per animation (default 40)")
     p.add_argument("--size", default="320x240", help="render size WIDTHxHEIGHT (default 320x240)")
     p.add_argument("--no-render", action="store_true", help="skip MuJoCo renders (key moments, GIFs)")
-    p.add_argument("--repeat", type=int, default=1, help="plans per run; median planning time reported")
+    p.add_argument(
+        "--repeat", type=at_least(1), default=1, help="plans per run; median planning time reported"
+    )
     p.add_argument("--readme", type=Path, default=None, help="also rewrite this file's headline table")
     p.set_defaults(run=_compare)
 
@@ -150,7 +152,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("trajectory", type=Path, help="a .npz file written by qpmp plan")
     p.add_argument("--out", type=_folder, default=None, help="output folder (default: next to the file)")
     p.add_argument("--task", default=None, help="the task (default: the one saved in the file)")
-    p.add_argument("--frames", type=int, default=40)
+    p.add_argument("--frames", type=at_least(2), default=40)
     p.add_argument("--size", default="320x240")
     p.set_defaults(run=_render)
 
@@ -214,8 +216,6 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    if args.repeat < 1:
-        raise OptionError("--repeat", args.repeat, "must be at least 1")
     tasks = [Task.load(name) for name in args.tasks]
     out: Path = args.out
     runs = results.compare(
@@ -421,6 +421,8 @@ def _options(pairs: Sequence[str]) -> dict[str, Any]:
         key, sep, value = pair.partition("=")
         if not sep or not key:
             raise OptionError("option", pair, "expected key=value, e.g. tau=0.02")
+        if key in options:
+            raise OptionError(key, value, f"given twice (first as {key}={options[key]!r})")
         options[key] = _option_value(value)
     return options
 

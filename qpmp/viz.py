@@ -207,11 +207,19 @@ def animation(
     traj: Trajectory, task: Task, path: str | Path, frames: int = 40, width: int = 320, height: int = 240
 ) -> Path:
     """An animated GIF of the run with ``frames`` frames, timed to the trajectory."""
-    rows = np.unique(np.linspace(0, len(traj.q) - 1, max(2, frames)).round().astype(int))
+    rows = _frame_rows(len(traj.q), frames)
     carrying = carried_rows(traj, task)
     with SceneRenderer(task, width, height) as scene:
         images = [Image.fromarray(scene.frame(traj.q[r], bool(carrying[r]))) for r in rows]
     return _save_gif(images, float(traj.t[-1]), path)
+
+
+def _frame_rows(count: int, frames: int) -> NDArray[np.intp]:
+    """``frames`` rows spread evenly over ``count`` (fewer where rows repeat); an :class:`OptionError`
+    for fewer than 2 frames."""
+    if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 2:
+        raise OptionError("frames", frames, "an animation needs an integer of at least 2 frames")
+    return np.unique(np.linspace(0, count - 1, frames).round().astype(np.intp))
 
 
 def _save_gif(images: list[Image.Image], seconds: float, path: str | Path) -> Path:
@@ -228,7 +236,7 @@ def execution_animation(
 ) -> Path:
     """An animated GIF of a physics execution (:func:`qpmp.execute`): the arm, the product and the
     production lines as the simulation had them, until the product came to rest."""
-    rows = np.unique(np.linspace(0, len(run.frames_t) - 1, max(2, frames)).round().astype(int))
+    rows = _frame_rows(len(run.frames_t), frames)
     spec, _ = execution_spec(task)
     with SceneRenderer(task, width, height, spec) as scene:
         images = [Image.fromarray(scene.frame(run.frames_qpos[r])) for r in rows]

@@ -298,12 +298,14 @@ def test_the_cli_reports_bad_input_without_a_traceback(tmp_path: Path) -> None:
         ("d_safe=nan", "d_safe: must be >= 0 (got nan)"),
         ("tau=abc", "tau: must be a number (got 'abc')"),
         ("self_collision=yes", "self_collision: must be true or false (got 'yes')"),
+        ("tau=0.01 tau=0.02", "tau: given twice (first as tau=0.01) (got '0.02')"),  # the last won
     ],
 )
 def test_the_cli_names_a_bad_option_value(word: str, message: str) -> None:
-    """``nan`` and ``inf`` are read as numbers, other words as text, and the option's check names them."""
+    """``nan`` and ``inf`` are read as numbers, other words as text, and the option's check names
+    them; an option given twice is refused rather than the last one taken."""
     result = subprocess.run(
-        [sys.executable, "-m", "qpmp", "plan", "report_elbow", "--method", "qp", word],
+        [sys.executable, "-m", "qpmp", "plan", "report_elbow", "--method", "qp", *word.split()],
         capture_output=True,
         text=True,
     )

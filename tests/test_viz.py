@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +56,21 @@ def test_renders_need_whole_positive_sizes(tmp_path: Path) -> None:
         with pytest.raises(qpmp.OptionError, match=r"width|height"):
             width, height = size
             viz.animation(traj, task, tmp_path / "a.gif", frames=2, width=width, height=height)  # type: ignore[arg-type]
+
+
+def test_an_animation_needs_two_frames_or_more(tmp_path: Path) -> None:
+    """Fewer frames were taken as two without a word (``qpmp compare --frames -1`` ran)."""
+    traj, task = tiny()
+    for frames in (1, 0, -1, 2.5, True):
+        with pytest.raises(qpmp.OptionError, match="frames"):
+            viz.animation(traj, task, tmp_path / "a.gif", frames=frames)  # type: ignore[arg-type]
+    result = subprocess.run(
+        [sys.executable, "-m", "qpmp", "compare", "--frames", "1", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 2 and "--frames: must be at least 2 (got 1)" in result.stderr
+    assert not (tmp_path / "results.md").exists()
 
 
 def test_figures_of_a_task_without_obstacles(tmp_path: Path) -> None:
