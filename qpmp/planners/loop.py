@@ -185,7 +185,7 @@ class LoopOptions:
     stall_time: float = option(1.0, "s without progress before STALLED")
     stall_rtol: float = option(1e-3, "progress: relative drop of d + φ below the best so far ...")
     stall_motion: float = option(0.05, "rad: ... or any joint moving this far (reconfiguring)")
-    dt: float = option(0.01, "s per step: the time axis and the velocity limits")
+    dt: float = option(0.01, "s per step (at most 1): the time axis and the velocity limits")
     via_steps: int = option(
         10, "steps that carry the last step across a via point (0: the report's plain switch)"
     )

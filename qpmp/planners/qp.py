@@ -81,8 +81,8 @@ CHOLESKY_MIN_DIAGONAL = 1e-8
 class QpOptions:
     """Options of the QP step rule (defaults and reasons in docs/method.md)."""
 
-    w_pos: float = option(1.0, "weight of the tool-position error (per metre)")
-    w_rot: float = option(3.0, "weight of the orientation error (per radian)")
+    w_pos: float = option(1.0, "weight of the tool-position error (per metre; at most 1e12)")
+    w_rot: float = option(3.0, "weight of the orientation error (per radian; at most 1e12)")
     damping: float = option(1e-4, "λ: weight of |Δθ|² in the objective (added to the normal equations)")
     limit_margin: float = option(0.02, "rad: joints stay this far inside their position limits")
     d_safe: float = option(0.02, "m: safety distance of the obstacle rows (robot and product to the scene)")
@@ -118,7 +118,9 @@ class QpOptions:
     )
     escape_time: float = option(30.0, "s: wall-clock cap of one escape's search (per planner)")
     escape_seed: int = option(0, "seed of OMPL's RNG and of the IK seeds (plans stay bitwise repeatable)")
-    escape_resolution: float = option(0.02, "rad: the escape checks motions at this joint-space resolution")
+    escape_resolution: float = option(
+        0.02, "rad (at least 1e-4): the escape checks motions at this joint-space resolution"
+    )
     carry_tilt: float = option(
         float(np.radians(10.0)), "rad: an escape may tilt the carried product this much beyond its ends"
     )
