@@ -313,6 +313,52 @@ def test_the_cli_names_a_bad_option_value(word: str, message: str) -> None:
     assert result.stderr.strip() == f"qpmp: error: {message}"
 
 
+ODD_VALUES: tuple[Any, ...] = (
+    None,
+    "x",
+    -1,
+    0,
+    1e-12,
+    1e308,
+    np.nan,
+    np.inf,
+    [],
+    True,
+    0.5,
+    2,
+    10**12,
+    "none",
+)
+
+
+@pytest.mark.parametrize("method", ["bmatrix", "qp"])
+def test_odd_option_values_give_a_typed_error_or_a_finite_plan(method: str) -> None:
+    """Every option of the method, one at a time, set to odd values (0, negative, tiny, huge, NaN,
+    inf, text, a list, a bool, None): each is refused with an InputError naming that option (or,
+    for the B-matrix rule, a SingularityError: every start is singular to singular_cond = 2), or
+    planned, within the budget, with finite joints and an evaluation. This found NaN steps taken
+    silently, overflows (stall_time, via_growth), a hang (escape_resolution) and a MemoryError (dt)."""
+    task = qpmp.Task.load("report_elbow")
+    names = sorted(qpmp.methods.get(method).option_names() - {"schedule", "constraints"})
+    planned = 0
+    for name in names:
+        for value in ODD_VALUES:
+            t0 = time.perf_counter()
+            try:
+                traj = qpmp.plan(task, method, **{name: value})
+            except qpmp.SingularityError:
+                assert (method, name) == ("bmatrix", "singular_cond")
+                continue
+            except qpmp.InputError as exc:
+                assert name in str(exc) and isinstance(exc, ValueError)  # (or the option it must exceed)
+                continue
+            assert time.perf_counter() - t0 < 60.0, (name, value)
+            assert isinstance(traj.status, qpmp.Status) and np.isfinite(traj.q).all(), (name, value)
+            qpmp.evaluate(traj, task)
+            planned += 1
+    assert planned >= 20  # the accepted values were planned, not only refused
+
+
 @pytest.mark.parametrize("robot_name", ["elbow6", "baxter_left"])
 def test_a_start_in_collision_names_the_deepest_overlap(robot_name: str) -> None:
     """The QP's set-up measures the start only where the pre-filter allows an overlap; the pair and

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import re
 import sys
 import time
 import weakref
@@ -174,6 +175,17 @@ def test_an_escape_that_times_out_says_so() -> None:
     traj = qpmp.plan(task, method="qp", escape_time=1e-6)
     assert traj.status is qpmp.Status.ESCAPE_TIMEOUT
     assert "found no path" in traj.message
+
+
+def test_an_escape_path_of_too_many_steps_ends_the_segment_at_once() -> None:
+    """At dt = 1e-12 s the escape's path would take some 8e11 steps within the velocity limits: the
+    segment ends STEP_BUDGET saying so (sampling it ran the machine out of memory)."""
+    task = qpmp.Task.load("report_elbow")
+    t0 = time.perf_counter()
+    traj = qpmp.plan(task, method="qp", dt=1e-12)
+    assert time.perf_counter() - t0 < 30.0
+    assert traj.status is qpmp.Status.STEP_BUDGET
+    assert re.search(r"the escape's path takes \d{9,} steps of 1e-12 s .* more than 100000", traj.message)
 
 
 def test_the_escape_budget_is_work_not_time(direct_elbow: tuple) -> None:

@@ -54,6 +54,14 @@ def test_the_joint_step_turns_gradually_through_a_via_point() -> None:
                 assert around < bound
 
 
+def test_a_growth_cap_too_large_to_compute_caps_nothing() -> None:
+    """via_growth = 1e308: its powers overflow (an OverflowError before); it caps nothing, as a cap of
+    1e30 a step does not on this plan, so the plans are the same."""
+    task = qpmp.Task.load("report_elbow")
+    huge = qpmp.plan(task, method="bmatrix", via_growth=1e308)
+    np.testing.assert_array_equal(huge.q, qpmp.plan(task, method="bmatrix", via_growth=1e30).q)
+
+
 def test_via_options_are_checked() -> None:
     task = qpmp.Task.load("report_elbow")
     with pytest.raises(qpmp.OptionError, match="via_steps"):

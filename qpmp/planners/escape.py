@@ -78,6 +78,7 @@ SPEED_FRACTION = 0.95  # sampled escape steps use at most this share of each vel
 SAMPLE_TRIES = 20  # random configurations tried per IK seed for a valid one
 RETRACE_STARTS = 8  # earlier rows of the plan offered to the planner as start states
 RESOLUTION = 0.02  # rad between motion checks (the escape's default)
+MAX_ESCAPE_ROWS = 100_000  # steps of one escape's sampled path (1000 s at dt = 0.01 s)
 MIN_RESOLUTION = 1e-4  # rad: finer, one motion across a joint space of 10 rad makes 1e5 state tests,
 # five default search budgets, between two of OMPL's looks at its termination condition
 RECHECK_REFINE = 4  # a path failing the dense re-check is planned again this much finer
@@ -595,11 +596,19 @@ class OmplEscape:
         return [np.array([st[i] for i in range(self.robot.n)]) for st in states], elapsed, tried
 
     def _sample(self, path: list[Array], dt: float) -> Array:
-        """The path at ``dt``: each edge in equal steps, every joint within its velocity limit."""
+        """The path at ``dt``: each edge in equal steps, every joint within its velocity limit; a
+        :class:`StepFailed` (STEP_BUDGET) where that takes more than MAX_ESCAPE_ROWS steps."""
         step = SPEED_FRACTION * self.robot.velocity_limit * dt
+        edges = list(pairwise(path))
+        counts = [max(1, int(np.ceil(np.max(np.abs(b - a) / step)))) for a, b in edges]
+        if sum(counts) > MAX_ESCAPE_ROWS:
+            raise StepFailed(
+                Status.STEP_BUDGET,
+                f"the escape's path takes {sum(counts)} steps of {dt:g} s within the joint velocity "
+                f"limits, more than {MAX_ESCAPE_ROWS}",
+            )
         out = []
-        for a, b in pairwise(path):
-            k = max(1, int(np.ceil(np.max(np.abs(b - a) / step))))
+        for (a, b), k in zip(edges, counts, strict=True):
             out += [a + (b - a) * (i / k) for i in range(1, k + 1)]
         return np.array(out).reshape(-1, self.robot.n)
 

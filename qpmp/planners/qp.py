@@ -191,7 +191,10 @@ class QpOptions:
                     name, value, "must be a positive integer" if least else "must be a non-negative integer"
                 )
         CollisionSettings(self.d_safe, self.d_influence, self.gain)
-        CollisionSettings(self.d_safe_self, self.d_influence, self.gain)
+        if not (np.isfinite(self.d_safe_self) and 0.0 <= self.d_safe_self < self.d_influence):
+            raise OptionError(  # (as CollisionSettings checks d_safe, under this option's name)
+                "d_safe_self", self.d_safe_self, f"must be >= 0 and below d_influence = {self.d_influence}"
+            )
 
     @property
     def backend(self) -> str:

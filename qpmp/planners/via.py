@@ -57,7 +57,10 @@ class ViaPass:
             last[3:] *= -1.0
         u = request.beta * request.delta_gamma
         size, last_size = _norm(u), _norm(last)
-        cap = last_size * self.growth ** (self.j + 1)
+        try:
+            cap = last_size * self.growth ** (self.j + 1)
+        except OverflowError:  # a growth so large that it caps nothing
+            cap = math.inf
         shorten = 1.0
         if size > cap:
             shorten = cap / size
