@@ -32,6 +32,8 @@ class Box:
     name: str = ""
 
     def __init__(self, center: ArrayLike, size: ArrayLike, name: str = "") -> None:
+        if not isinstance(name, str):
+            raise ObstacleError("obstacle.name", name, "expected a string")
         label = f"obstacle {name!r}" if name else "obstacle"
         c = _vector3(center, f"{label}.center")
         s = _vector3(size, f"{label}.size")

@@ -108,6 +108,8 @@ class Task:
         self._check_start_limits()
         if isinstance(waypoints, np.ndarray) and waypoints.ndim == 2:
             raise PoseError("waypoints", waypoints, "expected a sequence of 4x4 poses, not one matrix")
+        if not isinstance(waypoints, (Sequence, np.ndarray)) or isinstance(waypoints, str):
+            raise PoseError("waypoints", waypoints, "expected a sequence of 4x4 poses")
         if len(waypoints) == 0:
             raise PoseError("waypoints", list(waypoints), "a task needs at least one waypoint")
         self.waypoints = [check_pose(T, f"waypoints[{k}]") for k, T in enumerate(waypoints)]
@@ -121,9 +123,17 @@ class Task:
         if not isinstance(name, str):
             raise TaskFileError("name", name, "expected a string")
         self.name = name
+        if waypoint_names is not None and (
+            not isinstance(waypoint_names, Sequence)
+            or isinstance(waypoint_names, str)
+            or not all(isinstance(w, str) for w in waypoint_names)
+        ):
+            raise TaskFileError("waypoint_names", waypoint_names, "expected a list of names (strings)")
         names = list(waypoint_names) if waypoint_names is not None else []
         if waypoint_names is not None and len(names) != len(self.waypoints):
             raise TaskFileError("waypoint_names", names, f"expected {len(self.waypoints)} names")
+        if len(set(names)) != len(names):
+            raise TaskFileError("waypoint_names", names, "names must be distinct (a product refers to them)")
         self.waypoint_names = names or [f"waypoint{k}" for k in range(len(self.waypoints))]
         if product is not None and not isinstance(product, Product):
             raise TaskFileError("product", product, "expected a qpmp.Product")

@@ -239,6 +239,26 @@ CASES: dict[str, tuple[Callable[[Path], object], type[Exception], str]] = {
         qpmp.OptionError,
         "qpmp.Robot",
     ),
+    "waypoints that are one number": (
+        lambda _: task(waypoints=0.5),
+        qpmp.PoseError,
+        "waypoints: expected a sequence of 4x4 poses",
+    ),
+    "waypoint names that are not text": (
+        lambda _: task(waypoints=[pose(), pose((0.4, 0.9, 0.6))], waypoint_names=3),
+        qpmp.TaskFileError,
+        "waypoint_names: expected a list of names",
+    ),
+    "the same waypoint name twice": (
+        lambda _: task(waypoints=[pose(), pose((0.4, 0.9, 0.6))], waypoint_names=["a", "a"]),
+        qpmp.TaskFileError,
+        "names must be distinct",
+    ),
+    "an obstacle name that is not text": (
+        lambda _: qpmp.Box((0, 0, 0), (1, 1, 1), name=np.zeros((2, 2))),  # type: ignore[arg-type]
+        qpmp.ObstacleError,
+        "obstacle.name: expected a string",
+    ),
     "task name to plan": (
         lambda _: qpmp.plan("report_elbow"),  # type: ignore[arg-type]
         qpmp.OptionError,
