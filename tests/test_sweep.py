@@ -167,6 +167,17 @@ def test_an_output_that_is_a_file_is_refused(tmp_path: Path) -> None:
     assert info.value.field == "out" and taken.read_text() == "mine"
 
 
+@pytest.mark.parametrize(
+    ("argument", "value"), [("out", 3), ("resume", "yes"), ("plots", 1), ("progress", "no")]
+)
+def test_sweep_arguments_of_the_wrong_kind_are_refused(argument: str, value: Any, tmp_path: Path) -> None:
+    """An ``out`` that is not a path raised TypeError from pathlib; a switch given as text or a
+    number was read by its truth (``progress="no"`` showed the bar)."""
+    with pytest.raises(qpmp.OptionError) as info:
+        qpmp.sweep(Part(n=1), workers=1, **{"out": tmp_path / "out", "progress": False, argument: value})
+    assert info.value.field == argument and not (tmp_path / "out").exists()
+
+
 def test_cli_refuses_bad_spec_with_exit_2(tmp_path: Path) -> None:
     for args in (
         ["--n", "0"],

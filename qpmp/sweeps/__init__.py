@@ -13,6 +13,7 @@ finish (``resume=True`` continues a killed sweep) and the folder gets ``rows.par
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -76,6 +77,15 @@ def sweep(
     tasks. ``progress``: a progress bar with ETA (``None``: when writing to a terminal).
     """
     checked = as_spec(spec)
+    for name, value, kinds in (
+        ("resume", resume, (bool,)),
+        ("plots", plots, (bool,)),
+        ("progress", progress, (bool, type(None))),
+    ):
+        if not isinstance(value, kinds):
+            raise OptionError(name, value, "expected true or false" + (" or None" if len(kinds) > 1 else ""))
+    if out is not None and not isinstance(out, (str, os.PathLike)):
+        raise OptionError("out", out, "expected a folder (a path)")
     if resume and out is None:
         raise OptionError("resume", resume, "needs the output folder of the sweep to resume (out=)")
     store = Store(Path(out)) if out is not None else None
