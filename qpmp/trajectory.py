@@ -114,6 +114,11 @@ class Trajectory:
 
         ``d``, ``phi``, ``tau`` and ``beta`` are NaN: no waypoints are known here.
         """
+        if not isinstance(robot, Robot):
+            raise OptionError("robot", robot, "expected a qpmp.Robot")
+        for name, text in (("task", task), ("method", method)):
+            if not isinstance(text, str):
+                raise OptionError(name, text, "expected a string")
         try:
             path = np.array(q, dtype=float)
         except (TypeError, ValueError):
@@ -122,10 +127,10 @@ class Trajectory:
             raise JointError("q", q, f"expected an (m+1, {robot.n}) joint path")
         if not np.all(np.isfinite(path)):
             raise JointError("q", q, "joint values must be finite")
-        if not is_number(dt) or not (0.0 < dt < np.inf):
-            raise OptionError("dt", dt, "expected a positive finite time step (s)")
-        dt = float(dt)
         rows = len(path)
+        if not is_number(dt) or not (dt > 0.0 and np.isfinite(dt * rows)):
+            raise OptionError("dt", dt, "expected a positive time step (s), finite over the path's rows")
+        dt = float(dt)
         seg = np.zeros(rows, dtype=np.intp) if segment is None else _segments(segment, rows)
         nan = np.full(rows, np.nan)
         return cls(

@@ -129,9 +129,22 @@ def test_timing_breakdown_recorded_and_saved(tmp_path: Path) -> None:
     assert bm.ik_time == 0.0 and bm.setup_time < 0.01
 
 
-@pytest.mark.parametrize("dt", [0.0, -0.01, float("nan"), float("inf"), "0.01", True])
+@pytest.mark.parametrize(
+    ("arguments", "field"),
+    [({"robot": "elbow6"}, "robot"), ({"task": 3}, "task"), ({"method": None}, "method")],
+)
+def test_a_joint_path_needs_a_robot_and_names(arguments: dict, field: str) -> None:
+    """A robot's name where a Robot is expected raised AttributeError."""
+    given = {"robot": qpmp.Robot.load("elbow6"), "q": np.zeros((3, 6)), **arguments}
+    with pytest.raises(qpmp.OptionError) as info:
+        qpmp.Trajectory.from_joint_path(**given)
+    assert info.value.field == field
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.01, float("nan"), float("inf"), 1e308, "0.01", True])
 def test_a_joint_path_needs_a_positive_time_step(dt: object) -> None:
-    """dt = 0 or NaN gave a trajectory whose times were all 0 or NaN, silently."""
+    """dt = 0 or NaN gave a trajectory whose times were all 0 or NaN, silently (1e308: inf from the
+    third row)."""
     robot = qpmp.Robot.load("elbow6")
     with pytest.raises(qpmp.OptionError, match="dt"):
         qpmp.Trajectory.from_joint_path(robot, np.zeros((3, 6)), dt=dt)  # type: ignore[arg-type]
