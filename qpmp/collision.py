@@ -38,6 +38,7 @@ import fcl
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from qpmp._options import is_number
 from qpmp._typing import Array
 from qpmp.errors import OptionError
 from qpmp.robot import CollisionGeom, Robot
@@ -228,6 +229,34 @@ class GeomPoses:
         return self.pos, self.rot
 
 
+def check_query(
+    robot: Robot, q: ArrayLike, max_distance: float, carrying: bool, pairs: ArrayLike | None, n_pairs: int
+) -> tuple[Array, NDArray[np.intp] | None]:
+    """The arguments of a checker's ``distances``, checked (a :class:`JointError` or an
+    :class:`OptionError` naming the argument): ``q`` as joints, ``pairs`` as indices (or None)."""
+    arr = robot.check_joints(q, "q")
+    if not is_number(max_distance) or np.isnan(max_distance):
+        raise OptionError("max_distance", max_distance, "expected a distance in m (inf: every pair exact)")
+    if not isinstance(carrying, (bool, np.bool_)):
+        raise OptionError("carrying", carrying, "expected true or false")
+    if pairs is None:
+        return arr, None
+    try:
+        index = np.asarray(pairs)
+    except (TypeError, ValueError):  # (ragged)
+        index = np.zeros((0, 0))
+    whole = index.size == 0 or np.issubdtype(index.dtype, np.integer)
+    if index.ndim != 1 or not whole or (index.size and not (index.min() >= 0 and index.max() < n_pairs)):
+        raise OptionError("pairs", pairs, f"expected a list of pair indices from 0 to {n_pairs - 1}")
+    return arr, index.astype(np.intp)
+
+
+def check_product(product: object) -> None:
+    """An :class:`OptionError` unless ``product`` is a :class:`Product` or None."""
+    if product is not None and not isinstance(product, Product):
+        raise OptionError("product", product, "expected a qpmp.Product or None")
+
+
 def box_face_normal(box: Box, point: ArrayLike) -> Array:
     """Outward unit normal of the face of ``box`` nearest to ``point``."""
     local = (np.asarray(point, dtype=float) - box.center) / box.half
@@ -257,6 +286,7 @@ class CollisionChecker:
     ) -> None:
         if not isinstance(robot, Robot):
             raise OptionError("robot", robot, "expected a qpmp.Robot")
+        check_product(product)
         self.robot = robot
         self.obstacles = tuple(check_boxes(obstacles))
         self.product = product
@@ -433,14 +463,27 @@ class CollisionChecker:
         q: ArrayLike,
         max_distance: float = np.inf,
         carrying: bool = False,
-        pairs: NDArray[np.intp] | None = None,
+        pairs: ArrayLike | None = None,
     ) -> Distances:
         """Signed distance, witness points and normal of every pair at ``q``.
 
         Pairs whose pre-filter bound is at least ``max_distance`` (and positive) are not sent to FCL.
         The product's pairs are measured only when ``carrying``; otherwise they read ``inf``. With
         ``pairs`` (indices), only those are measured; the others read ``inf`` (``exact`` False).
+        The arguments are checked (:func:`check_query`); :meth:`measure` is the same without the
+        checks, for the planner's calls of every step.
         """
+        arr, index = check_query(self.robot, q, max_distance, carrying, pairs, self.n_pairs)
+        return self.measure(arr, max_distance, carrying, index)
+
+    def measure(
+        self,
+        q: ArrayLike,
+        max_distance: float = np.inf,
+        carrying: bool = False,
+        pairs: NDArray[np.intp] | None = None,
+    ) -> Distances:
+        """:meth:`distances` without checking its arguments."""
         if pairs is not None and not len(pairs):  # nothing to measure: no forward kinematics
             return self._distances(self._poses.pos, self._poses.rot, max_distance, carrying, pairs=pairs)
         pos, rot = self.geom_poses(q)

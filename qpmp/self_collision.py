@@ -33,10 +33,13 @@ from qpmp.allowed_collisions import adjacent, excluded_body_pairs
 from qpmp.collision import (
     CollisionChecker,
     GeomPoses,
+    check_product,
+    check_query,
     core_shapes,
     fcl_distance,
     product_geom,
 )
+from qpmp.errors import OptionError
 from qpmp.robot import Robot
 from qpmp.scene import Box, Product
 
@@ -199,6 +202,9 @@ class SelfCollisionChecker:
     """Distances of the counted self and own-body pairs of one robot (and its carried product)."""
 
     def __init__(self, robot: Robot, product: Product | None = None) -> None:
+        if not isinstance(robot, Robot):
+            raise OptionError("robot", robot, "expected a qpmp.Robot")
+        check_product(product)
         self.robot = robot
         self.product = product
         geoms = [*robot.collision_geoms, *([product_geom(robot, product)] if product is not None else [])]
@@ -284,13 +290,29 @@ class SelfCollisionChecker:
         q: ArrayLike,
         max_distance: float = np.inf,
         carrying: bool = False,
-        pairs: NDArray[np.intp] | None = None,
+        pairs: ArrayLike | None = None,
         witnesses: bool = True,
     ) -> PairDistances:
         """Signed distance, witness points and normal of every counted pair at ``q``; the product's
         pairs only when ``carrying`` (``inf`` otherwise). With ``pairs`` (indices), only those are
         measured; the others read ``inf`` (``exact`` False). Without ``witnesses`` the capsule
-        pairs' witness points and normals are left NaN (the distances are the same)."""
+        pairs' witness points and normals are left NaN (the distances are the same). The arguments
+        are checked (:func:`qpmp.collision.check_query`); :meth:`measure` is the same without the
+        checks, for the planner's calls of every step."""
+        arr, index = check_query(self.robot, q, max_distance, carrying, pairs, self.n_pairs)
+        if not isinstance(witnesses, (bool, np.bool_)):
+            raise OptionError("witnesses", witnesses, "expected true or false")
+        return self.measure(arr, max_distance, carrying, index, witnesses)
+
+    def measure(
+        self,
+        q: ArrayLike,
+        max_distance: float = np.inf,
+        carrying: bool = False,
+        pairs: NDArray[np.intp] | None = None,
+        witnesses: bool = True,
+    ) -> PairDistances:
+        """:meth:`distances` without checking its arguments."""
         P = len(self.a)
         distance, exact = np.full(P, np.inf), np.zeros(P, dtype=bool)
         witness = np.full((3, P, 3), np.nan)
@@ -391,7 +413,7 @@ class SelfCollisionChecker:
         if not pairs.size:
             return smallest
         if len(pairs) > FEW_PAIRS:  # the arrays' arithmetic of :meth:`distances`
-            return min(smallest, self.distances(q, below, carrying, pairs, witnesses=False).min_distance())
+            return min(smallest, self.measure(q, below, carrying, pairs, witnesses=False).min_distance())
         return min(smallest, self._smallest_few(pairs, pos, rot, max(below, 0.0)))
 
     def _smallest_few(self, pairs: NDArray[np.intp], pos: Array, rot: Array, cutoff: float) -> float:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import mujoco
 import numpy as np
 import pytest
@@ -9,6 +11,7 @@ import pytest
 import qpmp
 from qpmp.collision import CollisionChecker
 from qpmp.scene import scene_model
+from qpmp.self_collision import SelfCollisionChecker
 from tests.conftest import check_near_pairs, check_pair_subset_queries, check_smallest_distance
 
 OBSTACLES = [
@@ -271,3 +274,45 @@ def test_the_smallest_distance_is_the_full_querys_below_its_threshold(task_name:
     task = qpmp.Task.load(task_name)
     checker = CollisionChecker(task.robot, task.obstacles, task.product, moving_only=True)
     check_smallest_distance(checker, task.robot, seed=17)
+
+
+@pytest.mark.parametrize(
+    ("arguments", "field"),
+    [
+        ({"q": "x"}, "q"),
+        ({"q": [0.1] * 5}, "q"),
+        ({"q": [np.nan] * 6}, "q"),
+        ({"max_distance": None}, "max_distance"),
+        ({"max_distance": np.nan}, "max_distance"),
+        ({"carrying": np.zeros(2)}, "carrying"),
+        ({"pairs": 3}, "pairs"),
+        ({"pairs": [0.5]}, "pairs"),
+        ({"pairs": [-1]}, "pairs"),  # (it measured the last pair)
+        ({"pairs": [10_000]}, "pairs"),
+        ({"witnesses": "no"}, "witnesses"),  # (the own-body checker's switch)
+    ],
+)
+def test_public_distance_queries_name_a_bad_argument(
+    elbow: qpmp.Robot, arguments: dict[str, Any], field: str
+) -> None:
+    """Both checkers' ``distances`` check what they are given (numpy's TypeError, ValueError or
+    IndexError from deep inside before); ``measure`` is the same query unchecked, bit for bit."""
+    task = qpmp.Task.load("report_elbow")
+    obstacles = CollisionChecker(elbow, task.obstacles, task.product)
+    own = SelfCollisionChecker(elbow, task.product)
+    for checker in (own,) if "witnesses" in arguments else (obstacles, own):
+        with pytest.raises(qpmp.InputError) as info:
+            checker.distances(**{"q": task.start, **arguments})
+        assert info.value.field == field
+        checked = checker.distances(task.start, 0.1, True, [0, 2])
+        np.testing.assert_array_equal(
+            checked.distance, checker.measure(task.start, 0.1, True, np.array([0, 2])).distance
+        )
+
+
+def test_a_checker_needs_a_product_or_none(elbow: qpmp.Robot) -> None:
+    """(A product's name raised AttributeError.)"""
+    with pytest.raises(qpmp.OptionError, match="product"):
+        CollisionChecker(elbow, [], product="cube")  # type: ignore[arg-type]
+    with pytest.raises(qpmp.OptionError, match="product"):
+        SelfCollisionChecker(elbow, "cube")  # type: ignore[arg-type]

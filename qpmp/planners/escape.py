@@ -147,11 +147,11 @@ class StateValidity:
 
     def _obstacle_distances(self, q: Array, carrying: bool) -> Distances:
         """Obstacle pairs, refined up to ``d_safe`` plus 1 mm."""
-        return self.obstacles.distances(q, max_distance=self.d_safe + 1e-3, carrying=carrying)
+        return self.obstacles.measure(q, max_distance=self.d_safe + 1e-3, carrying=carrying)
 
     def _own_distances(self, q: Array, carrying: bool) -> PairDistances:
         """Own-body and self pairs, refined up to ``d_self`` plus 1 mm."""
-        return self.own.distances(q, max_distance=self.d_self + 1e-3, carrying=carrying)
+        return self.own.measure(q, max_distance=self.d_self + 1e-3, carrying=carrying)
 
     def _smallest_obstacle(self, q: Array, carrying: bool) -> float:
         """The smallest obstacle distance where below ``d_safe`` plus 1 mm (at least that

@@ -395,7 +395,7 @@ class CollisionRows(PairRows[Distances]):
             np.full(c.n_pairs, -1, dtype=np.intp),
         )
         self.cache = PairDistanceCache(
-            c.distances, c.geom_poses, motion, self.settings.d_influence, c.pair_bounds, lazy=True
+            c.measure, c.geom_poses, motion, self.settings.d_influence, c.pair_bounds, lazy=True
         )
 
     @property
@@ -634,7 +634,7 @@ class SelfCollisionRows(PairRows[PairDistances]):
             c.b,
         )
         self.cache = PairDistanceCache(
-            c.distances, c.geom_poses, motion, self.settings.d_influence, c.pair_bounds, cull=True
+            c.measure, c.geom_poses, motion, self.settings.d_influence, c.pair_bounds, cull=True
         )
 
     @property
