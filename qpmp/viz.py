@@ -9,7 +9,8 @@ OSMesa when there is no display).
 from __future__ import annotations
 
 import numbers
-from collections.abc import Sequence
+import os
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,13 +23,14 @@ from numpy.typing import NDArray
 from PIL import Image
 
 from qpmp._gl import render_problem
+from qpmp._options import is_number
 from qpmp._typing import Array
 from qpmp.errors import OptionError, RenderError
 from qpmp.evaluate import DIST_MAX, carried_rows, measure
 from qpmp.execute import Execution, execution_spec
 from qpmp.scene import PRODUCT_GEOM, Box, scene_spec
 from qpmp.task import Task
-from qpmp.trajectory import Trajectory
+from qpmp.trajectory import Trajectory, check_pair
 
 _AXIS_COLOURS = ("tab:red", "tab:green", "tab:blue")  # tool x, y (approach), z
 _FACES = ((0, 1, 3, 2), (4, 5, 7, 6), (0, 1, 5, 4), (2, 3, 7, 6), (0, 2, 6, 4), (1, 3, 7, 5))
@@ -60,6 +62,11 @@ def plot_tool_path(
     traj: Trajectory, task: Task, path: str | Path, frame_every: int = 40, frame_size: float = 0.08
 ) -> Path:
     """Save the tool path, tool frames every ``frame_every`` rows, waypoints and obstacles as a PNG."""
+    check_pair(traj, task)
+    if isinstance(frame_every, bool) or not isinstance(frame_every, (int, np.integer)) or frame_every < 1:
+        raise OptionError("frame_every", frame_every, "expected a whole number of rows, at least 1")
+    if not is_number(frame_size) or not 0.0 < frame_size < np.inf:
+        raise OptionError("frame_size", frame_size, "expected a positive length (m)")
     fig = Figure(figsize=(7.5, 6.5), dpi=110)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(projection="3d")
@@ -186,6 +193,7 @@ class SceneRenderer:
 
 def key_moments(traj: Trajectory, task: Task, path: str | Path, width: int = 320, height: int = 240) -> Path:
     """The robot at the start and at every waypoint reached (report Fig. 4.2 / 4.4), one PNG."""
+    check_pair(traj, task)
     rows = [0, *traj.segment_ends()]
     labels = ["start", *task.waypoint_names[: len(rows) - 1]]
     carrying = carried_rows(traj, task)
@@ -207,6 +215,7 @@ def animation(
     traj: Trajectory, task: Task, path: str | Path, frames: int = 40, width: int = 320, height: int = 240
 ) -> Path:
     """An animated GIF of the run with ``frames`` frames, timed to the trajectory."""
+    check_pair(traj, task)
     rows = _frame_rows(len(traj.q), frames)
     carrying = carried_rows(traj, task)
     with SceneRenderer(task, width, height) as scene:
@@ -225,7 +234,7 @@ def _frame_rows(count: int, frames: int) -> NDArray[np.intp]:
 def _save_gif(images: list[Image.Image], seconds: float, path: str | Path) -> Path:
     """``images`` as a looping GIF lasting ``seconds`` (at least 40 ms a frame)."""
     duration = max(40, int(1000 * seconds / max(1, len(images) - 1)))
-    out = Path(path)
+    out = _output(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     images[0].save(out, save_all=True, append_images=images[1:], duration=duration, loop=0)
     return out
@@ -261,6 +270,7 @@ def _mark_escapes(ax: Any, traj: Trajectory, label: bool = False) -> None:
 
 def plot_joints(traj: Trajectory, task: Task, path: str | Path) -> Path:
     """Joint angles and speeds against time, with the position and velocity limits."""
+    check_pair(traj, task)
     robot = task.robot
     n = robot.n
     speed = np.abs(np.diff(traj.q, axis=0)) / np.diff(traj.t)[:, None] if traj.steps else np.zeros((0, n))
@@ -292,6 +302,8 @@ def plot_joints(traj: Trajectory, task: Task, path: str | Path) -> Path:
 
 def plot_clearance(traj: Trajectory, task: Task, path: str | Path, d_safe: float | None = None) -> Path:
     """Whole-arm clearance against time, per link (MuJoCo's distances), with the safety distance."""
+    if d_safe is not None and not (is_number(d_safe) and 0.0 <= d_safe < np.inf):
+        raise OptionError("d_safe", d_safe, "expected a distance in m, or None")
     m = measure(traj, task)
     per_geom = m.clearance
     fig = Figure(figsize=(9, 4.5), dpi=100)
@@ -321,6 +333,14 @@ def plot_clearance(traj: Trajectory, task: Task, path: str | Path, d_safe: float
 
 def plot_switch_steps(trajectories: dict[str, Trajectory], path: str | Path, window: int = 15) -> Path:
     """The micro-flaw close-up (report Fig. 4.5): joint-step size around every waypoint switch."""
+    if (
+        not isinstance(trajectories, Mapping)
+        or not trajectories
+        or not all(isinstance(t, Trajectory) for t in trajectories.values())
+    ):
+        raise OptionError("trajectories", trajectories, "expected a mapping of labels to trajectories")
+    if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
+        raise OptionError("window", window, "expected a whole number of steps, at least 1")
     first = next(iter(trajectories.values()))
     switches = len(first.segment_ends()) - 1
     fig = Figure(figsize=(4.2 * max(1, switches), 3.4), dpi=100)
@@ -348,8 +368,15 @@ def plot_switch_steps(trajectories: dict[str, Trajectory], path: str | Path, win
     return _save(fig, path)
 
 
+def _output(path: str | Path) -> Path:
+    """``path`` as a Path (an :class:`OptionError` for anything else)."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise OptionError("path", path, "expected a file path")
+    return Path(path)
+
+
 def _save(fig: Figure, path: str | Path) -> Path:
-    out = Path(path)
+    out = _output(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
     return out

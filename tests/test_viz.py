@@ -88,3 +88,22 @@ def test_figures_of_a_task_without_obstacles(tmp_path: Path) -> None:
             viz.plot_switch_steps({"qp": traj}, tmp_path / "switch.png"),
         ]
     assert all(p.is_file() and variance(p) > 5.0 for p in paths)
+
+
+def test_figures_name_a_bad_argument(tmp_path: Path) -> None:
+    """Each figure checks what it is given (AttributeError, TypeError or matplotlib's ValueError
+    from inside before): the trajectory and task as a pair, the path, and its own numbers."""
+    traj, task = tiny()
+    out = tmp_path / "f.png"
+    calls = {
+        "traj": lambda: viz.plot_joints("run.npz", task, out),  # type: ignore[arg-type]
+        "path": lambda: viz.plot_tool_path(traj, task, 3),  # type: ignore[arg-type]
+        "frame_every": lambda: viz.plot_tool_path(traj, task, out, frame_every=0),
+        "d_safe": lambda: viz.plot_clearance(traj, task, out, d_safe="2 cm"),  # type: ignore[arg-type]
+        "window": lambda: viz.plot_switch_steps({"run": traj}, out, window=-1),
+        "trajectories": lambda: viz.plot_switch_steps([traj], out),  # type: ignore[arg-type]
+    }
+    for field, call in calls.items():
+        with pytest.raises(qpmp.OptionError) as info:
+            call()
+        assert info.value.field == field
