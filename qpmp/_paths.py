@@ -6,7 +6,10 @@ install they are the repository's ``robots/`` and ``experiments/tasks/``.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
+
+from qpmp.errors import OptionError
 
 _PACKAGE = Path(__file__).resolve().parent
 
@@ -26,3 +29,11 @@ def robots_dir() -> Path:
 def tasks_dir() -> Path:
     """Folder holding the shipped task files (``report_elbow.toml``, ``report_baxter.toml``)."""
     return _find("tasks", "experiments/tasks")
+
+
+def as_path(value: object, field: str = "path") -> Path:
+    """``value`` as a Path, or an :class:`OptionError` naming ``field`` for anything but a string or
+    an ``os.PathLike``."""
+    if not isinstance(value, (str, os.PathLike)):
+        raise OptionError(field, value, "expected a file path (a string or os.PathLike)")
+    return Path(value)

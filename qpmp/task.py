@@ -41,7 +41,7 @@ import numpy as np
 import tomli_w
 from numpy.typing import ArrayLike
 
-from qpmp._paths import tasks_dir
+from qpmp._paths import as_path, tasks_dir
 from qpmp._typing import Array
 from qpmp.dualquat import quat_to_matrix, rotation
 from qpmp.errors import JointError, ObstacleError, OptionError, PoseError, TaskFileError
@@ -154,7 +154,7 @@ class Task:
     def load(cls, path: str | Path) -> Task:
         """Read a task file; a bare name such as ``"report_elbow"`` finds a shipped task. A file
         without a ``name`` names its task after itself (``my_task.toml``: ``"my_task"``)."""
-        p = Path(path)
+        p = as_path(path)
         if not p.is_file() and not p.suffix and (tasks_dir() / f"{p.name}.toml").is_file():
             p = tasks_dir() / f"{p.name}.toml"
         if not p.is_file():
@@ -264,7 +264,7 @@ class Task:
     def save(self, path: str | Path) -> Path:
         """Write the task as TOML (round trip: ``Task.load(path)`` gives the same task; a robot's
         MJCF path is written relative to the file's folder)."""
-        p = Path(path)
+        p = as_path(path)
         p.write_text(tomli_w.dumps(self.to_dict(base=p.parent)))
         return p
 

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from qpmp._options import is_number
+from qpmp._paths import as_path
 from qpmp._typing import Array
 from qpmp.dualquat import rotation_angle
 from qpmp.errors import JointError, OptionError, TaskFileError
@@ -199,7 +200,7 @@ class Trajectory:
 
     def save(self, path: str | Path) -> Path:
         """Write an ``.npz`` file that :meth:`load` reads back exactly."""
-        p = Path(path)
+        p = as_path(path)
         meta = {
             "status": self.status.value,
             "message": self.message,
@@ -224,7 +225,7 @@ class Trajectory:
     @classmethod
     def load(cls, path: str | Path) -> Trajectory:
         """Read a trajectory written by :meth:`save`."""
-        p = Path(path)
+        p = as_path(path)
         if not p.is_file():
             raise TaskFileError("path", str(path), "no such trajectory file")
         if not zipfile.is_zipfile(p):
@@ -268,8 +269,15 @@ class Trajectory:
         accelerations (``<joint>_qd``, ``<joint>_qdd``)."""
         from qpmp.dualquat import quat_from_matrix
 
-        p = Path(path)
-        names = joint_names or [f"q{i}" for i in range(self.q.shape[1])]
+        p = as_path(path)
+        n = self.q.shape[1]
+        if joint_names is not None and (
+            not isinstance(joint_names, (list, tuple))
+            or len(joint_names) != n
+            or not all(isinstance(name, str) for name in joint_names)
+        ):
+            raise OptionError("joint_names", joint_names, f"expected {n} names (strings), one per joint")
+        names = list(joint_names) if joint_names is not None else [f"q{i}" for i in range(n)]
         quats = quat_from_matrix(self.poses[:, :3, :3])
         with p.open("w", newline="") as fh:
             writer = csv.writer(fh)
@@ -312,7 +320,7 @@ class Trajectory:
 
     def to_json(self, path: str | Path) -> Path:
         """Write :meth:`to_dict` as JSON."""
-        p = Path(path)
+        p = as_path(path)
         p.write_text(json.dumps(self.to_dict()))
         return p
 

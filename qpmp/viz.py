@@ -9,7 +9,6 @@ OSMesa when there is no display).
 from __future__ import annotations
 
 import numbers
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ from PIL import Image
 
 from qpmp._gl import render_problem
 from qpmp._options import is_number
+from qpmp._paths import as_path
 from qpmp._typing import Array
 from qpmp.errors import OptionError, RenderError
 from qpmp.evaluate import DIST_MAX, carried_rows, measure
@@ -234,7 +234,7 @@ def _frame_rows(count: int, frames: int) -> NDArray[np.intp]:
 def _save_gif(images: list[Image.Image], seconds: float, path: str | Path) -> Path:
     """``images`` as a looping GIF lasting ``seconds`` (at least 40 ms a frame)."""
     duration = max(40, int(1000 * seconds / max(1, len(images) - 1)))
-    out = _output(path)
+    out = as_path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     images[0].save(out, save_all=True, append_images=images[1:], duration=duration, loop=0)
     return out
@@ -368,15 +368,8 @@ def plot_switch_steps(trajectories: dict[str, Trajectory], path: str | Path, win
     return _save(fig, path)
 
 
-def _output(path: str | Path) -> Path:
-    """``path`` as a Path (an :class:`OptionError` for anything else)."""
-    if not isinstance(path, (str, os.PathLike)):
-        raise OptionError("path", path, "expected a file path")
-    return Path(path)
-
-
 def _save(fig: Figure, path: str | Path) -> Path:
-    out = _output(path)
+    out = as_path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
     return out

@@ -259,6 +259,21 @@ CASES: dict[str, tuple[Callable[[Path], object], type[Exception], str]] = {
         qpmp.ObstacleError,
         "obstacle.name: expected a string",
     ),
+    "a trajectory saved to a number": (
+        lambda _: two_segments().save(3),  # type: ignore[arg-type]
+        qpmp.OptionError,
+        "path: expected a file path",
+    ),
+    "a task file named by None": (
+        lambda _: qpmp.Task.load(None),  # type: ignore[arg-type]
+        qpmp.OptionError,
+        "path: expected a file path",
+    ),
+    "CSV joint names of the wrong count": (
+        lambda d: two_segments().to_csv(d / "t.csv", joint_names=["a", "b"]),
+        qpmp.OptionError,
+        "joint_names: expected 6 names",
+    ),
     "task name to plan": (
         lambda _: qpmp.plan("report_elbow"),  # type: ignore[arg-type]
         qpmp.OptionError,

@@ -13,13 +13,13 @@ finish (``resume=True`` continues a killed sweep) and the folder gets ``rows.par
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
+from qpmp._paths import as_path
 from qpmp.errors import OptionError
 from qpmp.sweeps import report
 from qpmp.sweeps.backends import backend
@@ -84,11 +84,9 @@ def sweep(
     ):
         if not isinstance(value, kinds):
             raise OptionError(name, value, "expected true or false" + (" or None" if len(kinds) > 1 else ""))
-    if out is not None and not isinstance(out, (str, os.PathLike)):
-        raise OptionError("out", out, "expected a folder (a path)")
     if resume and out is None:
         raise OptionError("resume", resume, "needs the output folder of the sweep to resume (out=)")
-    store = Store(Path(out)) if out is not None else None
+    store = Store(as_path(out, "out")) if out is not None else None
     if store is not None:
         store.check(checked, resume)  # before the back-end starts, which may refuse its own arguments
     runner = backend(workers, ray)  # before the folder is written: a refusal leaves no sweep there
