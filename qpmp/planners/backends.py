@@ -174,10 +174,10 @@ class OsqpWorkspace:
             self.setups += 1
         else:
             solver = self._solver._solver  # the compiled solver (see the class's text)
-            code = solver.update_data_vec(q=c, l=l_packed, u=u_packed) or solver.update_data_mat(
-                P_x=Px, P_i=None, A_x=Ax, A_i=None
-            )
-            if code:  # the workspace holds an older problem: set up anew next time
+            code = solver.update_data_vec(q=c, l=l_packed, u=u_packed)
+            if not code:
+                code = solver.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+            if code:  # (an error code: the workspace holds an older problem) set up anew next time
                 self._solver = None
                 raise SolverError(
                     f"OSQP: the update failed (error code {code}; a KKT matrix it cannot factor)"
