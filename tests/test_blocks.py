@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -146,6 +149,36 @@ class Broken(qpmp.RowBlock):
 def test_malformed_rows_are_typed_errors_naming_the_block(block: qpmp.RowBlock, match: str) -> None:
     with pytest.raises(qpmp.ConstraintError, match=match):
         qpmp.plan(qpmp.Task.load("report_elbow"), method="qp", constraints=[block])
+
+
+class BadCheck(qpmp.RowBlock):
+    """No rows; a post-step check that returns ``change(dtheta)``."""
+
+    def __init__(self, change: Callable[[np.ndarray], object]) -> None:
+        self.names: list[str] = []
+        self.change = change
+
+    def rows(self, request: qpmp.StepRequest) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return np.zeros((0, 6)), np.zeros(0), np.zeros(0)
+
+    def accept(self, request: qpmp.StepRequest, dtheta: np.ndarray) -> Any:
+        return self.change(dtheta)
+
+
+@pytest.mark.parametrize(
+    "change", [lambda x: None, lambda x: 0.0, lambda x: np.append(x, 0.0), lambda x: x[None]]
+)
+def test_a_post_step_check_must_return_a_step(change: Callable[[np.ndarray], object]) -> None:
+    """(None and a longer step raised numpy's errors in the guard; a scalar was taken as a step.)"""
+    with pytest.raises(qpmp.ConstraintError, match=r"BadCheck\.accept: must return the step: 6 numbers"):
+        qpmp.plan(qpmp.Task.load("report_elbow"), method="qp", constraints=[BadCheck(change)])
+
+
+def test_a_post_step_check_may_return_a_list() -> None:
+    """A list of the step's numbers is the step: the plan is the one without the check."""
+    task = qpmp.Task.load("report_elbow")
+    listed = qpmp.plan(task, method="qp", constraints=[BadCheck(list)], escape="none")
+    np.testing.assert_array_equal(listed.q, qpmp.plan(task, method="qp", escape="none").q)
 
 
 @pytest.mark.parametrize("constraints", [["not a block"], qpmp.RowBlock(), [Broken(None, names=[3])]])

@@ -108,6 +108,17 @@ class BoundBlock(RowBlock):
         return np.eye(len(lower)), lower, upper
 
 
+def checked_step(block: RowBlock, step: object, n: int) -> Array:
+    """What ``block.accept`` returned as a step of ``n`` floats, or a :class:`ConstraintError`."""
+    try:
+        out = np.asarray(step, dtype=float)
+    except (TypeError, ValueError):
+        out = np.zeros(0)
+    if out.shape != (n,):
+        raise ConstraintError(f"{block.label}.accept", repr(step), f"must return the step: {n} numbers")
+    return out
+
+
 def checked_rows(block: RowBlock, request: StepRequest, shape: tuple[int, ...]) -> tuple[Array, Array, Array]:
     """``block.rows(request)`` as float arrays of the expected shapes, or a :class:`ConstraintError`."""
     k, n = shape
@@ -251,8 +262,10 @@ class BlockStack:
             start = dtheta
             for block in self._checks:
                 dtheta = block.accept(request, dtheta)
-            if dtheta is start or len(self._checks) < 2:
-                return dtheta
+                if type(dtheta) is not np.ndarray or dtheta.shape != (self.n,):
+                    dtheta = checked_step(block, dtheta, self.n)
+            if dtheta is start or len(self._checks) < 2 or np.array_equal(dtheta, start):
+                return dtheta  # (a check may return an equal copy of the step it kept)
         names = ", ".join(block.label for block in self._checks)
         raise StepFailed(Status.INFEASIBLE, f"the post-step checks of {names} keep shortening the step")
 
