@@ -232,11 +232,12 @@ def _compare(args: argparse.Namespace) -> int:
 def _plan(args: argparse.Namespace) -> int:
     task = Task.load(args.task)
     options = _options(args.options)
+    METHODS[args.method].parse(options)  # bad options refused before the output folder is made
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)  # (a folder that cannot be made fails before the plan)
     with tqdm(desc=f"{task.name} ({args.method})", unit="step", disable=None) as bar:
         traj = plan(task, method=args.method, on_step=lambda _: bar.update(1), **options)
     report = evaluate(traj, task)
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     stem = out / f"{task.name}_{args.method}"
     traj.save(stem.with_suffix(".npz"))
     traj.to_csv(stem.with_suffix(".csv"), list(task.robot.joint_names))
