@@ -184,9 +184,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--grid",
         nargs="+",
+        action="extend",
         default=[],
         metavar="option=v1,v2",
-        help="swept planner options (Cartesian product)",
+        help="swept planner options (Cartesian product; --grid may be given again)",
     )
     p.add_argument("--seeds", nargs="+", type=int, default=None, help="sweep seeds (default 0)")
     p.add_argument("--n", type=int, default=None, help="tasks per robot x family x seed")
@@ -376,7 +377,11 @@ def _sweep_spec(args: argparse.Namespace) -> SweepSpec:
     if args.methods is not None:
         given["variants"] = args.methods
     if args.grid:
-        given["grid"] = dict(_swept(word) for word in args.grid)
+        swept = [_swept(word) for word in args.grid]
+        given["grid"] = dict(swept)
+        if len(given["grid"]) < len(swept):
+            twice = next(key for k, (key, _) in enumerate(swept) if key in dict(swept[:k]))
+            raise OptionError("--grid", twice, "an option swept twice (give its values in one --grid)")
     if args.options:
         given["options"] = _options(args.options)
     sources = [name for name, used in (("--preset", args.preset), ("--spec", args.spec)) if used is not None]

@@ -182,6 +182,7 @@ def test_cli_refuses_bad_spec_with_exit_2(tmp_path: Path) -> None:
     for args in (
         ["--n", "0"],
         ["--grid", "tau="],
+        ["--grid", "tau=0.1", "--grid", "tau=0.2"],  # (the last one was taken)
         ["--families", "moon"],
         ["--preset", "nope"],
         ["--resume"],
@@ -194,6 +195,20 @@ def test_cli_refuses_bad_spec_with_exit_2(tmp_path: Path) -> None:
         assert result.returncode == 2, (args, result.stderr)
         assert "Traceback" not in result.stderr and result.stderr.startswith("qpmp: error:")
         assert not (tmp_path / "o").exists()
+
+
+def test_cli_grid_flags_add_up(tmp_path: Path) -> None:
+    """Each --grid adds its options to the grid (a second --grid replaced the first)."""
+    one_cell = ["--robots", "elbow6", "--methods", "bmatrix", "--n", "1", "--no-plots"]
+    grids = ["--grid", "tau=0.05", "--grid", "beta=0.5,1.0"]
+    result = subprocess.run(
+        [sys.executable, "-m", "qpmp", "sweep", *one_cell, *grids, "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0, result.stderr
+    rows = pq.read_table(tmp_path / "o" / "rows.parquet").to_pylist()
+    assert sorted((r["option_tau"], r["option_beta"]) for r in rows) == [(0.05, 0.5), (0.05, 1.0)]
 
 
 def test_faults_become_rows(monkeypatch: pytest.MonkeyPatch) -> None:
