@@ -18,6 +18,11 @@ def is_number(value: Any) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
+def is_count(value: Any, least: int) -> bool:
+    """Whether ``value`` is a whole number (numpy's too, not a bool) of at least ``least``."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and bool(value >= least)
+
+
 # An option's declared type, as the annotation's text, and what its value must be.
 _KINDS: dict[str, tuple[str, Callable[[Any], bool]]] = {
     "float": ("a number", is_number),

@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from PIL import Image
 
 from qpmp._gl import render_problem
-from qpmp._options import is_number
+from qpmp._options import is_count, is_number
 from qpmp._paths import as_path
 from qpmp._typing import Array
 from qpmp.errors import OptionError, RenderError
@@ -63,7 +63,7 @@ def plot_tool_path(
 ) -> Path:
     """Save the tool path, tool frames every ``frame_every`` rows, waypoints and obstacles as a PNG."""
     check_pair(traj, task)
-    if isinstance(frame_every, bool) or not isinstance(frame_every, (int, np.integer)) or frame_every < 1:
+    if not is_count(frame_every, 1):
         raise OptionError("frame_every", frame_every, "expected a whole number of rows, at least 1")
     if not is_number(frame_size) or not 0.0 < frame_size < np.inf:
         raise OptionError("frame_size", frame_size, "expected a positive length (m)")
@@ -226,7 +226,7 @@ def animation(
 def _frame_rows(count: int, frames: int) -> NDArray[np.intp]:
     """``frames`` rows spread evenly over ``count`` (fewer where rows repeat); an :class:`OptionError`
     for fewer than 2 frames."""
-    if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 2:
+    if not is_count(frames, 2):
         raise OptionError("frames", frames, "an animation needs an integer of at least 2 frames")
     return np.unique(np.linspace(0, count - 1, frames).round().astype(np.intp))
 
@@ -339,7 +339,7 @@ def plot_switch_steps(trajectories: dict[str, Trajectory], path: str | Path, win
         or not all(isinstance(t, Trajectory) for t in trajectories.values())
     ):
         raise OptionError("trajectories", trajectories, "expected a mapping of labels to trajectories")
-    if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
+    if not is_count(window, 1):
         raise OptionError("window", window, "expected a whole number of steps, at least 1")
     first = next(iter(trajectories.values()))
     switches = len(first.segment_ends()) - 1

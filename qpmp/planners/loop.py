@@ -27,7 +27,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from qpmp._options import check_kinds, option
+from qpmp._options import check_kinds, is_count, option
 from qpmp._typing import Array
 from qpmp.errors import OptionError, QpmpError
 from qpmp.planners.target import ScrewTarget
@@ -199,12 +199,10 @@ class LoopOptions:
                 raise OptionError(name, value, "must be a positive number")
         if self.dt > MAX_DT:
             raise OptionError("dt", self.dt, f"must be at most {MAX_DT:g} s: the time of one step")
-        value = self.max_steps
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise OptionError("max_steps", value, "must be a positive integer")
-        value = self.via_steps
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-            raise OptionError("via_steps", value, "must be a non-negative integer")
+        if not is_count(self.max_steps, 1):
+            raise OptionError("max_steps", self.max_steps, "must be a positive integer")
+        if not is_count(self.via_steps, 0):
+            raise OptionError("via_steps", self.via_steps, "must be a non-negative integer")
         if not (
             isinstance(self.via_growth, (int, float))
             and np.isfinite(self.via_growth)

@@ -51,7 +51,7 @@ import qpsolvers
 from numpy.typing import NDArray
 
 from qpmp import dualquat as dq
-from qpmp._options import check_kinds, option
+from qpmp._options import check_kinds, is_count, option
 from qpmp._typing import Array
 from qpmp.errors import OptionError
 from qpmp.planners.backends import Fallback, OsqpWorkspace, QpBackend, QpsolversBackend, SolverError
@@ -186,7 +186,7 @@ class QpOptions:
             raise OptionError("carry_tilt", self.carry_tilt, "must be an angle in [0, π] (radians)")
         for name, least in (("escape_checks", 1), ("escape_seed", 0), ("ik_seeds", 0), ("max_escapes", 0)):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+            if not is_count(value, least):
                 raise OptionError(
                     name, value, "must be a positive integer" if least else "must be a non-negative integer"
                 )
