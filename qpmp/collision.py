@@ -41,7 +41,7 @@ from numpy.typing import ArrayLike, NDArray
 from qpmp._options import is_number
 from qpmp._typing import Array
 from qpmp.errors import OptionError
-from qpmp.robot import CollisionGeom, Robot
+from qpmp.robot import CollisionGeom, Robot, check_robot
 from qpmp.scene import PRODUCT_GEOM, Box, Product, check_boxes
 
 # Core distances below this count as touching: the normal comes from the deep-penetration path.
@@ -284,8 +284,7 @@ class CollisionChecker:
         moving_only: bool = False,
         skip: NDArray[np.bool_] | None = None,
     ) -> None:
-        if not isinstance(robot, Robot):
-            raise OptionError("robot", robot, "expected a qpmp.Robot")
+        check_robot(robot)
         check_product(product)
         self.robot = robot
         self.obstacles = tuple(check_boxes(obstacles))

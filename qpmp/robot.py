@@ -35,7 +35,7 @@ from numpy.typing import ArrayLike
 from qpmp._paths import robots_dir
 from qpmp._typing import Array
 from qpmp.dualquat import quat_tuple_from_matrix, skew
-from qpmp.errors import JointError, ModelError, RobotNotFoundError
+from qpmp.errors import JointError, ModelError, OptionError, RobotNotFoundError
 
 SHIPPED_ROBOTS = ("elbow6", "baxter_left")
 COLLISION_GROUP = 3
@@ -379,6 +379,12 @@ _PLANNED_FIELDS = (
     "jnt_range", "site_bodyid", "site_pos", "site_quat", "geom_type", "geom_bodyid", "geom_group",
     "geom_size", "geom_pos", "geom_quat", "exclude_signature", "numeric_adr", "numeric_data",
 )  # fmt: skip
+
+
+def check_robot(robot: object) -> None:
+    """An :class:`OptionError` unless ``robot`` is a :class:`Robot`."""
+    if not isinstance(robot, Robot):
+        raise OptionError("robot", robot, "expected a qpmp.Robot")
 
 
 def _compile(source: str | Path, where: str) -> mujoco.MjModel:

@@ -14,8 +14,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from qpmp._typing import Array
-from qpmp.errors import ModelError, ObstacleError, OptionError
-from qpmp.robot import Robot
+from qpmp.errors import ModelError, ObstacleError
+from qpmp.robot import Robot, check_robot
 
 # The report's Table 1.2: (width, length, height) of the bottom, middle and top block, metres.
 WORKBENCH_BLOCKS = ((0.35, 0.35, 0.3), (0.3, 0.3, 0.1), (0.2, 0.2, 0.1))
@@ -186,8 +186,7 @@ def scene_spec(
     robot: Robot, obstacles: Sequence[Box], product: Product | None = None
 ) -> tuple[mujoco.MjSpec, list[str]]:
     """The uncompiled :func:`scene_model` (an ``MjSpec``) and the obstacles' geom names."""
-    if not isinstance(robot, Robot):
-        raise OptionError("robot", robot, "expected a qpmp.Robot")
+    check_robot(robot)
     obstacles = check_boxes(obstacles)
     if robot.path is not None:
         spec = mujoco.MjSpec.from_file(str(robot.path))

@@ -40,7 +40,7 @@ from qpmp.collision import (
     product_geom,
 )
 from qpmp.errors import OptionError
-from qpmp.robot import Robot
+from qpmp.robot import Robot, check_robot
 from qpmp.scene import Box, Product
 
 _TOUCH = 1e-9
@@ -202,8 +202,7 @@ class SelfCollisionChecker:
     """Distances of the counted self and own-body pairs of one robot (and its carried product)."""
 
     def __init__(self, robot: Robot, product: Product | None = None) -> None:
-        if not isinstance(robot, Robot):
-            raise OptionError("robot", robot, "expected a qpmp.Robot")
+        check_robot(robot)
         check_product(product)
         self.robot = robot
         self.product = product

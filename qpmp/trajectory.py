@@ -24,7 +24,7 @@ from qpmp.dualquat import rotation_angle
 from qpmp.errors import JointError, OptionError, TaskFileError
 from qpmp.planners.bmatrix import DAMPING_CONVENTION
 from qpmp.planners.loop import LoopResult, Status
-from qpmp.robot import Robot
+from qpmp.robot import Robot, check_robot
 from qpmp.task import Task, check_task
 
 
@@ -115,8 +115,7 @@ class Trajectory:
 
         ``d``, ``phi``, ``tau`` and ``beta`` are NaN: no waypoints are known here.
         """
-        if not isinstance(robot, Robot):
-            raise OptionError("robot", robot, "expected a qpmp.Robot")
+        check_robot(robot)
         for name, text in (("task", task), ("method", method)):
             if not isinstance(text, str):
                 raise OptionError(name, text, "expected a string")
