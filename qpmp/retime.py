@@ -11,6 +11,7 @@ the pick and place waypoints and the end, and passing the other waypoints withou
    vertex of an escape, an escape retracing the plan) the robot stops too: a corner needs it, and
    a spline through a corner would leave the planned path. So does a step longer than
    ``LONG_STEP`` (B-matrix plans jump), run alone along its straight line from rest to rest.
+   A path that does not move (a plan of no step) is its one configuration, at rest at time 0.
 2. **Time law.** toppra (TOPP-RA) on each piece with every configuration a grid point: the
    largest :math:`\dot s^2` at each grid point such that
    :math:`|q'(s)\,\dot s| \le \dot q_{max}` and :math:`|q'(s)\,\ddot s + q''(s)\,\dot s^2| \le
@@ -226,49 +227,19 @@ def retime(
     :class:`RetimeError`."""
     check_pair(traj, task)
     robot = task.robot
-    if traj.q.ndim != 2 or traj.q.shape[1] != robot.n or len(traj.q) < 2:
-        raise OptionError("traj", traj.q.shape, f"needs at least two configurations of {robot.n} joints")
+    if traj.q.ndim != 2 or traj.q.shape[1] != robot.n or len(traj.q) < 1:
+        raise OptionError("traj", traj.q.shape, f"needs configurations of {robot.n} joints")
     vmax = _limit(velocity_limit, robot.velocity_limit, robot.n, "velocity_limit")
     amax = _limit(acceleration_limit, robot.acceleration_limit, robot.n, "acceleration_limit")
 
     keep = _distinct_rows(traj.q)
     q = traj.q[keep]
-    if len(q) < 2:
-        raise OptionError("traj", traj.steps, "the path does not move")
     position = np.searchsorted(keep, np.arange(len(traj.q)), side="right") - 1  # row -> kept row
-    long_steps = np.flatnonzero(np.abs(np.diff(q, axis=0)).max(axis=1) > LONG_STEP)
-    stops = sorted(
-        {int(position[r]) for r in stop_rows(traj, task)}
-        | set(_corners(q))
-        | {int(k) for k in long_steps}
-        | {int(k) + 1 for k in long_steps}
-    )
-    pieces = [_piece(q, np.arange(a, b + 1)) for a, b in pairwise(stops) if b > a]
-    for piece in pieces:
-        piece.solve(vmax, amax)
-    for _ in range(MAX_PASSES):
-        t, qd, qdd = _assemble(pieces, len(q), robot.n)
-        v, a = finite_difference_rates(t, q)
-        speed_excess = np.zeros(len(q))
-        np.maximum.at(speed_excess, np.arange(len(v)), (np.abs(v) / vmax).max(axis=1))
-        np.maximum.at(speed_excess, np.arange(1, len(v) + 1), (np.abs(v) / vmax).max(axis=1))
-        accel_excess = np.r_[0.0, (np.abs(a) / amax).max(axis=1), 0.0]
-        if speed_excess.max() <= 1.0 and accel_excess.max() <= 1.0:
-            break
-        for piece in pieces:
-            over_speed = speed_excess[piece.rows] > 1.0
-            over_accel = _widen(accel_excess[piece.rows] > 1.0)
-            if not (over_speed.any() or over_accel.any()):
-                continue
-            piece.speed_scale[over_speed] *= SLOWDOWN / speed_excess[piece.rows][over_speed]
-            factor = SLOWDOWN / np.maximum(accel_excess[piece.rows], 1.0)
-            piece.accel_scale[over_accel] *= np.minimum(factor[over_accel], SLOWDOWN)
-            piece.solve(vmax, amax)
+    if len(q) == 1:  # the path does not move: the robot rests where it starts, and no time passes
+        stops, t, qd, qdd = [0], np.zeros(1), np.zeros((1, robot.n)), np.zeros((1, robot.n))
     else:
-        raise RetimeError(
-            f"the retimed samples still exceed the limits after {MAX_PASSES} local slow-downs "
-            f"(velocity {speed_excess.max():.3f}, acceleration {accel_excess.max():.3f} of the limit)"
-        )
+        stops = sorted({int(position[r]) for r in stop_rows(traj, task)} | set(_path_stops(q)))
+        t, qd, qdd = _time_law(q, stops, vmax, amax)
     escapes = [(int(position[a]), int(position[b])) for a, b in traj.escapes]
     return dataclasses.replace(
         traj,
@@ -302,6 +273,45 @@ def _distinct_rows(q: Array) -> NDArray[np.intp]:
         if np.abs(q[i] - q[keep[-1]]).max() > REPEAT_TOL:
             keep.append(i)
     return np.array(keep, dtype=np.intp)
+
+
+def _path_stops(q: Array) -> list[int]:
+    """Rows where the path itself makes the robot stop: its corners (:func:`_corners`) and both ends
+    of every step longer than LONG_STEP (run alone, from rest to rest)."""
+    long_steps = np.flatnonzero(np.abs(np.diff(q, axis=0)).max(axis=1) > LONG_STEP)
+    return sorted(set(_corners(q)) | {int(k) for k in long_steps} | {int(k) + 1 for k in long_steps})
+
+
+def _time_law(q: Array, stops: list[int], vmax: Array, amax: Array) -> tuple[Array, Array, Array]:
+    """Times, velocities and accelerations of the configurations ``q`` (at least two, no repeats),
+    at rest at ``stops`` (which include the first and last row): toppra on each piece between stops,
+    slowed down locally until the samples' finite differences keep every limit (module docstring)."""
+    pieces = [_piece(q, np.arange(a, b + 1)) for a, b in pairwise(stops) if b > a]
+    for piece in pieces:
+        piece.solve(vmax, amax)
+    n = q.shape[1]
+    for _ in range(MAX_PASSES):
+        t, qd, qdd = _assemble(pieces, len(q), n)
+        v, a = finite_difference_rates(t, q)
+        speed_excess = np.zeros(len(q))
+        np.maximum.at(speed_excess, np.arange(len(v)), (np.abs(v) / vmax).max(axis=1))
+        np.maximum.at(speed_excess, np.arange(1, len(v) + 1), (np.abs(v) / vmax).max(axis=1))
+        accel_excess = np.r_[0.0, (np.abs(a) / amax).max(axis=1), 0.0]
+        if speed_excess.max() <= 1.0 and accel_excess.max() <= 1.0:
+            return t, qd, qdd
+        for piece in pieces:
+            over_speed = speed_excess[piece.rows] > 1.0
+            over_accel = _widen(accel_excess[piece.rows] > 1.0)
+            if not (over_speed.any() or over_accel.any()):
+                continue
+            piece.speed_scale[over_speed] *= SLOWDOWN / speed_excess[piece.rows][over_speed]
+            factor = SLOWDOWN / np.maximum(accel_excess[piece.rows], 1.0)
+            piece.accel_scale[over_accel] *= np.minimum(factor[over_accel], SLOWDOWN)
+            piece.solve(vmax, amax)
+    raise RetimeError(
+        f"the retimed samples still exceed the limits after {MAX_PASSES} local slow-downs "
+        f"(velocity {speed_excess.max():.3f}, acceleration {accel_excess.max():.3f} of the limit)"
+    )
 
 
 def _corners(q: Array) -> list[int]:

@@ -140,11 +140,26 @@ def test_bad_input_is_refused_naming_the_field() -> None:
         qpmp.retime(traj, elbow, velocity_limit=[1.0, 2.0])
     with pytest.raises(qpmp.OptionError, match="velocity_limit"):  # (was numpy's ValueError)
         qpmp.retime(traj, elbow, velocity_limit="fast")
-    still = qpmp.Trajectory.from_joint_path(elbow.robot, np.repeat(elbow.start[None], 5, axis=0))
-    with pytest.raises(qpmp.OptionError, match="does not move"):
-        qpmp.retime(still, elbow)
     with pytest.raises(qpmp.OptionError, match="task"):
         qpmp.retime(traj, "report_elbow")  # type: ignore[arg-type]
+
+
+def test_a_path_that_does_not_move_rests_where_it_starts() -> None:
+    """A plan of no step (the start already at the only waypoint) and a path of repeats retime to
+    their one configuration at rest, with no time passing; the result saves, loads and is valid."""
+    elbow = qpmp.Task.load("report_elbow")
+    there = qpmp.Task(elbow.robot, elbow.start, [elbow.robot.fk(elbow.start)], elbow.obstacles, name="there")
+    planned = qpmp.plan(there, method="qp")
+    assert planned.status is qpmp.Status.SUCCESS and len(planned.q) == 1
+    repeats = qpmp.Trajectory.from_joint_path(elbow.robot, np.repeat(elbow.start[None], 5, axis=0))
+    for traj, task in ((planned, there), (repeats, elbow)):
+        rested = qpmp.retime(traj, task)
+        np.testing.assert_array_equal(rested.q, elbow.start[None])
+        np.testing.assert_array_equal(rested.t, [0.0])
+        np.testing.assert_array_equal(rested.qd, np.zeros((1, 6)))
+        np.testing.assert_array_equal(rested.qdd, np.zeros((1, 6)))
+        assert rested.duration == 0.0 and rested.options["retimed"]["stops"] == [0]
+    assert qpmp.evaluate(qpmp.retime(planned, there), there).valid
 
 
 def test_retiming_is_deterministic() -> None:
