@@ -95,10 +95,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except QpmpError as exc:
         print(f"qpmp: error: {exc}", file=sys.stderr)
         return 2
-    except OSError as exc:  # a file or folder that cannot be read or written (no traceback)
+    except OSError as exc:  # a file or folder that cannot be read or written: the command cannot run
         where = f": {exc.filename!r}" if exc.filename is not None else ""
         print(f"qpmp: error: {exc.strerror or exc}{where}", file=sys.stderr)
-        return 1
+        return 2
 
 
 def _parser() -> argparse.ArgumentParser:

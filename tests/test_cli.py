@@ -139,11 +139,12 @@ def test_bad_input_exits_2(args: list[str], message: str, tmp_path: Path) -> Non
 
 
 def test_a_folder_that_cannot_be_written_is_an_error_without_a_traceback(tmp_path: Path) -> None:
-    """An OSError from writing the results (here: a folder under a file) is one line, exit 1 (the
-    folder is now made before the plan, so a plan's work is not lost to it)."""
+    """An OSError from writing the results (here: a folder under a file) is one line and exit 2, as
+    for any input the command cannot run with (1 means a plan or execution that did not succeed);
+    the folder is made before the plan, so a plan's work is not lost to it."""
     (tmp_path / "a_file").write_text("mine")
     result = qpmp("plan", "report_elbow", "--out", str(tmp_path / "a_file" / "sub"), "max_steps=5")
-    assert result.returncode == 1 and "Traceback" not in result.stderr
+    assert result.returncode == 2 and "Traceback" not in result.stderr
     assert result.stderr.startswith("qpmp: error: Not a directory") and "a_file" in result.stderr
 
 
