@@ -225,6 +225,7 @@ def run(args: argparse.Namespace) -> int:
     # qpsolvers' osqp turns the dense box rows into sparse ones and says so at every call
     warnings.filterwarnings("ignore", category=SparseConversionWarning)
     task = qpmp.Task.load("report_baxter")
+    # without its product: mink carries none, so every rule here checks the same bodies
     task = qpmp.Task(task.robot, task.start, task.waypoints, task.obstacles, task.name, task.waypoint_names)
     states, binding = requests(task, args.states)
     rules: dict[str, Callable[[StepRequest], Array]] = {}
@@ -244,7 +245,7 @@ def run(args: argparse.Namespace) -> int:
     counts = (3, 10, 30, 100)
     for count in counts:
         boxes = [*task.obstacles, *extra[: count - 3]]
-        scene = qpmp.Task(task.robot, task.start, task.waypoints, boxes, task.name, task.waypoint_names)
+        scene = task.with_obstacles(boxes)
         rules[f"{SCALING_METHOD}, {count} boxes"] = rule_step(METHODS[SCALING_METHOD], scene)
     times = measure(rules, states, args.rounds)
     scaling = {count: float(np.median(times.pop(f"{SCALING_METHOD}, {count} boxes"))) for count in counts}

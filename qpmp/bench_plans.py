@@ -75,7 +75,20 @@ class _MinkRule:
 QP_OBSTACLES_ONLY = "qp, obstacle rows only"
 """The QP rule without its own-body and self rows (``self_collision=False``): the rows mink's limits
 have (joint position, velocity, robot against obstacles), for a like-for-like ratio."""
-VARIANTS = {QP_OBSTACLES_ONLY: ("qp", {"self_collision": False})}
+QP_JOINT_ROWS_ONLY = "qp, joint rows only (no obstacles)"
+"""The QP rule with no collision rows at all (``self_collision=False``, the task without its
+obstacles): the loop, the objective and the joint rows, the floor under every collision check."""
+VARIANTS = {
+    QP_OBSTACLES_ONLY: ("qp", {"self_collision": False}),
+    QP_JOINT_ROWS_ONLY: ("qp", {"self_collision": False}),
+}
+WITHOUT_OBSTACLES = {QP_JOINT_ROWS_ONLY}  # variants planned on the task without its obstacles
+
+
+def planned_task(task: qpmp.Task, method: str) -> qpmp.Task:
+    """The task ``method`` (a method or a variant's label) plans: ``task``, or for the variants of
+    :data:`WITHOUT_OBSTACLES` the same task with no obstacle."""
+    return task.with_obstacles([]) if method in WITHOUT_OBSTACLES else task
 
 
 class _Replay:
@@ -204,8 +217,9 @@ def measure(tasks: list[qpmp.Task], methods: list[str], rounds: int) -> dict[tup
     the same plan (the first run after another task's plan was a few µs a step slower)."""
     samples: dict[tuple[str, str], list[dict[str, Any]]] = collections.defaultdict(list)
     for _ in range(rounds):
-        for task in tasks:
+        for listed in tasks:
             for method in methods:
+                task = planned_task(listed, method)
                 steps: list[Array] = []
                 warm = timed_plan(task, method, "none", steps)  # every timed plan follows the same plan
                 plain = timed_plan(task, method, "none")
@@ -300,6 +314,9 @@ def targets(results: dict[tuple[str, str], dict[str, Any]]) -> str:
         alike.append(f"with the rows mink's limits have, {QP_OBSTACLES_ONLY}: {rows_only:.2f}")
     if not np.isnan(qp["to mink own"]):
         alike.append(f"against {MINK_OWN}: {qp['to mink own']:.2f}")
+    if ("report_baxter", QP_JOINT_ROWS_ONLY) in results:
+        floor = results["report_baxter", QP_JOINT_ROWS_ONLY]["to mink"]
+        alike.append(f"with no collision rows at all, {QP_JOINT_ROWS_ONLY}: {floor:.2f}")
     return (
         f"Targets: report_baxter QP per step <= 0.5x mink's: {qp['to mink']:.2f}"
         + (f" ({'; '.join(alike)})" if alike else "")
@@ -330,7 +347,8 @@ def run_plans(rounds: int, out: Path | None = None) -> int:
             "around the rule (the plan less the rule) and the loop alone (the plan's steps replayed by "
             "a rule that only returns them; not for plans that escape); per plan in ms: the set-up (IK "
             "posture targets and checkers) and the escape. Ratios (the last column, the targets) are the "
-            "medians of the ratios within each round."
+            f"medians of the ratios within each round. `{QP_JOINT_ROWS_ONLY}` plans the task without its "
+            "obstacles and without own-body rows: no collision work at all, the floor under the QP rows."
         )
         out.write_text(f"{intro}\n\n{summary.markdown(HEADER, table_rows(results))}\n\n{line}.\n")
         print(f"wrote {out}")

@@ -268,6 +268,20 @@ class Task:
         p.write_text(tomli_w.dumps(self.to_dict(base=p.parent)))
         return p
 
+    def with_obstacles(self, obstacles: Sequence[Box], name: str | None = None) -> Task:
+        """The same task among other ``obstacles`` (robot, start, waypoints, product and tolerances
+        kept; ``name``, default this task's)."""
+        return Task(
+            self.robot,
+            self.start,
+            self.waypoints,
+            obstacles,
+            self.name if name is None else name,
+            self.waypoint_names,
+            self.product,
+            self.tolerances,
+        )
+
     def position_tolerance(self, k: int, default: float) -> float:
         """Waypoint ``k``'s own position tolerance, else ``default`` (the plan's ``tol_d``)."""
         own = self.tolerances[k]

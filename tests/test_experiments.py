@@ -127,11 +127,24 @@ def test_bench_plans_prints_the_breakdown_and_targets() -> None:
         "qp, obstacle rows only",
         "with the rows mink's limits have",
         f"against {MINK_OWN}",
+        "with no collision rows at all, qp, joint rows only (no obstacles)",
         "of which collision",
         "Targets:",
         "B-matrix plan",
     ):
         assert text in result.stdout
+
+
+def test_the_floor_variant_plans_the_task_without_obstacles() -> None:
+    """Only the joint-rows-only variant plans the task without its obstacles, and its plan has no
+    collision rows to time (nothing inside it reaches a distance query)."""
+    task = qpmp.Task.load("report_baxter")
+    bare = bench_plans.planned_task(task, bench_plans.QP_JOINT_ROWS_ONLY)
+    assert bare.obstacles == [] and bare.name == task.name and bare.product == task.product
+    assert bench_plans.planned_task(task, bench_plans.QP_OBSTACLES_ONLY) is task
+    assert bench_plans.planned_task(task, "qp") is task
+    run = timed_plan(bare, bench_plans.QP_JOINT_ROWS_ONLY, "inside")
+    assert run["status"] == "SUCCESS" and run["collision"] == 0.0
 
 
 def test_plan_timers_time_what_they_say_and_leave_the_plan_alone() -> None:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import qpmp
+from qpmp.collision import CollisionChecker
 from qpmp.planners.limits import (
     CollisionSettings,
     FclCollisionLimit,
@@ -75,3 +76,20 @@ def test_the_own_body_rows_take_a_checker_only_for_their_robot_and_product() -> 
         SelfCollisionBlock(elbow, product=product, checker=SelfCollisionChecker(elbow))
     shared = SelfCollisionChecker(elbow, product)
     assert SelfCollisionBlock(elbow, product=product, checker=shared).collisions.checker is shared
+
+
+def test_a_block_without_pairs_queries_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without obstacles the obstacle block has no pair: its check, rows and guard ask no distance
+    (the checker was measured every step, about 20 µs a step on Baxter)."""
+    task = qpmp.Task.load("report_baxter").with_obstacles([])
+    calls = []
+    measure = CollisionChecker.measure
+
+    def counted(self: CollisionChecker, *args: object, **kwargs: object) -> object:
+        calls.append(args)
+        return measure(self, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(CollisionChecker, "measure", counted)
+    plan = qpmp.plan(task, method="qp", self_collision=False)
+    assert plan.status is qpmp.Status.SUCCESS and plan.steps > 100
+    assert len(calls) <= 1  # the start's check as the rule is built; none a step

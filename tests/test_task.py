@@ -438,3 +438,14 @@ def test_a_task_file_without_a_name_is_named_after_the_file(tmp_path: Path) -> N
     (tmp_path / "named.toml").write_text('name = "mine"\n' + text)
     assert qpmp.Task.load(tmp_path / "shelf_pick.toml").name == "shelf_pick"
     assert qpmp.Task.load(tmp_path / "named.toml").name == "mine"
+
+
+def test_with_obstacles_keeps_everything_but_the_obstacles() -> None:
+    task = qpmp.Task.load("report_baxter_executable")
+    boxes = [qpmp.Box([0.6, 0.4, 0.2], [0.1, 0.1, 0.1], "crate")]
+    moved = task.with_obstacles(boxes)
+    assert moved.obstacles == boxes and moved.obstacle_names == ["crate"]
+    assert moved.product == task.product and moved.tolerances == task.tolerances
+    assert moved.waypoint_names == task.waypoint_names and moved.name == task.name
+    assert moved.with_obstacles(task.obstacles) == task
+    assert task.with_obstacles([], name="bare").name == "bare"

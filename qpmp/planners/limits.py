@@ -500,6 +500,8 @@ class PairBlock(RowBlock):
     def holds(self, request: StepRequest, dtheta: Array, tol: float) -> bool:
         """Whether every row holds for ``dtheta`` to ``tol`` (:meth:`PairRows.holds`: the far pairs'
         bounds, and the rows of the few others)."""
+        if not self.collisions.pair_names:  # (a task without obstacles: nothing to query)
+            return True
         return self.collisions.holds(request.q, self.carrying(request), dtheta, tol)
 
     def fill_screened(
@@ -548,6 +550,8 @@ class PairBlock(RowBlock):
 
     def fill(self, request: StepRequest, A: Array, lower: Array, upper: Array) -> NDArray[np.intp]:
         self._screened = None
+        if not self.collisions.pair_names:
+            return _NO_PAIRS
         return self._fill_pairs(request, A, lower, upper, None)
 
     def _fill_pairs(
@@ -559,6 +563,8 @@ class PairBlock(RowBlock):
     def accept(self, request: StepRequest, dtheta: Array) -> Array:
         """The guard (:func:`guard_step`) on every pair of the block."""
         carrying, rows = self.carrying(request), self.collisions
+        if not rows.pair_names:
+            return dtheta
         return guard_step(
             request,
             dtheta,
