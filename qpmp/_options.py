@@ -18,6 +18,11 @@ def is_number(value: Any) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
+def is_switch(value: Any) -> bool:
+    """Whether ``value`` is true or false (a bool, numpy's too)."""
+    return isinstance(value, (bool, np.bool_))
+
+
 def is_count(value: Any, least: int) -> bool:
     """Whether ``value`` is a whole number (numpy's too, not a bool) of at least ``least``."""
     return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and bool(value >= least)
@@ -26,7 +31,7 @@ def is_count(value: Any, least: int) -> bool:
 # An option's declared type, as the annotation's text, and what its value must be.
 _KINDS: dict[str, tuple[str, Callable[[Any], bool]]] = {
     "float": ("a number", is_number),
-    "bool": ("true or false", lambda v: isinstance(v, (bool, np.bool_))),
+    "bool": ("true or false", is_switch),
     "str": ("a string", lambda v: isinstance(v, str)),
     "str | None": ("a string or None", lambda v: v is None or isinstance(v, str)),
 }

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
@@ -176,6 +177,14 @@ def test_sweep_arguments_of_the_wrong_kind_are_refused(argument: str, value: Any
     with pytest.raises(qpmp.OptionError) as info:
         qpmp.sweep(Part(n=1), workers=1, **{"out": tmp_path / "out", "progress": False, argument: value})
     assert info.value.field == argument and not (tmp_path / "out").exists()
+
+
+def test_sweep_switches_take_numpy_bools_as_options_do(tmp_path: Path) -> None:
+    """``plots=np.False_`` (a value from an array of settings) is a switch, as option switches are."""
+    part = Part(robots=("elbow6",), variants=(Variant("bmatrix", "bmatrix"),), n=1)
+    rows = qpmp.sweep(part, workers=1, out=tmp_path, plots=np.False_, progress=np.False_)
+    assert len(rows) == 1 and (tmp_path / "summary.md").is_file()
+    assert not list(tmp_path.glob("*.png"))
 
 
 def test_cli_refuses_bad_spec_with_exit_2(tmp_path: Path) -> None:

@@ -19,6 +19,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from qpmp._options import is_switch
 from qpmp._paths import as_path
 from qpmp.errors import OptionError
 from qpmp.sweeps import report
@@ -77,13 +78,15 @@ def sweep(
     tasks. ``progress``: a progress bar with ETA (``None``: when writing to a terminal).
     """
     checked = as_spec(spec)
-    for name, value, kinds in (
-        ("resume", resume, (bool,)),
-        ("plots", plots, (bool,)),
-        ("progress", progress, (bool, type(None))),
+    for name, value, none in (
+        ("resume", resume, False),
+        ("plots", plots, False),
+        ("progress", progress, True),
     ):
-        if not isinstance(value, kinds):
-            raise OptionError(name, value, "expected true or false" + (" or None" if len(kinds) > 1 else ""))
+        if not (is_switch(value) or (none and value is None)):
+            raise OptionError(name, value, "expected true or false" + (" or None" if none else ""))
+    resume, plots = bool(resume), bool(plots)
+    progress = None if progress is None else bool(progress)
     if resume and out is None:
         raise OptionError("resume", resume, "needs the output folder of the sweep to resume (out=)")
     store = Store(as_path(out, "out")) if out is not None else None
