@@ -293,6 +293,55 @@ def test_the_state_test_grades_as_the_full_distance_queries(name: str) -> None:
     assert seen_clear == {False, True}
 
 
+def test_the_retrace_grades_each_row_as_the_state_test_does() -> None:
+    """Walking back along a plan, the retrace's grades are the state test's, row by row, up to the
+    first row it may not pass (one placed inside an obstacle, or one folded into the arm itself),
+    and measure fewer rows than they grade: rows near a measured one are settled by how little the
+    arm moved since."""
+    task = qpmp.Task.load("report_elbow_direct")
+    robot = task.robot
+    rows = qpmp.plan(task, method="qp", escape="none").q
+    walker = StateValidity(robot, task.obstacles, task.product, 0.02, 0.01, 0.0)
+    rng = np.random.default_rng(3)
+
+    def colliding(obstacle: bool) -> np.ndarray:
+        """A configuration inside an obstacle but clear of the arm itself, or the other way round."""
+        while True:
+            q = rng.uniform(robot.lower, robot.upper)
+            d_obstacles = walker.obstacles.smallest_distance(q, 0.05)
+            d_own = walker.own.smallest_distance(q, 0.05)
+            if (
+                (d_obstacles < -0.01 and d_own >= 0.01)
+                if obstacle
+                else (d_own < -0.005 and d_obstacles >= 0.02)
+            ):
+                return q
+
+    queries = [0]
+    for checker in (walker.obstacles, walker.own):
+        measure = checker.smallest_distance
+
+        def counted(*args: Any, measure: Callable[..., float] = measure) -> float:
+            queries[0] += 1
+            return measure(*args)
+
+        checker.smallest_distance = counted  # type: ignore[method-assign]
+    cut = len(rows) // 3
+    for obstacle in (True, False):
+        trail = np.vstack([rows[:cut], colliding(obstacle)[None], rows[cut:]])
+        for carrying in (False, True):
+            queries[0] = 0
+            reference = StateValidity(robot, task.obstacles, task.product, 0.02, 0.01, 0.0)
+            expected = []
+            for q in trail[::-1]:
+                expected.append(reference.retrace_grade(q, carrying))
+                if not expected[-1]:
+                    break
+            grades = list(walker.retrace_grades(trail, carrying))
+            assert grades == expected and grades[-1] == 0 and len(grades) == len(rows) - cut + 1
+            assert VALID in grades and queries[0] < len(grades)
+
+
 def test_the_state_test_remembers_what_it_measured() -> None:
     """A state tested again (as OMPL, the retrace and the goals' samples do) reads the distances
     measured the first time, without a query; the product held or not are two states; the memory

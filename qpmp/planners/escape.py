@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import functools
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from itertools import pairwise
 
@@ -60,6 +60,7 @@ from qpmp import dualquat as dq
 from qpmp._typing import Array
 from qpmp.collision import CollisionChecker, Distances
 from qpmp.errors import InputError, OptionError
+from qpmp.motion_bound import joint_reach, pair_reach, revolution_joints
 from qpmp.planners.analytic_ik import closed_form_ik
 from qpmp.planners.blocks import RowBlock
 from qpmp.planners.ik import IkSolver
@@ -85,6 +86,8 @@ RECHECK_REFINE = 4  # a path failing the dense re-check is planned again this mu
 RETRACE_BAND = 2.5 * GUARD_TOL  # m: the plan's own rows may be retraced down to this below d_s
 RETRACE_LIMIT_TOL = 1e-6  # rad: ... and this far past the limits less the margin
 VALID, RETRACEABLE = 2, 1  # StateValidity.retrace_grade
+RETRACE_CERTIFY = 0.03  # m: the retrace measures distances this far beyond each threshold (retrace_grades)
+CERTIFY_SLACK = 1e-9  # m: what a certified distance must clear its threshold by (rounding in the bounds)
 OMPL_LOCK = threading.RLock()  # held from seeding OMPL's one generator to the path it gives
 STATE_MEMO = 8192  # configurations whose smallest distances a StateValidity remembers (each test)
 
@@ -205,7 +208,69 @@ class StateValidity:
         its solver's at the limits; or 0."""
         return self._grade(q, carrying, tilt_bound, RETRACE_BAND, RETRACE_LIMIT_TOL)
 
+    def retrace_grades(self, rows: Array, carrying: bool, tilt_bound: float = np.inf) -> Iterator[int]:
+        r""":meth:`retrace_grade` of ``rows[-1]``, ``rows[-2]``, ... (a plan's rows, walked back), up to
+        and including the first 0, sparing the distance tests that a row before settles.
+
+        Each test measures its row to RETRACE_CERTIFY beyond its threshold; its smallest distance
+        ``d`` there then bounds the next rows': between consecutive rows no pair's distance falls by
+        more than :math:`\sum_j \rho_j \lvert\Delta q_j\rvert` (:attr:`closing_rates`), so while
+        ``d`` less those falls still clears the threshold, the test reads VALID without a query, as
+        the query would. The grades are :meth:`retrace_grade`'s, bit for bit (the rows so settled
+        are not remembered for later tests)."""
+        tests: tuple[tuple[CollisionChecker | SelfCollisionChecker, float], ...] = (
+            (self.obstacles, self.d_safe),
+            (self.own, self.d_self),
+        )
+        certified = [-np.inf] * len(tests)  # per test: a lower bound on the smallest distance here
+        previous: Array | None = None
+        for q in rows[::-1]:
+            if previous is not None:
+                step = np.abs(q - previous)
+                certified = [
+                    c - float(rate @ step) for c, rate in zip(certified, self.closing_rates, strict=True)
+                ]
+            previous = q
+            grade = self._pose_grade(q, carrying, tilt_bound, RETRACE_LIMIT_TOL)
+            for k, (checker, threshold) in enumerate(tests):
+                if not grade:
+                    break
+                if certified[k] >= threshold + CERTIFY_SLACK:
+                    continue
+                reach = threshold + RETRACE_CERTIFY
+                distance = checker.smallest_distance(q, reach, carrying)
+                certified[k] = min(distance, reach)
+                grade = min(grade, _distance_grade(distance, threshold, RETRACE_BAND))
+            if grade and not self._blocks_valid(q):
+                grade = 0
+            yield grade
+            if not grade:
+                return
+
+    @functools.cached_property
+    def closing_rates(self) -> tuple[Array, Array]:
+        """Per joint, how fast any obstacle pair's and any own-body or self pair's distance can fall
+        (m/rad, the largest over the pairs: :func:`qpmp.motion_bound.pair_reach`)."""
+        robot, product, own = self.robot, self.obstacles.product, self.own
+        obstacles = joint_reach(robot, self.obstacles.geoms, product)
+        pairs = pair_reach(
+            joint_reach(robot, own.geoms, product), own.a, own.b, revolution_joints(robot, own.geoms)
+        )
+        return (
+            obstacles.max(axis=0, initial=0.0),
+            pairs.max(axis=0, initial=0.0),
+        )
+
     def _grade(self, q: Array, carrying: bool, tilt_bound: float, band: float, limit_tol: float) -> int:
+        grade = self._pose_grade(q, carrying, tilt_bound, limit_tol)
+        for smallest, threshold in self._distance_tests():
+            if not grade:
+                return 0
+            grade = min(grade, _distance_grade(smallest(q, carrying), threshold, band))
+        return grade if grade and self._blocks_valid(q) else 0
+
+    def _pose_grade(self, q: Array, carrying: bool, tilt_bound: float, limit_tol: float) -> int:
+        """The grade of ``q``'s limits (RETRACEABLE within ``limit_tol`` beyond them) and tilt."""
         grade = VALID
         if (q < self.lower).any() or (q > self.upper).any():
             if (q < self.lower - limit_tol).any() or (q > self.upper + limit_tol).any():
@@ -213,13 +278,18 @@ class StateValidity:
             grade = RETRACEABLE
         if carrying and tilt_bound < np.pi and tilt(self.robot.fk(q)[:3, :3], self.up) > tilt_bound:
             return 0
-        for smallest, threshold in self._distance_tests():
-            distance = smallest(q, carrying)
-            if distance < threshold - band:
-                return 0
-            if distance < threshold:
-                grade = RETRACEABLE
-        return grade if all(block.valid(q) for block in self.blocks) else 0  # type: ignore[attr-defined]
+        return grade
+
+    def _blocks_valid(self, q: Array) -> bool:
+        """Whether every user block with a state test accepts ``q``."""
+        return all(block.valid(q) for block in self.blocks)  # type: ignore[attr-defined]
+
+
+def _distance_grade(distance: float, threshold: float, band: float) -> int:
+    """VALID at ``threshold`` or more, RETRACEABLE within ``band`` below it, else 0."""
+    if distance < threshold - band:
+        return 0
+    return RETRACEABLE if distance < threshold else VALID
 
 
 def _remembered(
@@ -490,12 +560,11 @@ class OmplEscape:
     def _retrace_starts(self, trail: Array, carrying: bool, bound: float) -> list[int]:
         """Indices into ``trail`` of the escape's start states: its last row (valid), then up to
         ``RETRACE_STARTS`` valid rows about evenly spaced before it, latest first, within the run of
-        rows before it that may all be retraced (:meth:`StateValidity.retrace_grade`; the retrace
+        rows before it that may all be retraced (:meth:`StateValidity.retrace_grades`; the retrace
         moves back through every one of them). Each row is tested once."""
         last = first = len(trail) - 1
         valid = [last]  # the valid rows of the run, latest first
-        while first > 0:
-            grade = self.validity.retrace_grade(trail[first - 1], carrying, bound)
+        for grade in self.validity.retrace_grades(trail[:-1], carrying, bound):
             if not grade:
                 break
             first -= 1
