@@ -318,14 +318,16 @@ def test_the_retrace_grades_each_row_as_the_state_test_does() -> None:
                 return q
 
     queries = [0]
-    for checker in (walker.obstacles, walker.own):
-        measure = checker.smallest_distance
 
-        def counted(*args: Any, measure: Callable[..., float] = measure) -> float:
+    def counting(measure: Callable[..., float]) -> Callable[..., float]:
+        def counted(*args: Any) -> float:
             queries[0] += 1
             return measure(*args)
 
-        checker.smallest_distance = counted  # type: ignore[method-assign]
+        return counted
+
+    walker.obstacles.smallest_distance = counting(walker.obstacles.smallest_distance)  # type: ignore[method-assign]
+    walker.own.smallest_distance = counting(walker.own.smallest_distance)  # type: ignore[method-assign]
     cut = len(rows) // 3
     for obstacle in (True, False):
         trail = np.vstack([rows[:cut], colliding(obstacle)[None], rows[cut:]])

@@ -17,6 +17,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from tqdm import tqdm
 
 from qpmp._options import is_switch
@@ -66,9 +67,9 @@ def sweep(
     workers: int | None = None,
     ray: str | None = None,
     out: str | Path | None = None,
-    resume: bool = False,
-    plots: bool = True,
-    progress: bool | None = None,
+    resume: bool | np.bool_ = False,
+    plots: bool | np.bool_ = True,
+    progress: bool | np.bool_ | None = None,
 ) -> list[dict[str, Any]]:
     """Plan and evaluate every task of ``spec``; the rows, in spec order.
 
