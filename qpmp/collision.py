@@ -38,7 +38,7 @@ import fcl
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from qpmp._options import is_number
+from qpmp._options import is_number, is_switch
 from qpmp._typing import Array
 from qpmp.errors import OptionError
 from qpmp.robot import CollisionGeom, Robot, check_robot
@@ -237,7 +237,7 @@ def check_query(
     arr = robot.check_joints(q, "q")
     if not is_number(max_distance) or np.isnan(max_distance):
         raise OptionError("max_distance", max_distance, "expected a distance in m (inf: every pair exact)")
-    if not isinstance(carrying, (bool, np.bool_)):
+    if not is_switch(carrying):
         raise OptionError("carrying", carrying, "expected true or false")
     if pairs is None:
         return arr, None

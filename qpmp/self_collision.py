@@ -28,6 +28,7 @@ import fcl
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from qpmp._options import is_switch
 from qpmp._typing import Array
 from qpmp.allowed_collisions import adjacent, excluded_body_pairs
 from qpmp.collision import (
@@ -299,7 +300,7 @@ class SelfCollisionChecker:
         are checked (:func:`qpmp.collision.check_query`); :meth:`measure` is the same without the
         checks, for the planner's calls of every step."""
         arr, index = check_query(self.robot, q, max_distance, carrying, pairs, self.n_pairs)
-        if not isinstance(witnesses, (bool, np.bool_)):
+        if not is_switch(witnesses):
             raise OptionError("witnesses", witnesses, "expected true or false")
         return self.measure(arr, max_distance, carrying, index, witnesses)
 
