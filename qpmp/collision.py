@@ -301,9 +301,10 @@ class CollisionChecker:
         self._axis_sphere = [fcl.CollisionObject(fcl.Sphere(g.size[0]), fcl.Transform()) for g in self.geoms]
         self._core_half = np.array([g.size[1] if g.shape == "capsule" else 0.0 for g in self.geoms])
         # the axis spheres' offsets from a capsule's centre along its axis, t · half-length (k, 1)
-        self._axis_offsets = [
-            np.array([[t * half] for t in np.linspace(-1.0, 1.0, AXIS_SAMPLES)]) for half in self._core_half
-        ]
+        self._axis_offset = np.array(
+            [[[t * half] for t in np.linspace(-1.0, 1.0, AXIS_SAMPLES)] for half in self._core_half]
+        ).reshape(len(self.geoms), AXIS_SAMPLES, 1)
+        self._is_capsule = np.array([g.shape == "capsule" for g in self.geoms], dtype=bool)
         self._is_box = np.array([g.shape == "box" for g in self.geoms], dtype=bool)
         self._box_geom_half = np.array(
             [g.size if g.shape == "box" else (0.0, 0.0, 0.0) for g in self.geoms]
@@ -638,46 +639,61 @@ class CollisionChecker:
         segment lies parallel to a box face or edge, the capsule's closest points form a whole
         interval and one witness point's gradient misses how a rotation brings the rest closer;
         the spheres' gradients see it. Empty for spheres and boxes. (:meth:`axis_samples` gives
-        the same as arrays.)
+        the same for several pairs at once, as arrays.)
         """
-        return list(zip(*self.axis_samples(q, pair), strict=True))
+        if self.geoms[self._pair_geom[pair]].shape != "capsule":
+            return []
+        d, points, normals = self.axis_samples(q, np.array([pair], dtype=np.intp))
+        return list(zip(d[0], points[0], normals[0], strict=True))
 
-    def axis_samples(self, q: ArrayLike, pair: int) -> tuple[Array, Array, Array]:
-        """:meth:`axis_distances` as arrays: distances (k,), witness points and normals (k, 3); k is
-        AXIS_SAMPLES for a capsule's pair, 0 otherwise.
+    def axis_samples(self, q: ArrayLike, pairs: NDArray[np.intp]) -> tuple[Array, Array, Array]:
+        r""":meth:`axis_distances` of capsule ``pairs`` at once, as arrays: distances
+        (len(pairs), AXIS_SAMPLES), witness points and normals (len(pairs), AXIS_SAMPLES, 3).
 
-        FCL's plain sphere–box distance is closed-form and exact; its signed one (GJK and EPA) is
-        off by up to 0.5 mm in the distance and 7 mm in the witness points (3000 spheres within
-        3 cm of a box), and three times slower. The signed query is asked only for a sphere that
-        meets the box, where the plain one reads -1.
+        A sphere of radius :math:`r` centred at :math:`c` and a box of centre :math:`m` and half
+        extents :math:`h` (axis-aligned) are apart when the nearest point of the box,
+        :math:`n = m + \operatorname{clip}(c - m, -h, h)`, lies farther than :math:`r`: the distance
+        is :math:`\lVert c - n\rVert - r`, the sphere's witness point :math:`n + (c - n)(1 - r/
+        \lVert c - n\rVert)`. This is FCL's plain sphere–box query, in its order of operations (so
+        the same bits, without a call per sphere). FCL's signed query (GJK and EPA; off by up to
+        0.5 mm in the distance and 7 mm in the witness points, and three times slower) is asked
+        only for a sphere that meets the box.
         """
-        g, o = self._pair_geom[pair], self._pair_obstacle[pair]
-        if self.geoms[g].shape != "capsule":
-            return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
+        g, o = self.geom_index[pairs], self.obstacle_index[pairs]
+        if not self._is_capsule[g].all():
+            raise ValueError("axis samples are defined for capsule pairs only")
         pos, rot = self.geom_poses(q)
-        centres = self._axis_offsets[g] * rot[g][:, 2]
-        centres += pos[g]
-        sphere, box, result = self._axis_sphere[g], self._obstacle_shapes[o], self._result
-        d = np.empty(AXIS_SAMPLES)
-        points: list[tuple[Array, Array]] = []
-        for k, centre in enumerate(centres):
-            sphere.setTranslation(centre)
-            dist, a, b = fcl_distance(sphere, box, self._plain_request, result)
-            if dist <= 0.0:
-                dist, a, b = fcl_distance(sphere, box, self._signed_request, result)
-            d[k] = dist
-            points.append((a, b))
-        ends = np.array(points)
-        a, b = ends[:, 0], ends[:, 1]
+        centres = self._axis_offset[g] * rot[g, None, :, 2]  # (pairs, samples, 3)
+        centres += pos[g, None]
+        box_centre, half = self._box_centre[o, None], self._box_half[o, None]
+        radius = self._inflation[g, None]
+        rel = centres - box_centre  # FCL's sphere centre in the box's frame
+        near = np.minimum(np.maximum(rel, -half), half)  # the box's point nearest to it, in that frame
+        gap = rel - near
+        squared = gap * gap  # summed x, y, z in turn (as FCL; np.vecdot's order differs)
+        squared = squared[..., 0] + squared[..., 1] + squared[..., 2]
+        length = np.sqrt(squared)
+        d = length - radius
+        apart = (squared > radius * radius) & (d > 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):  # (spheres that meet the box: below)
+            on_sphere = (gap / length[..., None]) * d[..., None] + near
+        on_sphere += box_centre
+        near += box_centre
+        for k, e in zip(*np.nonzero(~apart), strict=True):
+            sphere = self._axis_sphere[g[k]]
+            sphere.setTranslation(centres[k, e])
+            d[k, e], on_sphere[k, e], near[k, e] = fcl_distance(
+                sphere, self._obstacle_shapes[o[k]], self._signed_request, self._result
+            )
+        normal = on_sphere - near
         touching = np.abs(d) <= _TOUCH
-        n = a - b
         if touching.any():
-            n[touching] = [box_face_normal(self.obstacles[o], b[k]) for k in np.flatnonzero(touching)]
-            length = np.where(touching, 1.0, d)  # (a face normal is a unit vector already)
+            for k, e in zip(*np.nonzero(touching), strict=True):
+                normal[k, e] = box_face_normal(self.obstacles[o[k]], near[k, e])
+            normal /= np.where(touching, 1.0, d)[..., None]  # (a face normal is a unit vector already)
         else:
-            length = d
-        n /= length[:, None]
-        return d, a, n
+            normal /= d[..., None]
+        return d, on_sphere, normal
 
     def _pair(
         self, g: int, o: int, contained: bool, pose: fcl.Transform

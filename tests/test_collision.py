@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from typing import Any
 
+import fcl
 import mujoco
 import numpy as np
 import pytest
 
 import qpmp
-from qpmp.collision import CollisionChecker
+from qpmp.collision import AXIS_SAMPLES, CollisionChecker
 from qpmp.scene import scene_model
 from qpmp.self_collision import SelfCollisionChecker
 from tests.conftest import check_near_pairs, check_pair_subset_queries, check_smallest_distance
@@ -220,6 +221,53 @@ def sphere_box(centre: np.ndarray, radius: float, box: qpmp.Box) -> tuple[float,
     n = np.zeros(3)
     n[axis] = 1.0 if rel[axis] >= 0.0 else -1.0
     return float(-depth[axis] - radius), centre - radius * n, n
+
+
+def test_axis_samples_of_many_pairs_are_fcls_sphere_box_queries(elbow: qpmp.Robot) -> None:
+    """``axis_samples`` of several capsule pairs at once against FCL's own sphere–box queries, one
+    sphere at a time: its plain query where the sphere is apart from the box, its signed one where
+    they meet. Apart spheres read what FCL reads (the closed form follows its operations)."""
+    boxes = qpmp.workbench((0.0, 0.8, 0.0))
+    checker = CollisionChecker(elbow, boxes)
+    plain = fcl.DistanceRequest(enable_nearest_points=True)
+    signed = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
+    capsule = np.array([checker.geoms[g].shape == "capsule" for g in checker.geom_index])
+    rng = np.random.default_rng(11)
+    apart = meeting = 0
+    for q in rng.uniform(elbow.lower, elbow.upper, size=(2000, elbow.n)):
+        d = checker.distances(q, max_distance=0.05)
+        pairs = np.flatnonzero(d.exact & (d.distance < 0.05) & capsule)
+        if not pairs.size:
+            continue
+        distance, points, normals = checker.axis_samples(q, pairs)
+        assert distance.shape == (len(pairs), AXIS_SAMPLES) and points.shape == normals.shape
+        elbow.forward(q)
+        for k, pair in enumerate(pairs.tolist()):
+            geom = checker.geoms[checker.geom_index[pair]]
+            box = boxes[checker.obstacle_index[pair]]
+            centre = elbow.data.geom_xpos[geom.geom_id]
+            axis = elbow.data.geom_xmat[geom.geom_id].reshape(3, 3)[:, 2]
+            obstacle = fcl.CollisionObject(fcl.Box(*box.size.tolist()), fcl.Transform(np.eye(3), box.center))
+            for e, t in enumerate(np.linspace(-1.0, 1.0, AXIS_SAMPLES)):
+                sphere = fcl.CollisionObject(
+                    fcl.Sphere(geom.size[0]), fcl.Transform(centre + t * geom.size[1] * axis)
+                )
+                result = fcl.DistanceResult()
+                ref = fcl.distance(sphere, obstacle, plain, result)
+                if ref > 0.0:
+                    apart += 1
+                    assert distance[k, e] == pytest.approx(ref, abs=1e-13)
+                    np.testing.assert_allclose(points[k, e], result.nearest_points[0], atol=1e-13)
+                    normal = result.nearest_points[0] - result.nearest_points[1]
+                    np.testing.assert_allclose(normals[k, e], normal / ref, atol=1e-9)
+                else:
+                    meeting += 1
+                    result = fcl.DistanceResult()
+                    ref = fcl.distance(sphere, obstacle, signed, result)
+                    assert distance[k, e] == pytest.approx(ref, abs=1e-12)
+                    np.testing.assert_allclose(points[k, e], result.nearest_points[0], atol=1e-12)
+                    assert np.linalg.norm(normals[k, e]) == pytest.approx(1.0)
+    assert apart > 500 and meeting > 100
 
 
 def test_axis_spheres_read_the_closed_form_sphere_box_distance(elbow: qpmp.Robot) -> None:

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 import scipy.linalg
@@ -278,6 +279,29 @@ def test_point_jacobian_matches_finite_differences(robot: qpmp.Robot) -> None:
                 [(world_point(q + h * e) - world_point(q - h * e)) / (2 * h) for e in np.eye(robot.n)]
             )
             np.testing.assert_allclose(J, fd, atol=1e-7)
+
+
+def test_point_jacobians_of_points_on_many_bodies_are_mujocos(robot: qpmp.Robot) -> None:
+    """``point_jacobians`` with one body per point (every body, the world and the tool's included)
+    against MuJoCo's ``mj_jac`` called point by point, and with a single body for all points."""
+    rng = np.random.default_rng(8)
+    model = robot.model
+    for q in random_configs(robot, 6, seed=9):
+        robot.forward(q)
+        bodies = np.concatenate([np.arange(model.nbody), rng.integers(0, model.nbody, 12)])
+        points = robot.data.xpos[bodies] + rng.normal(size=(len(bodies), 3)) * 0.2
+        J = robot.point_jacobians(q, bodies, points)
+        assert J.shape == (len(bodies), 3, robot.n)
+        for k, (body, point) in enumerate(zip(bodies.tolist(), points, strict=True)):
+            ref = np.zeros((3, model.nv))
+            mujoco.mj_jac(model, robot.data, ref, None, point, body)
+            np.testing.assert_allclose(J[k], ref, rtol=0.0, atol=1e-14)
+            np.testing.assert_allclose(robot.point_jacobian(q, body, point), ref, rtol=0.0, atol=0.0)
+        last = int(bodies[-1])
+        np.testing.assert_array_equal(
+            robot.point_jacobians(q, last, points), robot.point_jacobians(q, [last] * len(points), points)
+        )
+    assert not robot.point_jacobians(np.zeros(robot.n), 0, np.ones((2, 3))).any()  # the world does not move
 
 
 # --------------------------------------------------------------------------- loading
