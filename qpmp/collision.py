@@ -659,14 +659,17 @@ class CollisionChecker:
         0.5 mm in the distance and 7 mm in the witness points, and three times slower) is asked
         only for a sphere that meets the box.
         """
-        g, o = self.geom_index[pairs], self.obstacle_index[pairs]
-        if not self._is_capsule[g].all():
+        g, o = self.geom_index.take(pairs), self.obstacle_index.take(pairs)
+        if not self._is_capsule.take(g).all():
             raise ValueError("axis samples are defined for capsule pairs only")
         pos, rot = self.geom_poses(q)
-        centres = self._axis_offset[g] * rot[g, None, :, 2]  # (pairs, samples, 3)
-        centres += pos[g, None]
-        box_centre, half = self._box_centre[o, None], self._box_half[o, None]
-        radius = self._inflation[g, None]
+        # (``take``: a third of the cost of fancy indexing, at these sizes)
+        centres = (
+            self._axis_offset.take(g, axis=0) * rot[:, :, 2].take(g, axis=0)[:, None]
+        )  # (pairs, samples, 3)
+        centres += pos.take(g, axis=0)[:, None]
+        box_centre, half = self._box_centre.take(o, axis=0)[:, None], self._box_half.take(o, axis=0)[:, None]
+        radius = self._inflation.take(g)[:, None]
         rel = centres - box_centre  # FCL's sphere centre in the box's frame
         near = np.minimum(np.maximum(rel, -half), half)  # the box's point nearest to it, in that frame
         gap = rel - near
@@ -679,7 +682,7 @@ class CollisionChecker:
             on_sphere = (gap / length[..., None]) * d[..., None] + near
         on_sphere += box_centre
         near += box_centre
-        for k, e in zip(*np.nonzero(~apart), strict=True):
+        for k, e in zip(*np.nonzero(~apart), strict=True) if not apart.all() else ():
             sphere = self._axis_sphere[g[k]]
             sphere.setTranslation(centres[k, e])
             d[k, e], on_sphere[k, e], near[k, e] = fcl_distance(

@@ -30,7 +30,7 @@ from typing import Any
 
 import mujoco
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from qpmp._paths import robots_dir
 from qpmp._typing import Array
@@ -109,8 +109,6 @@ class Robot:
         self.effort_limit = _optional_numeric(model, "effort_limit")
         self.tool_site = model.site(TOOL_SITE).id
         self.collision_geoms = tuple(self._collision_geoms())
-        self._root_body = np.array(model.body_rootid, dtype=np.intp)
-        self._moved_by = _moved_by(model)  # (nbody, n): the joints that move each body
         self._identity = np.eye(4)  # copied and filled by site_pose
         self._identity.setflags(write=False)
         for arr in (self.lower, self.upper, self.velocity_limit, self.acceleration_limit, self.effort_limit):
@@ -350,30 +348,22 @@ class Robot:
         return jacp
 
     def point_jacobians(self, q: ArrayLike, body: int | str | ArrayLike, points: Array) -> Array:
-        r""":meth:`point_jacobian` of each of ``points`` (k, 3), fixed to ``body`` (one body, or one
-        per point): (k, 3, n).
-
-        MuJoCo's ``mj_jac`` on arrays: column :math:`i` is :math:`c_i + \omega_i \times (p - \bar c)`
-        for the joints that move the point's body (0 for the others), where :math:`(\omega_i, c_i)`
-        is the joint's motion axis (``cdof``) and :math:`\bar c` the centre of mass of the body's
-        tree (``subtree_com`` of its root): the same operations as ``mj_jac``, without a call per point.
-        """
+        """:meth:`point_jacobian` of each of ``points`` (k, 3), fixed to ``body`` (one body, or one
+        per point): (k, 3, n)."""
         data = self._at(q).data
         points = np.asarray(points, dtype=float).reshape(-1, 3)
         if isinstance(body, (int, str, np.integer)):
-            bodies = np.full(len(points), self._body_id(body), dtype=np.intp)
+            bodies = [self._body_id(body)] * len(points)
         else:
-            bodies = np.asarray(body, dtype=np.intp)
-        offset = points - data.subtree_com[self._root_body[bodies]]  # (k, 3)
-        w, c = data.cdof[:, :3], data.cdof[:, 3:]  # (n, 3) each
-        jac = np.empty((len(points), 3, self.n))
-        ox, oy, oz = offset[:, 0, None], offset[:, 1, None], offset[:, 2, None]
-        jac[:, 0] = w[:, 1] * oz - w[:, 2] * oy
-        jac[:, 1] = w[:, 2] * ox - w[:, 0] * oz
-        jac[:, 2] = w[:, 0] * oy - w[:, 1] * ox
-        jac += c.T
-        np.copyto(jac, 0.0, where=~self._moved_by[bodies, None, :])
-        return jac
+            bodies = np.asarray(body, dtype=np.intp).reshape(-1).tolist()
+            if len(bodies) != len(points) or not all(0 <= b < self.model.nbody for b in bodies):
+                raise IndexError(
+                    f"expected one body id in [0, {self.model.nbody}) per point ({len(points)}), got {body!r}"
+                )
+        jacp = np.zeros((len(points), 3, self.n))
+        for k, (b, point) in enumerate(zip(bodies, points, strict=True)):
+            mujoco.mj_jac(self.model, data, jacp[k], None, point, b)
+        return jacp
 
     def _body_id(self, body: int | str | np.integer) -> int:
         if isinstance(body, (int, np.integer)) and 0 <= body < self.model.nbody:
@@ -388,21 +378,6 @@ class Robot:
 
     def __repr__(self) -> str:
         return f"Robot({self.name!r}, n={self.n})"
-
-
-def _moved_by(model: mujoco.MjModel) -> NDArray[np.bool_]:
-    """(nbody, nv): the dofs whose motion moves each body, as ``mj_jac`` walks them (from the
-    body's last dof, or its nearest ancestor's, to the root by ``dof_parentid``)."""
-    moved = np.zeros((model.nbody, model.nv), dtype=bool)
-    for body in range(model.nbody):
-        b = body
-        while b and not model.body_dofnum[b]:
-            b = int(model.body_parentid[b])
-        i = int(model.body_dofadr[b] + model.body_dofnum[b] - 1) if b else -1
-        while i >= 0:
-            moved[body, i] = True
-            i = int(model.dof_parentid[i])
-    return moved
 
 
 def robot_source(robot: str, base: str | Path | None = None) -> str:

@@ -386,10 +386,10 @@ class CollisionRows(PairRows[Distances]):
             self.names.append(label)
             if self.checker.geoms[g].shape == "capsule":
                 self.names += [f"{label} axis point {end}" for end in range(1, AXIS_SAMPLES + 1)]
-        self._witness_row = np.array(witness_row, dtype=np.intp)
+        self._witness_row = witness_row  # (lists: the rows' loop reads them entry by entry)
         c = self.checker
-        self._pair_body = np.array([c.geoms[g].body_id for g in c.geom_index.tolist()], dtype=np.intp)
-        self._capsule_pair = np.array([c.geoms[g].shape == "capsule" for g in c.geom_index.tolist()], bool)
+        self._pair_body = [c.geoms[g].body_id for g in c.geom_index.tolist()]
+        self._capsule_pair = [c.geoms[g].shape == "capsule" for g in c.geom_index.tolist()]
         motion = PairMotion(
             joint_reach(robot, c.geoms, product)[c.geom_index],
             np.array([g.bounding_radius for g in c.geoms]),
@@ -423,25 +423,29 @@ class CollisionRows(PairRows[Distances]):
             C, lo = np.zeros((self.n_rows, self.robot.n)), np.full(self.n_rows, -np.inf)
         else:
             C, lo = out
+        active: list[int] = []
+        sampled: list[int] = []  # capsule pairs near enough that the witness row's slack does not
+        # cover its ambiguity: they get the axis rows too
         dist = self.cache(q, carrying, pairs=pairs)
         near = _near(dist.exact, dist.distance, s.d_influence, pairs)
-        if not near.size:
-            return C, lo, np.zeros(0, dtype=np.intp)
-        rows, d, body = self._witness_row[near], dist.distance[near], self._pair_body[near]
-        jacobians = self.robot.point_jacobians(q, body, dist.point_robot[near])
-        C[rows] = np.matmul(dist.normal[near, None, :], jacobians)[:, 0]
-        lo[rows] = -s.gain * (d - s.d_safe)
-        # capsules near enough that the witness row's slack does not cover its ambiguity
-        sampled = (d < s.d_safe + AXIS_ROW_BAND) & self._capsule_pair[near]
-        if not sampled.any():
-            return C, lo, rows
-        pairs_sampled = near[sampled]
-        d_ends, points, normals = self.checker.axis_samples(q, pairs_sampled)
-        jacobians = self.robot.point_jacobians(q, np.repeat(body[sampled], AXIS_SAMPLES), points)
-        axis_rows = (rows[sampled, None] + _SAMPLE_ROWS).reshape(-1)
+        for pair in near.tolist():
+            k, d, body = self._witness_row[pair], float(dist.distance[pair]), self._pair_body[pair]
+            C[k] = dist.normal[pair] @ self.robot.point_jacobian(q, body, dist.point_robot[pair])
+            lo[k] = -s.gain * (d - s.d_safe)
+            active.append(k)
+            if d < s.d_safe + AXIS_ROW_BAND and self._capsule_pair[pair]:
+                sampled.append(pair)
+        if not sampled:
+            return C, lo, np.array(active, dtype=np.intp)
+        d_ends, points, normals = self.checker.axis_samples(q, np.array(sampled, dtype=np.intp))
+        bodies = np.repeat([self._pair_body[pair] for pair in sampled], AXIS_SAMPLES)
+        jacobians = self.robot.point_jacobians(q, bodies, points.reshape(-1, 3))
+        first = np.array([self._witness_row[pair] for pair in sampled])
+        axis_rows = (first[:, None] + _SAMPLE_ROWS).reshape(-1)
+        # (row by row, the bits of n @ J)
         C[axis_rows] = np.matmul(normals.reshape(-1, 1, 3), jacobians)[:, 0]
         lo[axis_rows] = -s.gain * (d_ends.reshape(-1) - s.d_safe)
-        return C, lo, np.sort(np.concatenate([rows, axis_rows]))
+        return C, lo, np.sort(np.concatenate([active, axis_rows]))
 
 
 def _near(
@@ -633,9 +637,10 @@ class SelfCollisionRows(PairRows[PairDistances]):
         self.checker = checker if checker is not None else SelfCollisionChecker(robot, product)
         c = self.checker
         self.pair_names = [f"{kind} {name}" for kind, name in zip(c.kind, c.pair_names, strict=True)]
-        self._body_a = np.array([c.geoms[a].body_id for a in c.a.tolist()], dtype=np.intp)
-        self._body_b = np.array([c.geoms[b].body_id for b in c.b.tolist()], dtype=np.intp)
-        self._static_b = np.array([c.geoms[b].static for b in c.b.tolist()], dtype=bool)
+        # per pair, read entry by entry in the rows' loop
+        self._body_a = [c.geoms[a].body_id for a in c.a.tolist()]
+        self._body_b = [c.geoms[b].body_id for b in c.b.tolist()]
+        self._static_b = [c.geoms[b].static for b in c.b.tolist()]
         motion = PairMotion(
             pair_reach(joint_reach(robot, c.geoms, product), c.a, c.b, revolution_joints(robot, c.geoms)),
             np.array([g.bounding_radius for g in c.geoms]),
@@ -666,15 +671,12 @@ class SelfCollisionRows(PairRows[PairDistances]):
             C, lo = out
         dist = self.cache(q, carrying, pairs=pairs)
         active = _near(dist.exact, dist.distance, s.d_influence, pairs)
-        if not active.size:
-            return C, lo, active
-        jacobians = self.robot.point_jacobians(q, self._body_a[active], dist.point_a[active])
-        moving = active[~self._static_b[active]]  # both witness points move
-        if moving.size:
-            at_b = self.robot.point_jacobians(q, self._body_b[moving], dist.point_b[moving])
-            jacobians[~self._static_b[active]] -= at_b
-        C[active] = np.matmul(dist.normal[active, None, :], jacobians)[:, 0]
-        lo[active] = -s.gain * (dist.distance[active] - s.d_safe)
+        for k in active.tolist():
+            jac = self.robot.point_jacobian(q, self._body_a[k], dist.point_a[k])
+            if not self._static_b[k]:
+                jac -= self.robot.point_jacobian(q, self._body_b[k], dist.point_b[k])
+            C[k] = dist.normal[k] @ jac
+            lo[k] = -s.gain * (dist.distance[k] - s.d_safe)
         return C, lo, active
 
 
