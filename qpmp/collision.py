@@ -663,10 +663,8 @@ class CollisionChecker:
         if not self._is_capsule.take(g).all():
             raise ValueError("axis samples are defined for capsule pairs only")
         pos, rot = self.geom_poses(q)
-        # (``take``: a third of the cost of fancy indexing, at these sizes)
-        centres = (
-            self._axis_offset.take(g, axis=0) * rot[:, :, 2].take(g, axis=0)[:, None]
-        )  # (pairs, samples, 3)
+        # the spheres' centres (pairs, samples, 3); ``take`` costs a third of fancy indexing here
+        centres = self._axis_offset.take(g, axis=0) * rot[:, :, 2].take(g, axis=0)[:, None]
         centres += pos.take(g, axis=0)[:, None]
         box_centre, half = self._box_centre.take(o, axis=0)[:, None], self._box_half.take(o, axis=0)[:, None]
         radius = self._inflation.take(g)[:, None]
@@ -682,12 +680,13 @@ class CollisionChecker:
             on_sphere = (gap / length[..., None]) * d[..., None] + near
         on_sphere += box_centre
         near += box_centre
-        for k, e in zip(*np.nonzero(~apart), strict=True) if not apart.all() else ():
-            sphere = self._axis_sphere[g[k]]
-            sphere.setTranslation(centres[k, e])
-            d[k, e], on_sphere[k, e], near[k, e] = fcl_distance(
-                sphere, self._obstacle_shapes[o[k]], self._signed_request, self._result
-            )
+        if not apart.all():
+            for k, e in zip(*np.nonzero(~apart), strict=True):
+                sphere = self._axis_sphere[g[k]]
+                sphere.setTranslation(centres[k, e])
+                d[k, e], on_sphere[k, e], near[k, e] = fcl_distance(
+                    sphere, self._obstacle_shapes[o[k]], self._signed_request, self._result
+                )
         normal = on_sphere - near
         touching = np.abs(d) <= _TOUCH
         if touching.any():

@@ -349,7 +349,7 @@ class Robot:
 
     def point_jacobians(self, q: ArrayLike, body: int | str | ArrayLike, points: Array) -> Array:
         """:meth:`point_jacobian` of each of ``points`` (k, 3), fixed to ``body`` (one body, or one
-        per point): (k, 3, n)."""
+        body id per point: an IndexError for ids that are no body): (k, 3, n)."""
         data = self._at(q).data
         points = np.asarray(points, dtype=float).reshape(-1, 3)
         if isinstance(body, (int, str, np.integer)):
