@@ -355,7 +355,10 @@ class Robot:
         if isinstance(body, (int, str, np.integer)):
             bodies = [self._body_id(body)] * len(points)
         else:
-            bodies = np.asarray(body, dtype=np.intp).reshape(-1).tolist()
+            try:
+                bodies = np.asarray(body, dtype=np.intp).reshape(-1).tolist()
+            except (TypeError, ValueError):
+                bodies = []  # not ids: the error below names them
             if len(bodies) != len(points) or not all(0 <= b < self.model.nbody for b in bodies):
                 raise IndexError(
                     f"expected one body id in [0, {self.model.nbody}) per point ({len(points)}), got {body!r}"
