@@ -12,9 +12,10 @@ the ScLERP target algorithm M would give there), the same robot, scene and limit
   also with a second ``CollisionAvoidanceLimit`` on the own-body and self pairs the QP step checks
   (:data:`MINK_OWN`);
 
-then the default QP step against the number of boxes (3, 10, 30, 100). The rules take turns on
-every run of CHUNK_STATES states, so that machine noise hits every rule alike; medians and 95th
-percentiles; ratios to mink + daqp.
+then the default QP step against the number of boxes (3, 10, 30, 100), and a copy of it whose OSQP
+calls are timed (on the binding steps: the part of their time no collision work can save). The
+rules take turns on every run of CHUNK_STATES states, so that machine noise hits every rule alike;
+medians and 95th percentiles; ratios to mink + daqp.
 
     qpmp bench [--rounds 5] [--states 200]        # or: python experiments/bench_step.py
 
@@ -57,6 +58,7 @@ MINK_OWN = "mink.solve_ik + daqp, own body too"
 """mink checking every pair the QP step checks: its obstacle limit and one more for the arm's own
 body and itself (:func:`mink_step` with ``d_safe_self``), for a like-for-like ratio."""
 SCALING_METHOD = "qp"  # whose default step is timed against the number of boxes
+SOLVER_TIMED = "qp, its OSQP calls timed"  # (not a row of the table: see :func:`solver_timed_step`)
 CHUNK_STATES = 25  # states each rule takes in turn (:func:`measure`)
 
 
@@ -98,6 +100,31 @@ def rule_step(method: Method, task: qpmp.Task, **options: object) -> Callable[[S
     loop_options, rule_options = method.parse(options)
     rule: StepRule = method.build(task, rule_options, loop_options)[0]
     return rule.step
+
+
+def solver_timed_step(method: Method, task: qpmp.Task) -> tuple[Callable[[StepRequest], Array], list[float]]:
+    """``method``'s default step rule for ``task`` (a :class:`QpStep`), and the seconds its back-end
+    calls (OSQP's update and solve) take within each step, one entry a step, appended as it runs."""
+    loop_options, rule_options = method.parse({})
+    rule = method.build(task, rule_options, loop_options)[0]
+    if not isinstance(rule, QpStep):
+        raise qpmp.QpmpError(f"the {method.name!r} method's rule is a {type(rule).__name__}, not a QpStep")
+    step, solve = rule.step, rule.backend.solve
+    spent: list[float] = []
+
+    def timed_solve(*args: Any, **kwargs: Any) -> Array:
+        start = time.perf_counter()
+        try:
+            return solve(*args, **kwargs)
+        finally:
+            spent[-1] += time.perf_counter() - start
+
+    def timed_step(request: StepRequest) -> Array:
+        spent.append(0.0)
+        return step(request)
+
+    rule.backend.solve = timed_solve  # type: ignore[method-assign]
+    return timed_step, spent
 
 
 def mink_limits(
@@ -247,7 +274,10 @@ def run(args: argparse.Namespace) -> int:
         boxes = [*task.obstacles, *extra[: count - 3]]
         scene = task.with_obstacles(boxes)
         rules[f"{SCALING_METHOD}, {count} boxes"] = rule_step(METHODS[SCALING_METHOD], scene)
+    # a copy of the default QP step whose OSQP calls are timed (apart: the timer costs a little)
+    rules[SOLVER_TIMED], spent = solver_timed_step(METHODS[QP_DEFAULT], task)
     times = measure(rules, states, args.rounds)
+    del times[SOLVER_TIMED]
     scaling = {count: float(np.median(times.pop(f"{SCALING_METHOD}, {count} boxes"))) for count in counts}
     reference = float(np.median(times[MINK_DAQP]))
     header = ["step rule", "median (µs)", "p95 (µs)", "ratio to mink+daqp"]
@@ -274,6 +304,15 @@ def run(args: argparse.Namespace) -> int:
         else "No step of the plan called the QP step's OSQP workspace."
     )
     binding_p95 = float(np.percentile(solver_steps, 95)) if binding.any() else float("nan")
+    if binding.any():
+        osqp = (np.array(spent) * 1e6).reshape(args.rounds, len(states))[:, binding].ravel()
+        osqp_p95 = float(np.percentile(osqp, 95))
+        binding_note += (
+            f" Of which the OSQP calls alone (the workspace's update and solve; timed in a copy of the "
+            f"rule): median {np.median(osqp):.0f} µs, p95 {osqp_p95:.0f} µs, {osqp_p95 / reference:.2f} "
+            "of mink+daqp's median (the floor under the binding-step target, as long as OSQP is the "
+            "solver of record)."
+        )
     targets = (
         f"Targets: QP <= 0.5x mink+daqp: {qp_med / reference:.2f};  QP <= 3x B-matrix: "
         f"{qp_med / bm_med:.2f};  100 boxes <= 3x 3 boxes: {scaling[100] / scaling[3]:.2f};  "

@@ -7,6 +7,7 @@ import json
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import mink
@@ -15,7 +16,7 @@ import pytest
 
 import qpmp
 from qpmp import bench_plans
-from qpmp.bench import CHUNK_STATES, MINK_DAQP, MINK_OWN, measure, mink_limits, requests
+from qpmp.bench import CHUNK_STATES, MINK_DAQP, MINK_OWN, measure, mink_limits, requests, solver_timed_step
 from qpmp.bench_plans import TIMERS, loop_alone, timed_plan
 from qpmp.methods import METHODS
 from qpmp.planners.qp import QpStep
@@ -30,10 +31,11 @@ def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]
 
 
 def test_bench_prints_ratios() -> None:
-    result = run("-m", "qpmp", "bench", "--rounds", "1", "--states", "8")
+    result = run("-m", "qpmp", "bench", "--rounds", "1", "--states", "0")  # (the whole plan: binding steps)
     assert result.returncode == 0, result.stderr
     for text in (*qpmp.METHODS, MINK_OWN, "ratio to mink+daqp", "100", "Targets:", "the same pairs"):
         assert text in result.stdout
+    assert "binding steps" in result.stdout and "OSQP calls alone" in result.stdout
     assert "qp, persistent OSQP every step" in result.stdout  # the registry's bench variants
 
 
@@ -64,6 +66,23 @@ def test_bench_flags_the_requests_the_plan_solved_with_osqp() -> None:
     assert len(states) == len(binding) == len(result.q) - 1
     assert 0 < binding.sum() == workspace.solves + rule.backend.fallbacks  # type: ignore[attr-defined]
     np.testing.assert_array_equal(np.array([s.q for s in states]), result.q[:-1])
+
+
+def test_bench_times_the_osqp_calls_of_the_binding_steps_only() -> None:
+    """bench.solver_timed_step: replaying a plan's requests, one entry a step, positive exactly on
+    the steps the plan solved with OSQP and below the whole step's time there."""
+    task = qpmp.Task.load("report_elbow")
+    states, binding = requests(task, 0)
+    step, spent = solver_timed_step(METHODS["qp"], task)
+    whole = []
+    for request in states:
+        start = time.perf_counter()
+        step(request)
+        whole.append(time.perf_counter() - start)
+    spent_arr, whole_arr = np.array(spent), np.array(whole)
+    assert len(spent_arr) == len(states)
+    np.testing.assert_array_equal(spent_arr > 0.0, binding)
+    assert np.all(spent_arr[binding] < whole_arr[binding])
 
 
 def test_minks_own_body_limit_holds_the_qp_steps_pairs_at_mujocos_distances() -> None:
