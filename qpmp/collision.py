@@ -38,7 +38,7 @@ import fcl
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from qpmp._options import is_number, is_switch
+from qpmp._options import is_count, is_number, is_switch
 from qpmp._typing import Array
 from qpmp.errors import OptionError
 from qpmp.robot import CollisionGeom, Robot, check_robot
@@ -641,14 +641,28 @@ class CollisionChecker:
         the spheres' gradients see it. Empty for spheres and boxes. (:meth:`axis_samples` gives
         the same for several pairs at once, as arrays.)
         """
-        if self.geoms[self._pair_geom[pair]].shape != "capsule":
+        if not is_count(pair, 0) or pair >= self.n_pairs:
+            raise OptionError("pair", pair, f"expected a pair index from 0 to {self.n_pairs - 1}")
+        arr, _ = check_query(self.robot, q, 0.0, False, None, self.n_pairs)
+        if not self._is_capsule[self.geom_index[pair]]:
             return []
-        d, points, normals = self.axis_samples(q, np.array([pair], dtype=np.intp))
+        d, points, normals = self.measure_axis_samples(arr, np.array([pair], dtype=np.intp))
         return list(zip(d[0], points[0], normals[0], strict=True))
 
-    def axis_samples(self, q: ArrayLike, pairs: NDArray[np.intp]) -> tuple[Array, Array, Array]:
+    def axis_samples(self, q: ArrayLike, pairs: ArrayLike) -> tuple[Array, Array, Array]:
         r""":meth:`axis_distances` of capsule ``pairs`` at once, as arrays: distances
-        (len(pairs), AXIS_SAMPLES), witness points and normals (len(pairs), AXIS_SAMPLES, 3).
+        (len(pairs), AXIS_SAMPLES), witness points and normals (len(pairs), AXIS_SAMPLES, 3). The
+        arguments are checked (an :class:`OptionError` for a pair that is not a capsule's);
+        :meth:`measure_axis_samples` is the same without the checks, for the planner's rows.
+        """
+        arr, index = check_query(self.robot, q, 0.0, False, pairs, self.n_pairs)
+        assert index is not None
+        if not self._is_capsule[self.geom_index[index]].all():
+            raise OptionError("pairs", pairs, "axis samples are defined for the pairs of capsules only")
+        return self.measure_axis_samples(arr, index)
+
+    def measure_axis_samples(self, q: ArrayLike, pairs: NDArray[np.intp]) -> tuple[Array, Array, Array]:
+        r""":meth:`axis_samples` without checking its arguments.
 
         A sphere of radius :math:`r` centred at :math:`c` and a box of centre :math:`m` and half
         extents :math:`h` (axis-aligned) are apart when the nearest point of the box,
@@ -660,8 +674,6 @@ class CollisionChecker:
         only for a sphere that meets the box.
         """
         g, o = self.geom_index.take(pairs), self.obstacle_index.take(pairs)
-        if not self._is_capsule.take(g).all():
-            raise ValueError("axis samples are defined for capsule pairs only")
         pos, rot = self.geom_poses(q)
         # the spheres' centres (pairs, samples, 3); ``take`` costs a third of fancy indexing here
         centres = self._axis_offset.take(g, axis=0) * rot[:, :, 2].take(g, axis=0)[:, None]

@@ -268,6 +268,20 @@ def test_axis_samples_of_many_pairs_are_fcls_sphere_box_queries(elbow: qpmp.Robo
                     np.testing.assert_allclose(points[k, e], result.nearest_points[0], atol=1e-12)
                     assert np.linalg.norm(normals[k, e]) == pytest.approx(1.0)
     assert apart > 500 and meeting > 100
+    q = np.zeros(elbow.n)
+    for bad in ([checker.n_pairs], [-1], [0.5], [[0, 1]]):
+        with pytest.raises(qpmp.OptionError, match="pairs"):
+            checker.axis_samples(q, bad)
+    for wrong in (checker.n_pairs, -1, 0.5, "0"):
+        with pytest.raises(qpmp.OptionError, match="pair"):
+            checker.axis_distances(q, wrong)  # type: ignore[arg-type]
+    with pytest.raises(qpmp.JointError):
+        checker.axis_samples(np.zeros(3), [0])
+    carrying = CollisionChecker(elbow, boxes, qpmp.Product(0, 1))  # the product: a box geom, the last
+    box_pair = int(np.flatnonzero(carrying.geom_index == len(carrying.geoms) - 1)[0])
+    with pytest.raises(qpmp.OptionError, match="capsules"):
+        carrying.axis_samples(q, [box_pair])
+    assert carrying.axis_distances(q, box_pair) == []
 
 
 def test_axis_spheres_read_the_closed_form_sphere_box_distance(elbow: qpmp.Robot) -> None:

@@ -437,7 +437,7 @@ class CollisionRows(PairRows[Distances]):
                 sampled.append(pair)
         if not sampled:
             return C, lo, np.array(active, dtype=np.intp)
-        d_ends, points, normals = self.checker.axis_samples(q, np.array(sampled, dtype=np.intp))
+        d_ends, points, normals = self.checker.measure_axis_samples(q, np.array(sampled, dtype=np.intp))
         bodies = np.repeat([self._pair_body[pair] for pair in sampled], AXIS_SAMPLES)
         jacobians = self.robot.point_jacobians(q, bodies, points.reshape(-1, 3))
         first = np.array([self._witness_row[pair] for pair in sampled])
