@@ -293,9 +293,10 @@ def _time_law(q: Array, stops: list[int], vmax: Array, amax: Array) -> tuple[Arr
     for _ in range(MAX_PASSES):
         t, qd, qdd = _assemble(pieces, len(q), n)
         v, a = finite_difference_rates(t, q)
+        step_speed = (np.abs(v) / vmax).max(axis=1)  # each step's, against both its ends
         speed_excess = np.zeros(len(q))
-        np.maximum.at(speed_excess, np.arange(len(v)), (np.abs(v) / vmax).max(axis=1))
-        np.maximum.at(speed_excess, np.arange(1, len(v) + 1), (np.abs(v) / vmax).max(axis=1))
+        np.maximum.at(speed_excess, np.arange(len(v)), step_speed)
+        np.maximum.at(speed_excess, np.arange(1, len(v) + 1), step_speed)
         accel_excess = np.r_[0.0, (np.abs(a) / amax).max(axis=1), 0.0]
         if speed_excess.max() <= 1.0 and accel_excess.max() <= 1.0:
             return t, qd, qdd

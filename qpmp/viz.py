@@ -8,7 +8,6 @@ OSMesa when there is no display).
 
 from __future__ import annotations
 
-import numbers
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -131,7 +130,7 @@ class SceneRenderer:
         :meth:`frame` then sets in full; by default the planning scene with the held product.
         :class:`qpmp.RenderError` where MuJoCo cannot render here (:func:`qpmp._gl.render_problem`)."""
         for name, pixels in (("width", width), ("height", height)):
-            if isinstance(pixels, bool) or not isinstance(pixels, numbers.Integral) or pixels < 1:
+            if not is_count(pixels, 1):
                 raise OptionError(name, pixels, "expected a whole number of pixels, at least 1")
         problem = render_problem()
         if problem is not None:
