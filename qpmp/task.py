@@ -43,7 +43,7 @@ from numpy.typing import ArrayLike
 
 from qpmp._paths import as_path, tasks_dir
 from qpmp._typing import Array
-from qpmp.dualquat import quat_to_matrix, rotation
+from qpmp.dualquat import UNIT_TOL, check_pose, quat_to_matrix, rotation
 from qpmp.errors import JointError, ObstacleError, OptionError, PoseError, TaskFileError
 from qpmp.robot import Robot, robot_source
 from qpmp.scene import Box, Product, check_boxes, obstacle_names, workbench
@@ -54,39 +54,12 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 
-ORTHONORMAL_TOL = 1e-6
 DUPLICATE_TOL = 1e-9  # consecutive waypoints closer than this (every matrix entry) are refused
 _ELEMENTARY = re.compile(r"\s*R([xyz])\(\s*([-+0-9.eE]+)\s*\)\s*")
 _TOP_KEYS = {"name", "robot", "start", "start_deg", "workbench", "obstacles", "waypoints", "product"}
 _WAYPOINT_KEYS = {"name", "position", "rotation", "quat", "tolerance"}
 _OBSTACLE_KEYS = {"name", "center", "size"}
 _PRODUCT_KEYS = {"size", "pick", "place"}
-
-
-def check_pose(T: ArrayLike, field: str) -> Array:
-    """``T`` as a 4×4 rigid transform, or a :class:`PoseError` naming ``field``."""
-    try:
-        M = np.array(T, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise PoseError(field, T, "not a numeric 4x4 matrix") from exc
-    if M.shape != (4, 4):
-        raise PoseError(field, T, f"expected a 4x4 matrix, got shape {M.shape}")
-    if not np.all(np.isfinite(M)):
-        raise PoseError(field, T, "values must be finite")
-    if not np.allclose(M[3], [0.0, 0.0, 0.0, 1.0], rtol=0.0, atol=1e-12):
-        raise PoseError(field, T, f"bottom row must be [0, 0, 0, 1], got {M[3].tolist()}")
-    check_rotation(M[:3, :3], f"{field} rotation")
-    return M
-
-
-def check_rotation(R: Array, field: str) -> None:
-    """Raise a :class:`PoseError` unless ``R`` is orthonormal to 1e-6 with determinant +1."""
-    err = float(np.abs(R.T @ R - np.eye(3)).max())
-    if err > ORTHONORMAL_TOL:
-        raise PoseError(field, R.tolist(), f"not orthonormal (|RᵀR − I| = {err:.2e} > 1e-6)")
-    det = float(np.linalg.det(R))
-    if det < 0.0:
-        raise PoseError(field, R.tolist(), f"a reflection (det = {det:.6f}), not a rotation")
 
 
 class Task:
@@ -425,7 +398,7 @@ def _waypoint_rotation(entry: Mapping[str, Any], field: str, start_rotation: Arr
     if "quat" in entry:
         q = _numbers(entry["quat"], f"{field}.quat")
         norm = float(np.linalg.norm(q)) if q.shape == (4,) else 0.0
-        if q.shape != (4,) or abs(norm - 1.0) > ORTHONORMAL_TOL:
+        if q.shape != (4,) or abs(norm - 1.0) > UNIT_TOL:
             raise PoseError(f"{field}.quat", entry["quat"], "expected a unit quaternion [w, x, y, z]")
         return quat_to_matrix(q)
     spec = entry["rotation"]

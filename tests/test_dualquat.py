@@ -9,6 +9,7 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+import qpmp
 from qpmp import dualquat as dq
 
 finite = st.floats(-1.0, 1.0, allow_nan=False, allow_infinity=False)
@@ -201,3 +202,183 @@ def test_pose_distance_ignores_the_quaternion_sign() -> None:
     assert dq.pose_distance(T, T) == (0.0, 0.0)
     almost = dq.pose(dq.rotation("z", np.pi - 1e-9), [1.0, 0.0, 0.0])
     assert dq.pose_distance(T, almost)[1] < 1e-8
+
+
+# ------------------------------------------------------------------ argument checks
+
+_D = dq.dq_from_matrix(dq.pose(dq.rotation("z", 0.4), [0.3, -0.2, 0.5]))
+_T = dq.dq_to_matrix(_D)
+_G = dq.gamma(_D)
+_Q = _D[:4]
+_SHEAR = np.eye(3) + np.triu(np.full((3, 3), 1e-3), 1)
+_MIRROR = np.diag([1.0, 1.0, -1.0])
+
+# (call, error, field, words of the message) per public function and kind of bad argument
+BAD_CALLS = {
+    "quat_mul of a 3-vector": (lambda: dq.quat_mul([1.0, 0.0, 0.0], _Q), qpmp.InputError, "a", "quaternion"),
+    "quat_conj of text": (lambda: dq.quat_conj("wxyz"), qpmp.InputError, "q", "not numeric"),
+    "quat_to_matrix of a non-unit quaternion": (
+        lambda: dq.quat_to_matrix(2.0 * _Q),
+        qpmp.InputError,
+        "q",
+        "not a unit quaternion (norm 2)",
+    ),
+    "quat_to_matrix of NaN": (lambda: dq.quat_to_matrix([np.nan] * 4), qpmp.InputError, "q", "norm nan"),
+    "quat_tuple_from_matrix of a list": (
+        lambda: dq.quat_tuple_from_matrix([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]),  # type: ignore[arg-type]
+        qpmp.InputError,
+        "R",
+        "float64 array",
+    ),
+    "quat_from_matrix of a mirror": (lambda: dq.quat_from_matrix(_MIRROR), qpmp.PoseError, "R", "reflection"),
+    "quat_from_matrix of a shear": (lambda: dq.quat_from_matrix(_SHEAR), qpmp.PoseError, "R", "orthonormal"),
+    "quat_from_matrix of a 4x4": (lambda: dq.quat_from_matrix(np.eye(4)), qpmp.PoseError, "R", "3x3"),
+    "dq_mul of a 7-vector": (lambda: dq.dq_mul(_D, _D[:7]), qpmp.InputError, "b", "dual quaternion"),
+    "dq_conj of None": (lambda: dq.dq_conj(None), qpmp.InputError, "D", "dual quaternion"),  # type: ignore[arg-type]
+    "dq_from_rt of a non-unit rotation": (
+        lambda: dq.dq_from_rt([1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0]),
+        qpmp.InputError,
+        "r",
+        "unit quaternion",
+    ),
+    "dq_from_rt of a 2-vector": (lambda: dq.dq_from_rt(_Q, [0.0, 1.0]), qpmp.InputError, "p", "3-vector"),
+    "dq_translation of a non-unit DQ": (
+        lambda: dq.dq_translation(2.0 * _D),
+        qpmp.InputError,
+        "D",
+        "not a unit dual quaternion",
+    ),
+    "dq_from_matrix of a mirror": (
+        lambda: dq.dq_from_matrix(dq.pose(np.eye(3), [0, 0, 0]) @ np.diag([1.0, 1.0, -1.0, 1.0])),
+        qpmp.PoseError,
+        "T rotation",
+        "reflection",
+    ),
+    "dq_from_matrix of a bad bottom row": (
+        lambda: dq.dq_from_matrix(_T + np.diag([0.0, 0.0, 0.0, 0.5])),
+        qpmp.PoseError,
+        "T",
+        "bottom row",
+    ),
+    "dq_from_matrix of a 3x4": (lambda: dq.dq_from_matrix(_T[:3]), qpmp.PoseError, "T", "4x4"),
+    "dq_to_matrix of a dual part along r": (
+        lambda: dq.dq_to_matrix(np.r_[_Q, 0.1 * _Q]),
+        qpmp.InputError,
+        "D",
+        "r·d = 0.1",
+    ),
+    "dq_log of a zero DQ": (lambda: dq.dq_log(np.zeros(8)), qpmp.InputError, "D", "|r| = 0"),
+    "dq_exp of a 3-vector": (lambda: dq.dq_exp([0.1, 0.2, 0.3]), qpmp.InputError, "xi", "twist"),
+    "dq_pow of NaN tau": (lambda: dq.dq_pow(_D, np.nan), qpmp.InputError, "tau", "finite"),
+    "dq_pow of a non-unit DQ": (lambda: dq.dq_pow(3.0 * _D, 0.5), qpmp.InputError, "D", "unit dual"),
+    "screw_parameters of a non-unit DQ": (
+        lambda: dq.screw_parameters(0.5 * _D),
+        qpmp.InputError,
+        "D",
+        "unit dual",
+    ),
+    "sclerp of a non-unit end": (lambda: dq.sclerp(_D, 2.0 * _D, 0.5), qpmp.InputError, "B", "unit dual"),
+    "sclerp of text tau": (lambda: dq.sclerp(_D, _D, "half"), qpmp.InputError, "tau", "finite numbers"),
+    "sclerp of taus that do not broadcast": (
+        lambda: dq.sclerp(np.stack([_D, _D]), _D, [0.1, 0.2, 0.3]),
+        qpmp.InputError,
+        "tau",
+        "broadcast",
+    ),
+    "gamma of a 4x4": (lambda: dq.gamma(_T), qpmp.InputError, "D", "dual quaternion"),
+    "jacobian_j1 of a non-unit quaternion": (
+        lambda: dq.jacobian_j1([1.0, 1.0, 1.0, 1.0]),
+        qpmp.InputError,
+        "Q",
+        "norm 2",
+    ),
+    "jacobian_j1 of a stack": (
+        lambda: dq.jacobian_j1(np.stack([_Q, _Q])),
+        qpmp.InputError,
+        "Q",
+        "shape (2, 4)",
+    ),
+    "jacobian_j2 of an 8-vector": (lambda: dq.jacobian_j2(_D), qpmp.InputError, "g", "gamma vector"),
+    "twist_from_gamma_rate of an 8-vector": (
+        lambda: dq.twist_from_gamma_rate(_D, _G),
+        qpmp.InputError,
+        "gamma",
+        "7-vector",
+    ),
+    "pose_distance of a 3x3": (lambda: dq.pose_distance(_T, np.eye(3)), qpmp.PoseError, "Tb", "4x4"),
+    "pose_distance of NaN": (
+        lambda: dq.pose_distance(np.full((4, 4), np.nan), _T),
+        qpmp.PoseError,
+        "Ta",
+        "finite",
+    ),
+    "pose_distance of a shear": (
+        lambda: dq.pose_distance(_T, dq.pose(np.eye(3), [0, 0, 0]) @ np.diag([1.0, 1.001, 1.0, 1.0])),
+        qpmp.PoseError,
+        "Tb rotation",
+        "orthonormal",
+    ),
+    "skew of a 4-vector": (lambda: dq.skew(_Q), qpmp.InputError, "v", "3-vector"),
+    "rotation_angle of a mirror": (
+        lambda: dq.rotation_angle(np.eye(3), _MIRROR),
+        qpmp.PoseError,
+        "Rb",
+        "reflection",
+    ),
+    "rotation of text": (lambda: dq.rotation("x", "90deg"), qpmp.InputError, "angle", "finite number"),  # type: ignore[arg-type]
+    "rotation about w": (lambda: dq.rotation("w", 0.1), qpmp.InputError, "axis", "'x', 'y' or 'z'"),
+    "pose of a shear": (lambda: dq.pose(_SHEAR, [0.0, 0.0, 0.0]), qpmp.PoseError, "R", "orthonormal"),
+    "pose of a 2-vector": (lambda: dq.pose(np.eye(3), [0.0, 0.0]), qpmp.InputError, "p", "3-vector"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_CALLS))
+def test_every_public_function_refuses_bad_arguments_naming_them(case: str) -> None:
+    call, error, field, words = BAD_CALLS[case]
+    with pytest.raises(error) as info:
+        call()
+    assert isinstance(info.value, ValueError)
+    assert info.value.field == field
+    assert words in str(info.value)
+
+
+def test_every_public_function_has_a_bad_argument_case() -> None:
+    public = {
+        name
+        for name, value in vars(dq).items()
+        if callable(value) and not name.startswith("_") and getattr(value, "__module__", "") == dq.__name__
+    }
+    checked = {case.split(" ")[0] for case in BAD_CALLS} | {"check_pose", "check_rotation"}
+    assert public - checked == set()
+
+
+def test_a_stack_names_its_first_bad_entry() -> None:
+    poses_ = np.stack([_T, _T, _T])
+    poses_[2, :3, :3] = _MIRROR
+    with pytest.raises(qpmp.PoseError) as info:
+        dq.dq_from_matrix(poses_)
+    assert info.value.field == "T[2] rotation"
+    stack = np.stack([[_D, _D], [_D, 1.5 * _D]])
+    with pytest.raises(qpmp.InputError) as unit:
+        dq.gamma(stack)
+    assert unit.value.field == "D[1, 1]"
+    assert "|r| = 1.5" in str(unit.value)
+
+
+def test_the_unit_checks_accept_single_precision_data() -> None:
+    """Poses and DQs rounded to float32 (a sensor's, a file's) pass; an error of 1e-5 does not."""
+    rng = np.random.default_rng(3)
+    rotations = Rotation.random(200, random_state=rng)
+    T = np.zeros((200, 4, 4))
+    T[:, :3, :3] = rotations.as_matrix()
+    T[:, :3, 3] = rng.uniform(-2.0, 2.0, (200, 3))
+    T[:, 3, 3] = 1.0
+    T32 = T.astype(np.float32).astype(float)
+    D32 = dq.dq_from_matrix(T).astype(np.float32).astype(float)
+    np.testing.assert_allclose(dq.dq_to_matrix(dq.dq_from_matrix(T32)), T32, atol=1e-6)
+    np.testing.assert_allclose(dq.dq_to_matrix(D32), T, atol=1e-6)
+    one = T32[0].copy()
+    assert dq.pose_distance(one, one) == (0.0, 0.0)
+    one[:3, :3] *= 1.0 + 1e-5
+    with pytest.raises(qpmp.PoseError, match="orthonormal"):
+        dq.pose_distance(one, T32[0])
