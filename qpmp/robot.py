@@ -32,10 +32,11 @@ import mujoco
 import numpy as np
 from numpy.typing import ArrayLike
 
+from qpmp._options import is_number
 from qpmp._paths import robots_dir
 from qpmp._typing import Array
 from qpmp.dualquat import quat_tuple_from_matrix, skew
-from qpmp.errors import JointError, ModelError, OptionError, RobotNotFoundError
+from qpmp.errors import InputError, JointError, ModelError, OptionError, RobotNotFoundError
 
 SHIPPED_ROBOTS = ("elbow6", "baxter_left")
 COLLISION_GROUP = 3
@@ -263,7 +264,9 @@ class Robot:
 
     def within_limits(self, q: ArrayLike, tol: float = 0.0) -> bool:
         """True when every joint is within its position limits (widened by ``tol``)."""
-        arr = np.asarray(q, dtype=float)
+        arr = self.check_joints(q)
+        if not is_number(tol) or not np.isfinite(tol):
+            raise OptionError("tol", tol, "expected a finite widening of the limits in rad")
         return bool(np.all(arr >= self.lower - tol) and np.all(arr <= self.upper + tol))
 
     def forward(self, q: ArrayLike) -> None:
@@ -341,15 +344,20 @@ class Robot:
         return jacp, jacr
 
     def point_jacobian(self, q: ArrayLike, body: int | str, point: ArrayLike) -> Array:
-        """3×n Jacobian of the world-frame velocity of ``point`` (world coordinates) fixed to ``body``."""
+        """3×n Jacobian of the world-frame velocity of ``point`` (world coordinates) fixed to ``body``
+        (a name or an id)."""
         data = self._at(q).data
+        body_id = self._body_id(body)
+        p = np.asarray(point, dtype=float)
+        if p.shape != (3,):
+            raise InputError("point", point, "expected a point [x, y, z] in world coordinates")
         jacp = np.zeros((3, self.n))
-        mujoco.mj_jac(self.model, data, jacp, None, np.asarray(point, dtype=float), self._body_id(body))
+        mujoco.mj_jac(self.model, data, jacp, None, p, body_id)
         return jacp
 
     def point_jacobians(self, q: ArrayLike, body: int | str | ArrayLike, points: Array) -> Array:
         """:meth:`point_jacobian` of each of ``points`` (k, 3), fixed to ``body`` (one body, or one
-        body id per point: an IndexError for ids that are no body): (k, 3, n)."""
+        body id per point): (k, 3, n)."""
         data = self._at(q).data
         points = np.asarray(points, dtype=float).reshape(-1, 3)
         if isinstance(body, (int, str, np.integer)):
@@ -360,8 +368,8 @@ class Robot:
             except (TypeError, ValueError):
                 bodies = []  # not ids: the error below names them
             if len(bodies) != len(points) or not all(0 <= b < self.model.nbody for b in bodies):
-                raise IndexError(
-                    f"expected one body id in [0, {self.model.nbody}) per point ({len(points)}), got {body!r}"
+                raise InputError(
+                    "body", body, f"expected one body id in [0, {self.model.nbody}) per point ({len(points)})"
                 )
         jacp = np.zeros((len(points), 3, self.n))
         for k, (b, point) in enumerate(zip(bodies, points, strict=True)):
@@ -369,9 +377,22 @@ class Robot:
         return jacp
 
     def _body_id(self, body: int | str | np.integer) -> int:
-        if isinstance(body, (int, np.integer)) and 0 <= body < self.model.nbody:
+        """The id of ``body`` (an id or a name), or an :class:`InputError`."""
+        if (
+            isinstance(body, (int, np.integer))
+            and not isinstance(body, bool)
+            and 0 <= body < self.model.nbody
+        ):
             return int(body)
-        return int(self.model.body(body).id)
+        if isinstance(body, str):
+            try:
+                return int(self.model.body(body).id)
+            except KeyError:
+                pass
+        names = [self.model.body(b).name for b in range(self.model.nbody)]
+        raise InputError(
+            "body", body, f"not a body of {self.name}: one of {names} or an id in [0, {self.model.nbody})"
+        )
 
     def geom_poses(self, q: ArrayLike) -> tuple[Array, Array]:
         """World positions ``(k, 3)`` and rotation matrices ``(k, 3, 3)`` of the collision geoms."""

@@ -86,6 +86,31 @@ CASES: dict[str, tuple[Callable[[Path], object], type[Exception], str]] = {
         qpmp.JointError,
         "numeric",
     ),
+    "point Jacobian of an unknown body": (
+        lambda _: qpmp.Robot.load("elbow6").point_jacobian(START6, "gripper", [0.0, 0.0, 0.0]),
+        qpmp.InputError,
+        "not a body of elbow6",
+    ),
+    "point Jacobian of a body id past the last": (
+        lambda _: qpmp.Robot.load("elbow6").point_jacobian(START6, 99, [0.0, 0.0, 0.0]),
+        qpmp.InputError,
+        r"an id in \[0, ",
+    ),
+    "point Jacobian of a 2-D point": (
+        lambda _: qpmp.Robot.load("elbow6").point_jacobian(START6, 1, [0.0, 0.0]),
+        qpmp.InputError,
+        r"point \[x, y, z\]",
+    ),
+    "limits check of text": (
+        lambda _: qpmp.Robot.load("elbow6").within_limits("home"),
+        qpmp.JointError,
+        "numeric",
+    ),
+    "limits check with a text tolerance": (
+        lambda _: qpmp.Robot.load("elbow6").within_limits(START6, tol="1e-3"),  # type: ignore[arg-type]
+        qpmp.OptionError,
+        "tol",
+    ),
     "start outside the limits": (
         lambda _: task(start=[4.0, 0, 0, 0, 0, 0]),
         qpmp.JointError,

@@ -303,7 +303,7 @@ def test_point_jacobians_of_points_on_many_bodies_are_mujocos(robot: qpmp.Robot)
         )
     assert not robot.point_jacobians(np.zeros(robot.n), 0, np.ones((2, 3))).any()  # the world does not move
     for wrong in ([0, model.nbody], [-1, 0], [0], ["world", "world"]):  # no body ids, or not one per point
-        with pytest.raises(IndexError, match="one body id"):
+        with pytest.raises(qpmp.InputError, match="one body id"):
             robot.point_jacobians(np.zeros(robot.n), wrong, np.ones((2, 3)))
 
 
