@@ -359,7 +359,13 @@ class Robot:
         """:meth:`point_jacobian` of each of ``points`` (k, 3), fixed to ``body`` (one body, or one
         body id per point): (k, 3, n)."""
         data = self._at(q).data
-        points = np.asarray(points, dtype=float).reshape(-1, 3)
+        try:
+            points = np.asarray(points, dtype=float)
+        except (TypeError, ValueError):
+            points = np.zeros(0)  # not numbers: the error below names them
+        if points.shape[-1:] != (3,):
+            raise InputError("points", points, "expected points (k, 3) in world coordinates")
+        points = points.reshape(-1, 3)
         if isinstance(body, (int, str, np.integer)):
             bodies = [self._body_id(body)] * len(points)
         else:

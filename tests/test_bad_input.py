@@ -101,6 +101,11 @@ CASES: dict[str, tuple[Callable[[Path], object], type[Exception], str]] = {
         qpmp.InputError,
         r"point \[x, y, z\]",
     ),
+    "point Jacobians of 2-D points": (
+        lambda _: qpmp.Robot.load("elbow6").point_jacobians(START6, 1, np.zeros((4, 2))),
+        qpmp.InputError,
+        r"points \(k, 3\)",
+    ),
     "limits check of text": (
         lambda _: qpmp.Robot.load("elbow6").within_limits("home"),
         qpmp.JointError,
