@@ -78,8 +78,10 @@ def _named(field: str, k: tuple[int, ...]) -> str:
     return f"{field}[{', '.join(map(str, k))}]" if k else field
 
 
-def _unit_quaternions(q: Array, field: str) -> Array:
-    """``q`` (..., 4), or an :class:`InputError` for the first entry whose norm is not 1 to UNIT_TOL."""
+def _unit_quaternions(x: ArrayLike, field: str, stack: bool = True) -> Array:
+    """``x`` as quaternions (..., 4) (:func:`_components`), or an :class:`InputError` for the first
+    entry whose norm is not 1 to UNIT_TOL."""
+    q = _components(x, field, (4,), stack)
     if q.ndim == 1:  # (one quaternion: scalar arithmetic, numpy's per-call cost dominates)
         norm = math.sqrt(q @ q)
         if abs(norm - 1.0) <= UNIT_TOL:  # (NaN is not)
@@ -93,10 +95,11 @@ def _unit_quaternions(q: Array, field: str) -> Array:
     return q
 
 
-def _unit_dqs(D: Array, field: str) -> Array:
-    r"""``D`` (..., 8), or an :class:`InputError` for the first entry that is not a unit DQ:
-    :math:`\lVert r \rVert = 1` and :math:`r \cdot d = 0` to UNIT_TOL (times
-    :math:`\max(1, \lVert d \rVert)`)."""
+def _unit_dqs(x: ArrayLike, field: str) -> Array:
+    r"""``x`` as DQs (..., 8) (:func:`_components`), or an :class:`InputError` for the first entry
+    that is not a unit DQ: :math:`\lVert r \rVert = 1` and :math:`r \cdot d = 0` to UNIT_TOL
+    (times :math:`\max(1, \lVert d \rVert)`)."""
+    D = _components(x, field, (8,))
     if D.ndim == 1:  # (one DQ: scalar arithmetic)
         r0, r1, r2, r3, d0, d1, d2, d3 = D.tolist()
         norm = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2 + r3 * r3)
@@ -246,7 +249,7 @@ def _qconj(q: Array) -> Array:
 
 def quat_to_matrix(q: ArrayLike) -> Array:
     """Rotation matrix of a unit quaternion."""
-    return _qmatrix(_unit_quaternions(_components(q, "q", (4,)), "q"))
+    return _qmatrix(_unit_quaternions(q, "q"))
 
 
 def _qmatrix(q: Array) -> Array:
@@ -350,7 +353,7 @@ def _dqconj(D: Array) -> Array:
 
 def dq_from_rt(r: ArrayLike, p: ArrayLike) -> Array:
     r"""Unit DQ of rotation quaternion ``r`` and translation ``p``: :math:`d = \tfrac12 (0, p) \otimes r`."""
-    return _from_rt(_unit_quaternions(_components(r, "r", (4,)), "r"), _components(p, "p", (3,)))
+    return _from_rt(_unit_quaternions(r, "r"), _components(p, "p", (3,)))
 
 
 def _from_rt(r: Array, p: Array) -> Array:
@@ -360,7 +363,7 @@ def _from_rt(r: Array, p: Array) -> Array:
 
 def dq_translation(D: ArrayLike) -> Array:
     r"""Translation :math:`p` of a unit DQ: the vector part of :math:`2\, d \otimes r^*`."""
-    return _translation(_unit_dqs(_components(D, "D", (8,)), "D"))
+    return _translation(_unit_dqs(D, "D"))
 
 
 def _translation(D: Array) -> Array:
@@ -375,7 +378,7 @@ def dq_from_matrix(T: ArrayLike) -> Array:
 
 def dq_to_matrix(D: ArrayLike) -> Array:
     """4×4 pose of a unit DQ."""
-    D = _unit_dqs(_components(D, "D", (8,)), "D")
+    D = _unit_dqs(D, "D")
     T = np.zeros((*D.shape[:-1], 4, 4))
     T[..., :3, :3] = _qmatrix(D[..., :4])
     T[..., :3, 3] = _translation(D)
@@ -405,7 +408,7 @@ def dq_log(D: ArrayLike) -> Array:
     :math:`\alpha = (1 - \tfrac\theta2\cot\tfrac\theta2)/\theta^2`: the inverse of the SE(3)
     left Jacobian applied to the translation ``t``.
     """
-    return _log(_unit_dqs(_components(D, "D", (8,)), "D"))
+    return _log(_unit_dqs(D, "D"))
 
 
 def _log(D: Array) -> Array:
@@ -457,7 +460,7 @@ def _exp(xi: Array) -> Array:
 
 def dq_pow(D: ArrayLike, tau: ArrayLike) -> Array:
     r""":math:`D^\tau = \exp(\tau \log D)` along the shorter screw of ``D``."""
-    return _pow(_unit_dqs(_components(D, "D", (8,)), "D"), tau)
+    return _pow(_unit_dqs(D, "D"), tau)
 
 
 def _pow(D: Array, tau: ArrayLike) -> Array:
@@ -491,8 +494,8 @@ def sclerp(A: ArrayLike, B: ArrayLike, tau: ArrayLike) -> Array:
     ``A`` and ``B`` are unit DQs; ``sclerp(A, B, 0)`` is ``A`` and ``sclerp(A, B, 1)`` is ``B``
     as a pose (the sign of the result follows ``A``).
     """
-    A = _unit_dqs(_components(A, "A", (8,)), "A")
-    B = _unit_dqs(_components(B, "B", (8,)), "B")
+    A = _unit_dqs(A, "A")
+    B = _unit_dqs(B, "B")
     return _dqmul(A, _pow(_dqmul(_dqconj(A), B), tau))
 
 
@@ -501,7 +504,7 @@ def sclerp(A: ArrayLike, B: ArrayLike, tau: ArrayLike) -> Array:
 
 def gamma(D: ArrayLike) -> Array:
     r"""The report's :math:`\gamma = [p, Q]` (length 7) of a unit DQ."""
-    D = _unit_dqs(_components(D, "D", (8,)), "D")
+    D = _unit_dqs(D, "D")
     return np.concatenate([_translation(D), D[..., :4]], axis=-1)
 
 
@@ -513,7 +516,7 @@ def jacobian_j1(Q: ArrayLike) -> Array:
     The report's Eq. 3.4 prints :math:`[-q_v,\; q_0 I - \hat q_v]`, which maps :math:`\dot Q` to half
     the *body* angular velocity; docs/conventions.md records the finite-difference check.
     """
-    return _j1(_unit_quaternions(_components(Q, "Q", (4,), stack=False), "Q"))
+    return _j1(_unit_quaternions(Q, "Q", stack=False))
 
 
 def _j1(Q: Array) -> Array:
