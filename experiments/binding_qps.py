@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+from numpy.typing import NDArray
 
 import qpmp
 from qpmp import summary
@@ -98,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
             float(max(np.max(lo - A @ x), np.max(A @ x - up)))
             for (_, _, A, lo, up, _), x in zip(problems, xs, strict=True)
         )
-        groups: list[tuple[str, Array]] = [(name, np.ones(len(problems), dtype=bool))]
+        groups: list[tuple[str, NDArray[np.bool_]]] = [(name, np.ones(len(problems), dtype=bool))]
         if name.startswith("OSQP"):
             groups += [("  polished", ~went_on), ("  polish failed: ADMM on to eps", went_on)]
         for label, which in groups:
