@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import numbers
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -26,6 +26,20 @@ def is_switch(value: Any) -> bool:
 def is_count(value: Any, least: int) -> bool:
     """Whether ``value`` is a whole number (numpy's too, not a bool) of at least ``least``."""
     return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and bool(value >= least)
+
+
+def check_count_range(value: Any, field: str, least: int) -> tuple[int, int]:
+    """``value`` as a ``(low, high)`` pair of whole numbers with ``least <= low <= high``, or an
+    :class:`OptionError` naming ``field``."""
+    if (
+        isinstance(value, (str, bytes))
+        or not isinstance(value, Sequence)
+        or len(value) != 2
+        or not all(is_count(v, least) for v in value)
+        or value[0] > value[1]
+    ):
+        raise OptionError(field, value, f"expected (low, high): whole numbers with {least} <= low <= high")
+    return int(value[0]), int(value[1])
 
 
 # An option's declared type, as the annotation's text, and what its value must be.

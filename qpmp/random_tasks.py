@@ -10,13 +10,15 @@ allowed-collision list), so no task starts in contact.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
+from typing import Any
 
 import numpy as np
 
+from qpmp._options import check_count_range, is_count, is_number
 from qpmp.collision import CollisionChecker
-from qpmp.errors import QpmpError
-from qpmp.robot import Robot
+from qpmp.errors import OptionError, QpmpError
+from qpmp.robot import Robot, check_robot
 from qpmp.scene import Box
 from qpmp.self_collision import SelfCollisionChecker
 from qpmp.task import Task
@@ -34,7 +36,17 @@ def random_task(
 ) -> Task:
     """One random task for ``robot``: a start, reachable waypoint poses (the poses of random
     configurations within the limits), boxes near the straight tool path of the segments; every
-    configuration ``clearance`` from the boxes and ``own_clearance`` from the robot's own body."""
+    configuration ``clearance`` from the boxes and ``own_clearance`` from the robot's own body
+    (metres); ``boxes`` and ``waypoints`` bound their counts, ``(low, high)`` inclusive."""
+    check_robot(robot)
+    check_generator(rng)
+    boxes = check_count_range(boxes, "boxes", 0)
+    waypoints = check_count_range(waypoints, "waypoints", 1)
+    for field, value in (("clearance", clearance), ("own_clearance", own_clearance)):
+        if not is_number(value) or not 0.0 <= value < np.inf:
+            raise OptionError(field, value, "must be a finite number of metres, at least 0")
+    if not is_count(max_tries, 1):
+        raise OptionError("max_tries", max_tries, "must be a whole number, at least 1")
     margin = 0.1
     lower, upper = robot.lower + margin, robot.upper - margin
     own = SelfCollisionChecker(robot)
@@ -77,9 +89,43 @@ def random_tasks(
     boxes: tuple[int, int] = (1, 3),
     waypoints: tuple[int, int] = (1, 1),
 ) -> Iterator[Task]:
-    """``count`` tasks, alternating between the robots, reproducible from ``seed``."""
-    robots = [Robot.load(name) for name in robot_names]
+    """``count`` tasks, alternating between the robots, reproducible from ``seed``. The arguments
+    are checked here, before the first task is drawn."""
+    robots = [Robot.load(name) for name in check_robot_names(robot_names)]
+    check_seeded_count(count, seed)
+    boxes = check_count_range(boxes, "boxes", 0)
+    waypoints = check_count_range(waypoints, "waypoints", 1)
+    return _random_tasks(robots, count, seed, boxes, waypoints)
+
+
+def _random_tasks(
+    robots: list[Robot], count: int, seed: int, boxes: tuple[int, int], waypoints: tuple[int, int]
+) -> Iterator[Task]:
+    """The tasks of :func:`random_tasks`, drawn one by one."""
     rng = np.random.default_rng(seed)
     for k in range(count):
         robot = robots[k % len(robots)]
         yield random_task(robot, rng, boxes, waypoints, name=f"random{k:04d}_{robot.name}")
+
+
+def check_generator(rng: object) -> None:
+    """An :class:`OptionError` unless ``rng`` is a numpy random generator."""
+    if not isinstance(rng, np.random.Generator):
+        raise OptionError(
+            "rng", rng, "expected a numpy.random.Generator, e.g. numpy.random.default_rng(seed)"
+        )
+
+
+def check_robot_names(robot_names: Any) -> Sequence[Any]:
+    """``robot_names`` if it is a non-empty sequence (of names, which :meth:`Robot.load` checks),
+    else an :class:`OptionError`: a lone string would be read letter by letter."""
+    if isinstance(robot_names, (str, bytes)) or not isinstance(robot_names, Sequence) or not robot_names:
+        raise OptionError("robot_names", robot_names, "expected a non-empty sequence of robot names")
+    return robot_names
+
+
+def check_seeded_count(count: Any, seed: Any) -> None:
+    """An :class:`OptionError` unless ``count`` and ``seed`` are whole numbers, at least 0."""
+    for field, value in (("count", count), ("seed", seed)):
+        if not is_count(value, 0):
+            raise OptionError(field, value, "must be a whole number, at least 0")

@@ -32,15 +32,17 @@ from __future__ import annotations
 import itertools
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from qpmp._options import is_number, is_switch
 from qpmp._typing import Array
 from qpmp.collision import CollisionChecker
 from qpmp.errors import OptionError, QpmpError
 from qpmp.planners.escape import StateValidity, path_exists
-from qpmp.random_tasks import random_task
-from qpmp.robot import Robot
+from qpmp.random_tasks import check_generator, check_robot_names, check_seeded_count, random_task
+from qpmp.robot import Robot, check_robot
 from qpmp.scene import Box
 from qpmp.self_collision import SelfCollisionChecker
 from qpmp.task import Task
@@ -227,8 +229,13 @@ def family_task(
     robot: Robot, family: str, rng: np.random.Generator, name: str, infeasible: bool = False
 ) -> GeneratedTask:
     """One task of ``family`` for ``robot`` (labelled infeasible with a blocked waypoint if asked)."""
-    if family not in FAMILIES:
-        raise OptionError("family", family, f"choose one of {FAMILIES}")
+    check_robot(robot)
+    _check_families([family])
+    check_generator(rng)
+    if not isinstance(name, str):
+        raise OptionError("name", name, "expected a string")
+    if not is_switch(infeasible):
+        raise OptionError("infeasible", infeasible, "expected true or false")
     builder = _Builder(robot, rng)
     for _ in range(TRIES):
         if family == "open":
@@ -327,13 +334,32 @@ def family_tasks(
     infeasible_share: float = 0.0,
 ) -> Iterator[GeneratedTask]:
     """``count`` tasks cycling through robots and families, reproducible from ``seed``; each is
-    labelled infeasible with probability ``infeasible_share``."""
-    if not 0.0 <= infeasible_share <= 1.0:
-        raise OptionError("infeasible_share", infeasible_share, "must be in [0, 1]")
-    robots = [Robot.load(name) for name in robot_names]
+    labelled infeasible with probability ``infeasible_share``. The arguments are checked here,
+    before the first task is drawn."""
+    robots = [Robot.load(name) for name in check_robot_names(robot_names)]
+    _check_families(families)
+    check_seeded_count(count, seed)
+    if not is_number(infeasible_share) or not 0.0 <= infeasible_share <= 1.0:
+        raise OptionError("infeasible_share", infeasible_share, "must be a number in [0, 1]")
+    return _family_tasks(robots, families, count, seed, infeasible_share)
+
+
+def _family_tasks(
+    robots: list[Robot], families: Sequence[str], count: int, seed: int, infeasible_share: float
+) -> Iterator[GeneratedTask]:
+    """The tasks of :func:`family_tasks`, drawn one by one."""
     rng = np.random.default_rng(seed)
     pairs = list(itertools.product(robots, families))
     for k in range(count):
         robot, family = pairs[k % len(pairs)]
         infeasible = bool(rng.random() < infeasible_share) and family != "open"
         yield family_task(robot, family, rng, f"{family}{k:04d}_{robot.name}", infeasible)
+
+
+def _check_families(families: Any) -> None:
+    """An :class:`OptionError` unless ``families`` is a non-empty sequence of :data:`FAMILIES`."""
+    if isinstance(families, (str, bytes)) or not isinstance(families, Sequence) or not families:
+        raise OptionError("families", families, f"expected a non-empty sequence of {FAMILIES}")
+    for family in families:
+        if not isinstance(family, str) or family not in FAMILIES:
+            raise OptionError("family", family, f"choose one of {FAMILIES}")

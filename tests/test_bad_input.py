@@ -17,6 +17,8 @@ import pytest
 import qpmp
 from qpmp import dualquat as dq
 from qpmp.collision import CollisionChecker
+from qpmp.random_tasks import random_task, random_tasks
+from qpmp.scene_families import family_task, family_tasks
 from qpmp.self_collision import SelfCollisionChecker
 
 START6 = np.radians([3.0] * 6)
@@ -313,6 +315,62 @@ CASES: dict[str, tuple[Callable[[Path], object], type[Exception], str]] = {
         lambda tmp: qpmp.evaluate(two_segments(), tmp / "task.toml"),  # type: ignore[arg-type]
         qpmp.OptionError,
         r"qpmp.Task.load\(.*task.toml'\) reads a task file",
+    ),
+    "random task for a robot name": (
+        lambda _: random_task("elbow6", np.random.default_rng(0)),  # type: ignore[arg-type]
+        qpmp.OptionError,
+        "robot: expected a qpmp.Robot",
+    ),
+    "random task with a seed for a generator": (
+        lambda _: random_task(qpmp.Robot.load("elbow6"), 0),  # type: ignore[arg-type]
+        qpmp.OptionError,
+        "rng: expected a numpy.random.Generator",
+    ),
+    "random task box counts reversed": (
+        lambda _: random_task(qpmp.Robot.load("elbow6"), np.random.default_rng(0), boxes=(3, 1)),
+        qpmp.OptionError,
+        "boxes: expected",
+    ),
+    "random task with no waypoints": (
+        lambda _: random_task(qpmp.Robot.load("elbow6"), np.random.default_rng(0), waypoints=(0, 0)),
+        qpmp.OptionError,
+        "waypoints: expected",
+    ),
+    "random task NaN clearance": (
+        lambda _: random_task(qpmp.Robot.load("elbow6"), np.random.default_rng(0), clearance=np.nan),
+        qpmp.OptionError,
+        "clearance: must be a finite number",
+    ),
+    "random tasks of a lone name": (
+        lambda _: random_tasks("elbow6", 2),  # type: ignore[arg-type]
+        qpmp.OptionError,
+        "robot_names",
+    ),
+    "random tasks negative seed": (
+        lambda _: random_tasks(("elbow6",), 2, seed=-1),
+        qpmp.OptionError,
+        "seed: must be a whole number",
+    ),
+    "family tasks unknown family": (
+        lambda _: family_tasks(("elbow6",), ("forest",), 2),
+        qpmp.OptionError,
+        "family: choose one of",
+    ),
+    "family tasks share as text": (
+        lambda _: family_tasks(("elbow6",), ("shelf",), 2, infeasible_share="0.5"),  # type: ignore[arg-type]
+        qpmp.OptionError,
+        "infeasible_share",
+    ),
+    "family task infeasible as text": (
+        lambda _: family_task(
+            qpmp.Robot.load("elbow6"),
+            "shelf",
+            np.random.default_rng(0),
+            "x",
+            infeasible="yes",  # type: ignore[arg-type]
+        ),
+        qpmp.OptionError,
+        "infeasible: expected true or false",
     ),
     "singular start (B-matrix)": (
         lambda _: qpmp.plan(task(start=np.zeros(6))),
