@@ -251,6 +251,14 @@ def check_query(
     return arr, index.astype(np.intp)
 
 
+def check_below(below: object) -> None:
+    """An :class:`OptionError` unless ``below`` (a broad phase's threshold) is a number, not NaN (a
+    NaN would keep no pair, and read as clear). Floats are told apart first: the escape's validity
+    test asks this of every state."""
+    if (type(below) is not float and not is_number(below)) or below != below:
+        raise OptionError("below", below, "expected a distance in m (inf: every pair)")
+
+
 def check_product(product: object) -> None:
     """An :class:`OptionError` unless ``product`` is a :class:`Product` or None."""
     if product is not None and not isinstance(product, Product):
@@ -495,6 +503,7 @@ class CollisionChecker:
         find closer than ``below`` is among them. A broad phase (one sphere per geom) for a query
         that asks only whether some pair is that close: ``distances(q, pairs=near_pairs(q, d))``
         reads every pair closer than ``d`` as :meth:`distances` does."""
+        check_below(below)
         pos, _ = self.geom_poses(q)
         near = self.bounding_gaps(pos).reshape(-1) < below  # (pairs are geom-major: g * obstacles + o)
         near &= ~self._skipped

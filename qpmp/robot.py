@@ -26,7 +26,7 @@ import hashlib
 import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import mujoco
 import numpy as np
@@ -293,10 +293,10 @@ class Robot:
         state.q = key
         return state
 
-    def rigid_with_tool(self, body_id: int) -> bool:
+    def rigid_with_tool(self, body_id: int | np.integer) -> bool:
         """Whether body ``body_id`` is welded to the tool's body (it moves rigidly with the tool)."""
         weld = self.model.body_weldid
-        return bool(weld[body_id] == weld[self.model.site_bodyid[self.tool_site]])
+        return bool(weld[self._body_id(body_id)] == weld[self.model.site_bodyid[self.tool_site]])
 
     def fk(self, q: ArrayLike) -> Array:
         """4×4 pose of the tool frame at ``q``."""
@@ -317,7 +317,7 @@ class Robot:
     def site_pose(self, q: ArrayLike, site: str | int) -> Array:
         """4×4 pose of a site (by name or id) at ``q``."""
         data = self._at(q).data
-        return self._site_pose(data, site if isinstance(site, int) else self.model.site(site).id)
+        return self._site_pose(data, self._element_id("site", site))
 
     def _site_pose(self, data: mujoco.MjData, site: int) -> Array:
         T = self._identity.copy()
@@ -384,20 +384,23 @@ class Robot:
 
     def _body_id(self, body: int | str | np.integer) -> int:
         """The id of ``body`` (an id or a name), or an :class:`InputError`."""
-        if (
-            isinstance(body, (int, np.integer))
-            and not isinstance(body, bool)
-            and 0 <= body < self.model.nbody
-        ):
-            return int(body)
-        if isinstance(body, str):
+        return self._element_id("body", body)
+
+    def _element_id(self, kind: Literal["body", "site"], element: int | str | np.integer) -> int:
+        """The id of the model's ``kind`` element ``element`` (an id or a name), or an
+        :class:`InputError` listing the names and the range of ids."""
+        count = self.model.nbody if kind == "body" else self.model.nsite
+        named = self.model.body if kind == "body" else self.model.site
+        if isinstance(element, (int, np.integer)) and not isinstance(element, bool) and 0 <= element < count:
+            return int(element)
+        if isinstance(element, str):
             try:
-                return int(self.model.body(body).id)
+                return int(named(element).id)
             except KeyError:
                 pass
-        names = [self.model.body(b).name for b in range(self.model.nbody)]
+        names = [named(k).name for k in range(count)]
         raise InputError(
-            "body", body, f"not a body of {self.name}: one of {names} or an id in [0, {self.model.nbody})"
+            kind, element, f"not a {kind} of {self.name}: one of {names} or an id in [0, {count})"
         )
 
     def geom_poses(self, q: ArrayLike) -> tuple[Array, Array]:

@@ -13,8 +13,9 @@ import mujoco
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from qpmp._options import is_number
 from qpmp._typing import Array
-from qpmp.errors import ModelError, ObstacleError
+from qpmp.errors import InputError, ModelError, ObstacleError, OptionError
 from qpmp.robot import Robot, check_robot
 
 # The report's Table 1.2: (width, length, height) of the bottom, middle and top block, metres.
@@ -61,8 +62,10 @@ class Box:
         return self.center + self.half
 
     def contains(self, point: ArrayLike, margin: float = 0.0) -> bool:
-        """True when ``point`` lies inside the box grown by ``margin``."""
-        p = np.asarray(point, dtype=float)
+        """True when ``point`` lies inside the box grown by ``margin`` (m; a negative one shrinks it)."""
+        p = _vector3(point, "point", InputError)
+        if not is_number(margin) or not np.isfinite(margin):
+            raise OptionError("margin", margin, "expected a finite number of metres")
         return bool(np.all(np.abs(p - self.center) <= self.half + margin))
 
     def __eq__(self, other: object) -> bool:
@@ -81,15 +84,16 @@ class Box:
         return f"Box(center={self.center.tolist()}, size={self.size.tolist()}, name={self.name!r})"
 
 
-def _vector3(value: ArrayLike, field: str) -> Array:
+def _vector3(value: ArrayLike, field: str, error: type[InputError] = ObstacleError) -> Array:
+    """``value`` as three finite floats (a new array), or an ``error`` naming ``field``."""
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ObstacleError(field, value, "expected three numbers") from exc
+        raise error(field, value, "expected three numbers") from exc
     if arr.shape != (3,):
-        raise ObstacleError(field, value, "expected three numbers")
+        raise error(field, value, "expected three numbers")
     if not np.all(np.isfinite(arr)):
-        raise ObstacleError(field, value, "values must be finite")
+        raise error(field, value, "values must be finite")
     return arr
 
 

@@ -34,6 +34,7 @@ from qpmp.allowed_collisions import adjacent, excluded_body_pairs
 from qpmp.collision import (
     CollisionChecker,
     GeomPoses,
+    check_below,
     check_product,
     check_query,
     core_shapes,
@@ -381,6 +382,7 @@ class SelfCollisionChecker:
         broad phase for a query that asks only whether some pair is that close:
         ``distances(q, pairs=near_pairs(q, d))`` reads every pair closer than ``d`` as
         :meth:`distances` does."""
+        check_below(below)
         pos, _ = self.geom_poses(q)
         bound = np.empty(len(self.a))
         box_gaps = self._boxes.bounding_gaps(pos[self._moving])  # (the box checker's pair order)

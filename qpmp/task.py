@@ -41,6 +41,7 @@ import numpy as np
 import tomli_w
 from numpy.typing import ArrayLike
 
+from qpmp._options import is_count, is_number
 from qpmp._paths import as_path, tasks_dir
 from qpmp._typing import Array
 from qpmp.dualquat import UNIT_TOL, check_pose, quat_to_matrix, rotation
@@ -257,7 +258,11 @@ class Task:
 
     def position_tolerance(self, k: int, default: float) -> float:
         """Waypoint ``k``'s own position tolerance, else ``default`` (the plan's ``tol_d``)."""
-        own = self.tolerances[k]
+        if not is_count(k, 0) or k >= len(self.waypoints):
+            raise OptionError("k", k, f"expected a waypoint index in [0, {len(self.waypoints)})")
+        if not is_number(default) or not 0.0 < default < np.inf:
+            raise OptionError("default", default, "must be a positive number of metres")
+        own = self.tolerances[int(k)]
         return default if own is None else own
 
     @property
@@ -367,9 +372,7 @@ def _tolerances(values: Sequence[Any] | None, count: int) -> list[float | None]:
         raise TaskFileError("tolerances", values, f"expected {count} values (one per waypoint, or None)")
     out: list[float | None] = []
     for k, v in enumerate(values):
-        if v is not None and (
-            isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0.0
-        ):
+        if v is not None and (not is_number(v) or not 0.0 < v < np.inf):
             raise TaskFileError(f"waypoints[{k}].tolerance", v, "must be a positive number of metres")
         out.append(None if v is None else float(v))
     return out

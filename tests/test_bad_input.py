@@ -316,6 +316,48 @@ CASES: dict[str, tuple[Callable[[Path], object], type[Exception], str]] = {
         qpmp.OptionError,
         r"qpmp.Task.load\(.*task.toml'\) reads a task file",
     ),
+    "unknown site": (
+        lambda _: qpmp.Robot.load("elbow6").site_pose(START6, "gripper"),
+        qpmp.InputError,
+        r"not a site of elbow6: one of \['tool'\]",
+    ),
+    "site id out of range": (
+        lambda _: qpmp.Robot.load("elbow6").site_pose(START6, 3),
+        qpmp.InputError,
+        "site",
+    ),
+    "rigid_with_tool of no body": (
+        lambda _: qpmp.Robot.load("elbow6").rigid_with_tool(99),
+        qpmp.InputError,
+        "not a body of elbow6",
+    ),
+    "box contains a 2-vector": (
+        lambda _: qpmp.Box((0, 0, 0), (1, 1, 1)).contains([0.1, 0.2]),
+        qpmp.InputError,
+        "point: expected three numbers",
+    ),
+    "box contains with a NaN margin": (
+        lambda _: qpmp.Box((0, 0, 0), (1, 1, 1)).contains([0.1, 0.2, 0.3], margin=np.nan),
+        qpmp.OptionError,
+        "margin",
+    ),
+    "position tolerance of no waypoint": (
+        lambda _: task().position_tolerance(1, 0.002),
+        qpmp.OptionError,
+        r"k: expected a waypoint index in \[0, 1\)",
+    ),
+    "NaN threshold for the obstacle broad phase": (
+        lambda _: CollisionChecker(
+            qpmp.Robot.load("elbow6"), [qpmp.Box((2, 0, 0), (1, 1, 1))]
+        ).smallest_distance(START6, np.nan),
+        qpmp.OptionError,
+        "below",
+    ),
+    "text threshold for the own-body broad phase": (
+        lambda _: SelfCollisionChecker(qpmp.Robot.load("elbow6")).near_pairs(START6, "0.1"),  # type: ignore[arg-type]
+        qpmp.OptionError,
+        "below",
+    ),
     "random task for a robot name": (
         lambda _: random_task("elbow6", np.random.default_rng(0)),  # type: ignore[arg-type]
         qpmp.OptionError,
