@@ -28,6 +28,12 @@ def is_count(value: Any, least: int) -> bool:
     return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and bool(value >= least)
 
 
+def check_share(value: Any, field: str) -> None:
+    """An :class:`OptionError` naming ``field`` unless ``value`` is a number in [0, 1]."""
+    if not (is_number(value) and 0.0 <= value <= 1.0):
+        raise OptionError(field, value, "must be a number in [0, 1]")
+
+
 def check_count_range(value: Any, field: str, least: int) -> tuple[int, int]:
     """``value`` as a ``(low, high)`` pair of whole numbers with ``least <= low <= high``, or an
     :class:`OptionError` naming ``field``."""

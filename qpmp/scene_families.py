@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from qpmp._options import is_number, is_switch
+from qpmp._options import check_share, is_switch
 from qpmp._typing import Array
 from qpmp.collision import CollisionChecker
 from qpmp.errors import OptionError, QpmpError
@@ -339,8 +339,7 @@ def family_tasks(
     robots = [Robot.load(name) for name in check_robot_names(robot_names)]
     _check_families(families)
     check_seeded_count(count, seed)
-    if not is_number(infeasible_share) or not 0.0 <= infeasible_share <= 1.0:
-        raise OptionError("infeasible_share", infeasible_share, "must be a number in [0, 1]")
+    check_share(infeasible_share, "infeasible_share")
     return _family_tasks(robots, families, count, seed, infeasible_share)
 
 

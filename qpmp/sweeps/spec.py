@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from qpmp._options import is_number
+from qpmp._options import check_share, is_number
 from qpmp.errors import InputError, OptionError
 from qpmp.methods import get
 from qpmp.robot import Robot, robot_source
@@ -255,8 +255,7 @@ def _validate_part(part: Part, where: str, model: Callable[[str], str]) -> None:
             raise OptionError(f"{where}.grid.{name}", values, "a swept option needs at least one value")
         if name in part.options:
             raise OptionError(f"{where}.grid.{name}", values, "is also a fixed option")
-    if not (is_number(part.infeasible_share) and 0.0 <= part.infeasible_share <= 1.0):
-        raise OptionError(f"{where}.infeasible_share", part.infeasible_share, "must be a number in [0, 1]")
+    check_share(part.infeasible_share, f"{where}.infeasible_share")
     if part.time_limit is not None and not (is_number(part.time_limit) and part.time_limit > 0):
         raise OptionError(f"{where}.time_limit", part.time_limit, "must be > 0 seconds (or None)")
     for variant, combo in part.plans():
